@@ -26,6 +26,14 @@ gap (README: "Recruitment and allocation"):
    in the assignment, on the seats left.  In steady state nobody
    takes part, and the assignment, O(N^3) at worst, is not solved at all
    (measured with 1000 agents: 50 ms per solve, needed at 16 of 59 steps).
+3. *Settled.*  Once every agent senses the cluster whose seat it holds,
+   the seats held are kept while no cluster is short of its proportional
+   share by more than ``settled_band`` seats (:func:`settle`); then one seat
+   at a time moves from the cluster with the largest surplus to the one
+   with the largest shortfall.  Near an integer share, largest remainder
+   flips a seat on area noise of a few cells, and a seat that flips between
+   distant clusters sends an agent across the map (measured on swarm_200:
+   a transfer at 157 s over 15 m left an agent travelling at 180 s).
 """
 
 from __future__ import annotations
@@ -35,7 +43,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-__all__ = ["Allocation", "allocate", "apportion"]
+__all__ = ["Allocation", "allocate", "apportion", "settle"]
 
 EXPLORE = -1
 
@@ -106,6 +114,41 @@ def apportion(seats: int, weights: np.ndarray, *, incumbents: np.ndarray | None 
     return out
 
 
+def settle(held: np.ndarray, weights: np.ndarray, *, band: float) -> np.ndarray:
+    """Keep ``held`` seats unless a bucket is short of its share by more than ``band``.
+
+    The share of bucket ``c`` is ``sum(held) * weights[c] / sum(weights)``.
+    While some bucket's shortfall ``share - seats`` exceeds ``band``, one seat
+    moves to it from the bucket with the largest surplus ``seats - share``
+    among those holding more than one seat.
+
+    Parameters
+    ----------
+    held : (K,) int, >= 1
+    weights : (K,) float, > 0
+    band : float, >= 0
+
+    Returns
+    -------
+    (K,) int with the same sum as ``held``.
+    """
+    out = np.array(held, dtype=int)
+    w = np.asarray(weights, dtype=float)
+    share = out.sum() * w / float(w.sum())
+    for _ in range(int(out.sum())):
+        short = share - out
+        need = int(np.argmax(short))
+        if short[need] <= band:
+            break
+        surplus = np.where(out > 1, out - share, -np.inf)
+        give = int(np.argmax(surplus))
+        if not np.isfinite(surplus[give]) or give == need:
+            break
+        out[give] -= 1
+        out[need] += 1
+    return out
+
+
 @dataclass(frozen=True)
 class Allocation:
     """Result of :func:`allocate`.
@@ -125,7 +168,8 @@ class Allocation:
 
 def allocate(*, distances: np.ndarray, members: np.ndarray, areas: np.ndarray, unexplored_area: float,
              active: np.ndarray, previous: np.ndarray | None, explore_weight: float, switch_penalty: float,
-             stick_bonus: float, hysteresis: float, keep_seats: bool = False) -> Allocation:
+             stick_bonus: float, hysteresis: float, keep_seats: bool = False,
+             settled_band: float = 0.0) -> Allocation:
     """Decide which agents explore and which cover each detected cluster.
 
     Parameters
@@ -150,6 +194,10 @@ def allocate(*, distances: np.ndarray, members: np.ndarray, areas: np.ndarray, u
         only the others on the seats left (see
         :class:`~.config.AllocationConfig`).  False: every agent takes part in
         the assignment every step.
+    settled_band : float
+        When every active agent senses the cluster of last step's seat, the
+        quotas are :func:`settle` of the seats held with this band (seats);
+        0 leaves largest remainder in charge throughout.
 
     Returns
     -------
@@ -172,7 +220,12 @@ def allocate(*, distances: np.ndarray, members: np.ndarray, areas: np.ndarray, u
     # (an agent at a cluster's edge flickers in and out of reach, and with it the tie-break: measured with
     # 200 agents, agents kept being moved between clusters long after every target was discovered)
     held = np.bincount(prev[prev >= 0], minlength=k)[:k] if previous is not None else counts
-    quotas = apportion(n_act - explorers, areas, incumbents=held, hysteresis=hysteresis, minimum=1)
+    settled = (settled_band > 0 and previous is not None and bool(np.all(mem >= 0)) and bool(np.all(mem == prev))
+               and bool(np.all(held >= 1)) and bool(np.all(areas > 0)))
+    if settled:
+        quotas = settle(held, areas, band=settled_band)
+    else:
+        quotas = apportion(n_act - explorers, areas, incumbents=held, hysteresis=hysteresis, minimum=1)
 
     seats_of = np.concatenate([quotas, [explorers]])             # seats per cluster, then exploration (last)
     free = seats_of.copy()

@@ -96,6 +96,15 @@ class AllocationConfig:
     all-agents assignment moved agents between clusters long after every
     target was found (swarm_200), and because it is O(N^3): 50 ms at N =
     1000.  False: everyone is re-assigned every step.
+
+    ``settled_band`` (seats): once every agent senses the cluster of its
+    seat, the seats stay where they are until a cluster is short of its
+    proportional share by more than this (then one seat moves, from the
+    largest surplus).  The paper has no allocation; 1.5 rather than the
+    quota rule's 1.0 because at 1.0 a share crossing an integer on a few
+    cells of area noise still moves an agent, and a settled team loses more
+    to a cross-map transfer than to being 1.5 seats off proportion
+    (README: "Recruitment and allocation").  0: largest remainder throughout.
     """
 
     explore_weight: float = 0.15
@@ -104,6 +113,7 @@ class AllocationConfig:
     stick_bonus: float = 1.0
     hysteresis: float = 0.3
     keep_seats: bool = True
+    settled_band: float = 1.5
 
 
 @dataclass(frozen=True)
@@ -343,7 +353,7 @@ def validate_controller(cfg: ControllerConfig) -> None:
     _check(e.resolution >= cfg.grid_resolution, "exploration.resolution", "must be >= grid_resolution")
     _finite_positive(e.min_frontier_area, "exploration.min_frontier_area", allow_zero=True)
     a = cfg.allocation
-    for name in ("explore_weight", "merge_distance", "switch_penalty", "stick_bonus", "hysteresis"):
+    for name in ("explore_weight", "merge_distance", "switch_penalty", "stick_bonus", "hysteresis", "settled_band"):
         _finite_positive(getattr(a, name), f"allocation.{name}", allow_zero=True)
     _check(a.hysteresis < 1.0, "allocation.hysteresis", "must be < 1")
     c = cfg.cbf

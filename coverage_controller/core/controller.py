@@ -314,6 +314,7 @@ class CoverageController:
             active=np.ones(n, dtype=bool), previous=prev, explore_weight=cfg.allocation.explore_weight,
             switch_penalty=cfg.allocation.switch_penalty, stick_bonus=cfg.allocation.stick_bonus,
             hysteresis=cfg.allocation.hysteresis, keep_seats=cfg.allocation.keep_seats,
+            settled_band=cfg.allocation.settled_band,
         )
         assign = alloc.assignment
 

@@ -74,6 +74,8 @@ _DESCRIPTIONS: dict[str, str] = {
     "allocation.keep_seats": "an agent sensing the cluster it holds keeps it while the cluster has a seat for every "
                              "holder; only the others are re-assigned",
     "allocation.hysteresis": "relative change of a quota needed before agents are re-apportioned (< 1)",
+    "allocation.settled_band": "once every agent senses its seat's cluster, seats move only when a cluster is "
+                               "short of its share by more than this many seats (0: never settled)",
     "cbf.margin": "metres added to d_min inside the QP (solver tolerance guard)",
     "cbf.speed_sides": "sides of the polygon that linearises the speed limit in the QP",
     "cbf.boundary": "keep agents inside the workspace with one barrier per edge",

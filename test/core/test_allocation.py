@@ -127,3 +127,38 @@ def test_keep_seats_fills_every_quota_like_the_full_assignment(seed):
     committed = act & ((members >= 0) | (prev >= 0))
     assert np.all(kept.assignment[committed] >= 0)
     assert np.all(kept.assignment[~act] == EXPLORE)
+
+
+def test_settle_keeps_seats_within_the_band_and_moves_one_seat_per_excess():
+    from coverage_controller.core.allocation import settle
+    held = np.array([43, 41, 24])
+    # shares 42.07 / 42.07 / 23.86: cluster 1 is 1.07 short, within a band of 1.5 -> nothing moves
+    w = np.array([64.0, 64.0, 36.3])
+    assert settle(held, w, band=1.5).tolist() == [43, 41, 24]
+    # the plain quota rule (band 1) would move one seat, from the largest surplus
+    assert settle(held, w, band=1.0).tolist() == [42, 42, 24]
+    # a real shortfall (cluster 2 grew): seats move until every shortfall is within the band
+    out = settle(held, np.array([64.0, 64.0, 60.0]), band=1.5)
+    share = held.sum() * np.array([64.0, 64.0, 60.0]) / 188.0
+    assert out.sum() == held.sum() and np.all(share - out <= 1.5) and np.all(out >= 1)
+    assert out[2] > 24
+
+
+def test_settled_team_is_not_re_apportioned_on_area_noise():
+    """Every agent senses the cluster of its seat: a share that crosses an integer moves nobody."""
+    n = 8
+    dist = np.where(np.arange(2)[None, :] == (np.arange(n) >= 5)[:, None], 0.0, 15.0)
+    members = (np.arange(n) >= 5).astype(int)          # 5 on cluster 0, 3 on cluster 1
+    areas = np.array([4.0, 3.5])                         # shares 4.27 / 3.73: largest remainder says 4 / 4
+    common = dict(distances=dist, members=members, areas=areas, unexplored_area=0.0, active=np.ones(n, bool),
+                  previous=members.copy(), keep_seats=True)
+    assert _alloc(**common).assignment.tolist() != members.tolist()      # no band: one agent crosses 15 m
+    a = _alloc(**common, settled_band=1.5)
+    assert a.assignment.tolist() == members.tolist() and a.quotas.tolist() == [5, 3]
+    # not settled (an agent on its way to cluster 1): largest remainder decides, as before
+    members2 = members.copy()
+    members2[4] = EXPLORE
+    prev2 = members.copy()
+    prev2[4] = 1
+    b = _alloc(**{**common, "members": members2, "previous": prev2}, settled_band=1.5)
+    assert b.quotas.tolist() == [4, 4]
