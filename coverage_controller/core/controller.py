@@ -31,7 +31,7 @@ from scipy.spatial import cKDTree
 
 from .allocation import EXPLORE, allocate
 from .cbf import CBFFilter
-from .centroids import cell_moments
+from .centroids import CellMoments, cell_moments
 from .config import ControllerConfig
 from .density import mixture_at_cells, mixture_on_raster
 from .detected import DetectedMap, SensorReport, clean_polygons
@@ -98,6 +98,20 @@ class StepDiagnostics:
     n_pairs: int
     min_distance: float
     step_time_s: float
+
+
+def _cell_totals(mass_ac: np.ndarray, mx_ac: np.ndarray, my_ac: np.ndarray, pts: np.ndarray, phi: np.ndarray,
+                 owner: np.ndarray, pos: np.ndarray, cell_area: float) -> CellMoments:
+    """Each agent's whole-cell moments from its per-cluster ones (:func:`~.centroids.cell_moments`' values,
+    summed in another order), and the cost of eq. (2), the one sum that needs every cell again."""
+    mass = mass_ac.sum(axis=1)
+    centroid = np.full((len(pos), 2), np.nan)
+    ok = mass > 0
+    centroid[ok, 0] = mx_ac.sum(axis=1)[ok] / mass[ok]
+    centroid[ok, 1] = my_ac.sum(axis=1)[ok] / mass[ok]
+    d2 = ((pts - pos[owner]) ** 2).sum(axis=1)
+    cost = np.bincount(owner, weights=phi * d2, minlength=len(pos))[: len(pos)] * cell_area
+    return CellMoments(mass=mass, centroid=centroid, cost=cost)
 
 
 def _min_pairwise(pos: np.ndarray) -> float:
@@ -296,12 +310,12 @@ class CoverageController:
             owner = np.zeros(0, dtype=np.intp)
             marks.append(time.perf_counter())
         marks.append(time.perf_counter())
-        cover = cell_moments(d_pts, phi, owner, pos, cell_area=ca)
         kk = max(k, 1)
         key = owner * kk + d_lab
         mass_ac = np.bincount(key, weights=phi, minlength=n * kk)[: n * kk].reshape(n, kk) * ca
         mx_ac = np.bincount(key, weights=phi * d_pts[:, 0], minlength=n * kk)[: n * kk].reshape(n, kk) * ca
         my_ac = np.bincount(key, weights=phi * d_pts[:, 1], minlength=n * kk)[: n * kk].reshape(n, kk) * ca
+        cover = _cell_totals(mass_ac, mx_ac, my_ac, d_pts, phi, owner, pos, ca)
 
         marks.append(time.perf_counter())
         # ---- allocation (previous seats mapped to today's cluster labels through a remembered cell)
@@ -420,6 +434,36 @@ class CoverageController:
             near[mine, c] = self.fine.centres(own_cell[mine])
         return dist, near
 
+    def _open_within(self, cells: np.ndarray, r: float) -> np.ndarray:
+        """Whether an unexplored workspace cell's centre lies within ``r - h`` of each coarse cell's centre.
+
+        The test ``d + h <= r`` is made on the distance in cells times ``h``,
+        exactly as a Euclidean distance transform of the explored raster
+        would give it, but only over the window of offsets that can pass.
+
+        Parameters
+        ----------
+        cells : (K,) int
+            Flat indices of coarse cells.
+
+        Returns
+        -------
+        (K,) bool
+        """
+        h = self.coarse.resolution
+        ny, nx = self.coarse.shape
+        reach = max(int(np.floor(r / h)), 0)
+        dy, dx = np.mgrid[-reach: reach + 1, -reach: reach + 1]
+        ok = np.sqrt((dy * dy + dx * dx).astype(float)) * h + h <= r
+        dy, dx = dy[ok], dx[ok]
+        if len(dy) == 0:
+            return np.zeros(len(cells), dtype=bool)
+        cy, cx = np.divmod(np.asarray(cells), nx)
+        yy, xx = cy[:, None] + dy[None, :], cx[:, None] + dx[None, :]
+        valid = (yy >= 0) & (yy < ny) & (xx >= 0) & (xx < nx)
+        open_cells = (~self.map.explored & self.coarse.inside).ravel()
+        return (valid & open_cells[np.where(valid, yy * nx + xx, 0)]).any(axis=1)
+
     def _explore_goals(self, pos: np.ndarray, idx: np.ndarray, explorers: np.ndarray, goal: np.ndarray,
                        mode: np.ndarray) -> None:
         """Goals of exploring agents, on the coarse exploration layer.
@@ -449,34 +493,36 @@ class CoverageController:
         ne = len(explorers)
         mom = cell_moments(upts, np.ones(len(upts)), uown, epos, cell_area=self.coarse.cell_area)
         area = np.bincount(uown, minlength=ne)[:ne] * self.coarse.cell_area
-        # nearest unexplored cell (and its distance) from every coarse cell: one distance transform
-        blocked = self.map.explored | ~self.coarse.inside
-        dist_c, (ny_i, nx_i) = ndimage.distance_transform_edt(blocked, return_indices=True)
-        nearest_pos = self._coarse_pos[ny_i * self.coarse.shape[1] + nx_i].ravel()
-        dist_c = dist_c.ravel() * self.coarse.resolution
         has_c = np.all(np.isfinite(mom.centroid), axis=1)
         seen_from_c = np.zeros(ne, dtype=bool)
         if has_c.any():
             # only when the footprint at the centroid surely reaches an unexplored cell centre (one coarse
             # cell of margin: the centroid's own cell centre is up to h/sqrt(2) away, and the agent approaches
             # its goal asymptotically); otherwise an explorer can sit at a centroid that explores nothing
-            seen_from_c[has_c] = dist_c[self.coarse.index_of(mom.centroid[has_c])] + self.coarse.resolution <= r
+            seen_from_c[has_c] = self._open_within(self.coarse.index_of(mom.centroid[has_c]), r)
         use_centroid = (area >= max(e.min_frontier_area, 1e-12)) & seen_from_c
-        # the nearest unexplored cell of each explorer's own cell (a frontier)
+        # the nearest unexplored cell of each explorer's own cell (a frontier): least d2 per owner, ties to the
+        # lowest position, found without sorting the unexplored cells
         d2 = ((upts - epos[uown]) ** 2).sum(axis=1)
-        order = np.lexsort((d2, uown))
-        grp = uown[order]
-        starts = np.flatnonzero(np.r_[True, grp[1:] != grp[:-1]])
+        least = np.full(ne, np.inf)
+        np.minimum.at(least, uown, d2)
+        cand = np.flatnonzero(d2 == least[uown])
+        grp, at = np.unique(uown[cand], return_index=True)
         first = np.full(ne, -1, dtype=np.intp)
-        first[grp[starts]] = uidx[order[starts]]
-        # explorers with no unexplored cell of their own: the nearest one anywhere
-        anywhere = nearest_pos[self.coarse.index_of(epos)]
+        first[grp] = uidx[cand[at]]
         still_open = np.zeros(len(self._coarse_pts), dtype=bool)
         still_open[uidx] = True
         g = idx[explorers]                           # global agent indices
         sticky = self._frontier[g]
         keep = (sticky >= 0) & still_open[np.maximum(sticky, 0)]   # no zig-zag between frontier cells
-        frontier = np.where(keep, sticky, np.where(first >= 0, first, anywhere))
+        frontier = np.where(keep, sticky, first)
+        lost = np.flatnonzero(frontier < 0)
+        if len(lost):
+            # explorers with no unexplored cell of their own: the nearest one anywhere (one distance transform)
+            blocked = self.map.explored | ~self.coarse.inside
+            ny_i, nx_i = ndimage.distance_transform_edt(blocked, return_distances=False, return_indices=True)
+            cell = self.coarse.index_of(epos[lost])
+            frontier[lost] = self._coarse_pos[ny_i.ravel()[cell] * self.coarse.shape[1] + nx_i.ravel()[cell]]
         goal[explorers] = np.where(use_centroid[:, None], mom.centroid, self._coarse_pts[frontier])
         mode[explorers] = np.where(use_centroid, _EXPLORE, _FRONTIER)
         self._frontier[g] = np.where(use_centroid, -1, frontier)

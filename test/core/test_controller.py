@@ -115,3 +115,29 @@ def test_reconfigure_keeps_the_map_and_refuses_fixed_settings():
     with pytest.raises(ConfigError, match="grid_resolution"):
         ctl.reconfigure(replace(ctl.config, grid_resolution=0.1))
     assert ctl.config.d_min == 0.6
+
+
+def test_cell_mass_centroid_and_cost_are_those_of_eq_2_over_the_detected_region():
+    """The diagnostics' per-cell moments (summed from per-cluster ones) equal cell_moments of eq. (4)."""
+    from coverage_controller.core.centroids import cell_moments
+    from coverage_controller.core.partition import nearest_site
+
+    data = dict(BASE, targets=[[[1, 1], [3, 1], [3, 3], [1, 3]], [[6, 6], [9, 6], [9, 8], [6, 8]]])
+    data["agents"] = dict(BASE["agents"], positions=[[2, 2], [2.8, 1.5], [7, 7], [8.5, 6.5], [5, 5]])
+    sc = scenario_from_mapping(data)
+    ctl = CoverageController(sc.controller)
+    from sim_agents.world import World
+    world = World(targets=sc.targets, positions=np.array(sc.agents.positions, float), sensor_radius=1.0,
+                  max_speed=0.5)
+    for k in range(30):
+        pos = world.positions.copy()
+        u, diag = ctl.step(pos, world.sense(), k * 0.05)
+        world.step(u, 0.05)
+    d_flat = ctl.map.detected_index()
+    pts = ctl.fine.centres(d_flat)
+    phi = ctl.density_raster(pos).ravel()[d_flat]
+    ref = cell_moments(pts, phi, nearest_site(pts, pos), pos, cell_area=ctl.fine.cell_area)
+    assert diag.n_clusters == 2 and np.count_nonzero(ref.mass) >= 3
+    np.testing.assert_allclose(diag.mass, ref.mass, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(diag.centroid, ref.centroid, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(diag.cost, ref.cost.sum(), rtol=1e-9)

@@ -66,7 +66,7 @@ def test_clusters_merge_close_pieces():
 
 
 def test_clusters_equal_repeated_3x3_dilation_on_random_maps():
-    """The separable running-maximum growth labels exactly as ``grow`` 3 x 3 dilations do (the reference)."""
+    """The shifted-OR growth labels exactly as ``grow`` 3 x 3 dilations do (the reference)."""
     from scipy import ndimage
 
     rng = np.random.default_rng(4)
@@ -74,13 +74,30 @@ def test_clusters_equal_repeated_3x3_dilation_on_random_maps():
         m = fresh()
         m.detected = ndimage.binary_dilation(rng.random(m.fine.shape) < 0.002, iterations=int(rng.integers(1, 6)))
         m.detected[:, : int(rng.integers(0, 3))] = True          # pieces touching the raster's edge too
-        merge = float(rng.choice([0.05, 0.25, 0.6]))
+        merge = float([0.05, 0.25, 0.45, 0.6, 1.0, 0.15][trial])      # grow 1, 3, 5, 6, 10, 2
         labels, k = m.clusters(merge_distance=merge)
         grow = int(np.ceil(0.5 * merge / m.fine.resolution))
         ref_mask = ndimage.binary_dilation(m.detected, structure=np.ones((3, 3), bool), iterations=grow)
         ref, k_ref = ndimage.label(ref_mask, structure=np.ones((3, 3), bool))
         assert k == k_ref, trial
         np.testing.assert_array_equal(labels, np.where(m.detected, ref, 0))
+
+
+def test_block_table_marks_exactly_the_blocks_holding_a_detected_cell():
+    rng = np.random.default_rng(6)
+    ws = [[0, 0], [10.27, 0], [10.27, 9.93], [0, 9.93]]             # neither side a whole number of blocks
+    for trial in range(4):
+        m = DetectedMap(Raster.over(ws, 0.05), Raster.over(ws, 0.2))
+        assert m.fine.shape[0] % m.BLOCK and m.fine.shape[1] % m.BLOCK
+        m.detected = rng.random(m.fine.shape) < [0.0005, 0.01, 0.2, 0.0][trial]
+        m.detected[-1, -1] = trial != 3                    # the last, partial block too
+        b = m.BLOCK
+        ny, nx = m.fine.shape
+        pad = np.zeros((-(-ny // b) * b, -(-nx // b) * b), dtype=bool)
+        pad[:ny, :nx] = m.detected
+        ref = pad.reshape(pad.shape[0] // b, b, pad.shape[1] // b, b).any(axis=(1, 3))
+        table = m._block_table()
+        np.testing.assert_array_equal(np.diff(np.diff(table, axis=0), axis=1), ref.astype(np.int64))
 
 
 def test_skipping_reports_with_nothing_to_clear_changes_nothing(monkeypatch):
