@@ -148,6 +148,7 @@ class CoverageController:
         self._frontier = np.full(self.n, -1, dtype=np.intp)    # sticky frontier goal per explorer
         self._coarse_pos = np.full(self.coarse.shape[0] * self.coarse.shape[1], -1, dtype=np.intp)
         self._coarse_pos[self._coarse_idx] = np.arange(len(self._coarse_idx))   # flat cell -> row of _coarse_pts
+        self._boundary_trees: dict[bytes, cKDTree] = {}      # k-d tree of each cluster's boundary cells, by cells
         self.steps = 0
         #: wall time (s) of each stage of the last step: observe, clusters, density, partition,
         #: centroids, allocation, exploration, cbf
@@ -423,15 +424,24 @@ class CoverageController:
         inside_ws = ((pos >= self.fine.origin) & (pos < self.fine.origin + np.array(self.fine.shape[::-1])
                                                   * self.fine.resolution)).all(axis=1)
         own_lab = np.where(inside_ws, flat[own_cell] - 1, -1)
+        trees: dict[bytes, cKDTree] = {}
         for c in range(k):
             cells = bflat[blab == c]
-            pts = self.fine.centres(cells)
-            dd, ii = cKDTree(pts).query(pos)
+            key = cells.tobytes()
+            # a cluster whose boundary did not change since last step keeps its tree (most of them: discovery
+            # changes the map near a few agents at a time, and the build is most of the cost)
+            tree = self._boundary_trees.get(key)
+            if tree is None:
+                tree = cKDTree(self.fine.centres(cells))
+            trees[key] = tree
+            pts = tree.data
+            dd, ii = tree.query(pos)
             dist[:, c] = dd
             near[:, c] = pts[ii]
             mine = own_lab == c
             dist[mine, c] = 0.0
             near[mine, c] = self.fine.centres(own_cell[mine])
+        self._boundary_trees = trees
         return dist, near
 
     def _open_within(self, cells: np.ndarray, r: float) -> np.ndarray:

@@ -141,3 +141,36 @@ def test_cell_mass_centroid_and_cost_are_those_of_eq_2_over_the_detected_region(
     np.testing.assert_allclose(diag.mass, ref.mass, rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(diag.centroid, ref.centroid, rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(diag.cost, ref.cost.sum(), rtol=1e-9)
+
+
+def test_cluster_distances_equal_a_search_over_every_cell_while_the_map_grows():
+    """Boundary-cell k-d trees (kept across steps for unchanged clusters) give each agent's exact distance."""
+    data = dict(BASE, targets=[[[1, 1], [3, 1], [3, 3], [1, 3]], [[6, 6], [9, 6], [9, 8], [6, 8]],
+                               [[1, 7], [2, 7], [2, 9], [1, 9]]])
+    data["agents"] = dict(BASE["agents"], positions=[[2, 2], [2.8, 1.5], [7, 7], [8.5, 6.5], [5, 5], [1.5, 6]])
+    sc = scenario_from_mapping(data)
+    ctl = CoverageController(sc.controller)
+    from sim_agents.world import World
+    world = World(targets=sc.targets, positions=np.array(sc.agents.positions, float), sensor_radius=1.0,
+                  max_speed=0.5)
+    reused = 0
+    for k in range(40):
+        pos = world.positions.copy()
+        u, _ = ctl.step(pos, world.sense(), k * 0.05)
+        world.step(u, 0.05)
+        labels, nk = ctl.map.clusters(sc.controller.allocation.merge_distance)
+        before = set(ctl._boundary_trees)
+        dist, near = ctl._cluster_distances(pos, labels, nk)
+        reused += len(before & set(ctl._boundary_trees))
+        flat = labels.ravel()
+        own = flat[ctl.fine.index_of(pos)] - 1
+        for c in range(nk):
+            pts = ctl.fine.centres(np.flatnonzero(flat == c + 1))
+            ref = np.sqrt(((pos[:, None, :] - pts[None, :, :]) ** 2).sum(axis=2)).min(axis=1)
+            ref[own == c] = 0.0
+            np.testing.assert_allclose(dist[:, c], ref, rtol=0, atol=1e-12)
+            outside = own != c
+            np.testing.assert_allclose(np.linalg.norm(near[outside, c] - pos[outside], axis=1), ref[outside],
+                                       rtol=0, atol=1e-12)
+            assert np.all(flat[ctl.fine.index_of(near[:, c])] == c + 1)
+    assert reused > 0 and nk == 3
