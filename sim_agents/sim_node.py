@@ -39,6 +39,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 
 from coverage_controller.core.errors import ConfigError
 from coverage_controller.nodes import conversions as cv
+from coverage_controller.nodes import stream_events
 from coverage_controller.nodes.params import ParamSpec, declare
 from coverage_controller.scenarios import load_scenario
 
@@ -155,12 +156,17 @@ class SimAgentsNode(Node):
 
         cmd_type = TwistStamped if v["cmd_vel_stamped"] else Twist
         self._cmd_subs = [
-            self.create_subscription(cmd_type, f"/{ns}/cmd_vel", partial(self._on_cmd, i), AGENT_QOS)
+            self.create_subscription(cmd_type, f"/{ns}/cmd_vel", partial(self._on_cmd, i), AGENT_QOS,
+                                     event_callbacks=stream_events(i, publisher=False))
             for i, ns in enumerate(agents)]
-        self.odom_pubs = [self.create_publisher(Odometry, f"/{ns}/odom", AGENT_QOS) for ns in agents]
+        self.odom_pubs = [self.create_publisher(Odometry, f"/{ns}/odom", AGENT_QOS,
+                                                event_callbacks=stream_events(i, publisher=True))
+                          for i, ns in enumerate(agents)]
         from coverage_interfaces.msg import Detection
 
-        self.det_pubs = [self.create_publisher(Detection, f"/{ns}/detection", AGENT_QOS) for ns in agents]
+        self.det_pubs = [self.create_publisher(Detection, f"/{ns}/detection", AGENT_QOS,
+                                               event_callbacks=stream_events(i, publisher=True))
+                         for i, ns in enumerate(agents)]
         self.truth_pub = self.create_publisher(PoseArray, GROUND_TRUTH_TOPIC, TRUTH_QOS)
         self.clock_pub = self.create_publisher(ClockMsg, "/clock", 10) if self.publish_clock else None
         self.add_on_set_parameters_callback(self._on_set_parameters)

@@ -219,10 +219,12 @@ def test_nan_inf_zero_quaternion_and_garbage_polygons_are_dropped_and_counted(ri
         _detection("agent_1", regions=[[(5, 4), (6, 4), (6, 5)]], origin=(math.nan, 0.0)),
     ]
     before = node.counts["dropped_messages"]
-    for m in bad_poses:
-        peer.odom["agent_0"].publish(m)
-    for m in bad_dets:
-        peer.det["agent_1"].publish(m)
+    # one at a time: the controller keeps only the newest sample of each agent stream (keep-last 1), so a burst
+    # would be superseded in the middleware before the node sees it
+    for pub, m in [(peer.odom["agent_0"], m) for m in bad_poses] + [(peer.det["agent_1"], m) for m in bad_dets]:
+        seen = node.counts["dropped_messages"]
+        pub.publish(m)
+        assert _run(node, ex, peer, lambda: node.counts["dropped_messages"] > seen, limit_s=5.0)
     # a report with one good and one garbage polygon is kept; the garbage polygon is counted
     peer.det["agent_1"].publish(_detection("agent_1", regions=[[(5, 4), (5.5, 4), (5.5, 4.5)], [(1, 1), (1, 1)]],
                                            origin=(5.0, 4.5)))

@@ -72,6 +72,7 @@ from ..core.detected import SensorReport
 from ..core.errors import ConfigError
 from ..core.health import AgentTracker
 from . import conversions as cv
+from . import stream_events
 from .params import (
     CONTROLLER_TABLE, ParamSpec, config_from_values, controller_values, declare, load_controller_view,
     validate_update,
@@ -79,10 +80,13 @@ from .params import (
 
 __all__ = ["ControllerNode", "NODE_PARAMETERS", "SCENARIO_PARAMETER", "main", "parameter_names", "parameter_specs"]
 
-# Reliable, keep-last 10 for the per-agent streams: a detection carries part of the detected region (a lost one
-# is information lost), a reliable subscription matches both reliable and best-effort publishers, and
-# diff_drive_controller's cmd_vel subscription is reliable.  10 covers a few control periods of jitter.
-AGENT_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+# Reliable, keep-last 1 for the per-agent streams.  A step uses the latest pose and the latest detection of each
+# agent and nothing older (the tracker refuses older poses; a newer detection replaces an unfolded one), so a
+# deeper queue only makes a loaded controller work through stale samples: with depth 10, 200 agents at 20 Hz put
+# poses 0.5 s old into the steps (every agent stale in turn, QP fallbacks, nobody reached a target), and with
+# depth 1 the middleware drops what is superseded before it is deserialised.  Reliable matches both reliable
+# and best-effort publishers.
+AGENT_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
 
 SCENARIO_PARAMETER = ParamSpec(
     "scenario", str, "paper_two_areas",
@@ -243,10 +247,13 @@ class ControllerNode(Node):
         from coverage_interfaces.msg import CoverageStatus, Detection
 
         for i, ns in enumerate(self.agents):
-            self.create_subscription(pose_type, f"/{ns}/{pose_topic}", partial(self._on_pose, i), AGENT_QOS)
-            self.create_subscription(Detection, f"/{ns}/detection", partial(self._on_detection, i), AGENT_QOS)
-        self.cmd_pubs = [self.create_publisher(TwistStamped if self.stamped else Twist, f"/{ns}/cmd_vel", AGENT_QOS)
-                         for ns in self.agents]
+            self.create_subscription(pose_type, f"/{ns}/{pose_topic}", partial(self._on_pose, i), AGENT_QOS,
+                                     event_callbacks=stream_events(i, publisher=False))
+            self.create_subscription(Detection, f"/{ns}/detection", partial(self._on_detection, i), AGENT_QOS,
+                                     event_callbacks=stream_events(i, publisher=False))
+        self.cmd_pubs = [self.create_publisher(TwistStamped if self.stamped else Twist, f"/{ns}/cmd_vel", AGENT_QOS,
+                                               event_callbacks=stream_events(i, publisher=True))
+                         for i, ns in enumerate(self.agents)]
         self.status_pub = self.create_publisher(CoverageStatus, "/coverage/status", 10)
         self.markers_pub = self.create_publisher(MarkerArray, "/coverage/markers", 10)
         self.density_pub = self.create_publisher(OccupancyGrid, "/coverage/density", 10)
