@@ -428,8 +428,8 @@ class CoverageController:
         for c in range(k):
             cells = bflat[blab == c]
             key = cells.tobytes()
-            # a cluster whose boundary did not change since last step keeps its tree (most of them: discovery
-            # changes the map near a few agents at a time, and the build is most of the cost)
+            # a cluster whose boundary did not change since last step keeps its tree (while agents discover,
+            # measured on the bench: 21 % of the trees at N = 200 and 61 % at N = 1000 on 1M cells)
             tree = self._boundary_trees.get(key)
             if tree is None:
                 tree = cKDTree(self.fine.centres(cells))
