@@ -73,6 +73,7 @@ def _quiet_stdout():
         os.close(saved)
 
 _ACCEPTABLE = ("solved", "solved_inaccurate")
+_INFEASIBLE = ("primal_infeasible", "primal_infeasible_inaccurate")
 
 
 def status_name(status_val: int) -> str:
@@ -269,8 +270,12 @@ class CBFFilter:
         self._y = None                   # the rows changed: last step's duals no longer match them
 
     def _pair_rows(self, pos: np.ndarray, pairs: np.ndarray, extra: np.ndarray,
-                   fix: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """Unit directions and lower bounds of the pair rows (two per pair when split)."""
+                   fix: np.ndarray | None = None, *, clip: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """Unit directions and lower bounds of the pair rows (two per pair when split).
+
+        With ``clip`` the widening of a pair of free agents is cut to the
+        room the pair has now (see ``CBFConfig.clip_widening``).
+        """
         i, j = pairs[:, 0], pairs[:, 1]
         delta = pos[i] - pos[j]
         dist = np.linalg.norm(delta, axis=1)
@@ -278,13 +283,21 @@ class CBFFilter:
         nrm = np.zeros_like(delta)
         nrm[safe] = delta[safe] / dist[safe, None]
         nrm[~safe] = (1.0, 0.0)          # coincident agents: separate them along x
-        d = self.d + extra[i] + extra[j]
+        widen = extra[i] + extra[j]
+        fix = np.zeros(len(pos), dtype=bool) if fix is None else fix
+        if clip:
+            # less a sliver that keeps h above what the rows' tightening by max_violation needs for u = 0 to
+            # satisfy them: gamma h / (4 dist) >= tol with h ~ 2 dist room, so room >= 2 tol / gamma (4: twice
+            # that).  A pair with a fixed partner (a stale agent, whose radius grows with the time it may have
+            # moved unseen) keeps the full widening: its partner is pushed out of that disk.
+            room = dist - self.d - 4.0 * self.settings.max_violation / self.gamma
+            widen = np.where(fix[i] | fix[j], widen, np.minimum(widen, np.maximum(room, 0.0)))
+        d = self.d + widen
         h = dist**2 - d**2
         full = np.where(safe, -self.gamma * h / (2.0 * np.maximum(dist, 1e-9)), self.v_in)
         if not self.split:
             # agents already closer than d: ask for separation, but no faster than feasible
             return nrm, np.minimum(full, 0.9 * self.v_in)
-        fix = np.zeros(len(pos), dtype=bool) if fix is None else fix
         fi, fj = fix[i], fix[j]
         # each agent guarantees half of the pair's barrier, all of it against a fixed partner
         low_i = np.where(fj, np.minimum(full, 0.9 * self.v_in), np.minimum(0.5 * full, 0.45 * self.v_in))
@@ -356,7 +369,7 @@ class CBFFilter:
             rows_live = np.repeat(live, 2) if self.split else live
             lower_pairs = np.where(rows_live, lower_pairs, -np.inf)   # rows of pairs out of range are inactive
         else:
-            live = np.zeros(0, dtype=bool)
+            live = rows_live = np.zeros(0, dtype=bool)
         pval = np.stack([nrm[:, 0], nrm[:, 1], -nrm[:, 0], -nrm[:, 1]], axis=1).ravel()
         A = self._A
         svals = self._static[2]
@@ -419,6 +432,16 @@ class CBFFilter:
             iters += int(res.info.iter)
             x, status, viol = self._check(res, A, lower, upper)
             status = status if status not in _ACCEPTABLE else f"{status}+polished"
+        if status in _INFEASIBLE and s.clip_widening and p and np.any(extra > 0):
+            # the widened rows have no solution (crowded agents whose pose ages jittered): once more with each
+            # free pair's widening cut to the room it has, before everyone is stopped
+            _, clipped = self._pair_rows(pos, pairs, extra, fix, clip=True)
+            lower[: len(lower_pairs)] = np.where(rows_live, clipped, -np.inf) + tol
+            self._solver.update(l=lower)
+            res = self._solver.solve(raise_error=False)
+            iters += int(res.info.iter)
+            x, status, viol = self._check(res, A, lower, upper)
+            status = f"{status}+clipped"
         elapsed = time.perf_counter() - t0
         if not (status.split("+")[0] in _ACCEPTABLE and viol <= s.max_violation):
             self._x = self._y = None

@@ -165,6 +165,20 @@ class CBFConfig:
         plus this band (m); rows beyond the radius are inactive.  The pattern
         (and the OSQP set-up) is rebuilt only when a pair enters it, so
         warm-started updates serve most steps.  No effect on the solution.
+    clip_widening : bool
+        When the QP with every pair's safety distance grown by both agents'
+        ``extra_radius`` (pose age and actuation delay times the speed
+        limit) has no solution, solve it once more with the growth of each
+        pair of free agents cut to the room the pair has now (so it may not
+        close further, but is not pushed apart) before stopping everyone.
+        A pair with a fixed partner (a stale agent, which may have moved
+        unseen for as long as its pose is old) keeps the full growth.  The
+        full growth made crowded clusters infeasible whenever the pose ages
+        jittered: free-running at 10 Hz, 20 of 400 steps of 15 agents fell
+        back to stopping everyone.  Cutting it on every step instead (not
+        only on an infeasible one) broke d_min by 3 mm in the safety
+        campaign (an agent gone silent, not yet stale, drifted into a
+        partner that was no longer pushed away).  False: stop everyone.
     """
 
     margin: float = 1e-3
@@ -180,6 +194,7 @@ class CBFConfig:
     adaptive_rho_interval: int = 25
     warm_start: bool = False
     sharing: str = "split"
+    clip_widening: bool = True
 
 
 @dataclass(frozen=True)

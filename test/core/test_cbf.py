@@ -222,3 +222,45 @@ def test_unicycle_turn_rate_limit_is_inside_the_qp():
     assert abs(lateral[0]) > 0.09                                # and the limit is used, not undershot
     with pytest.raises(ValueError, match="agent_rows"):
         f.filter(np.array([[2.0, 2.0], [7.0, 7.0]]), np.zeros((2, 2)))
+
+
+def _crowd():
+    # a line of agents 0.7 m apart with d_min 0.6: every pair is inside a 0.2 m growth of its safety distance
+    pos = np.array([[3.0, 5.0], [3.7, 5.0], [4.4, 5.0], [5.1, 5.0]])
+    u_nom = np.array([[0.3, 0.0], [0.0, 0.0], [0.0, 0.0], [-0.3, 0.0]])   # the ends push inwards
+    return pos, u_nom, np.full(4, 0.1)
+
+
+def test_widened_rows_with_no_solution_are_retried_with_the_growth_cut_to_the_room_there_is():
+    from dataclasses import replace
+    pos, u_nom, extra = _crowd()
+    f = CBFFilter(n_agents=4, d_min=0.6, gamma=1.0, max_speed=0.5, period=T, workspace=WS,
+                  settings=CBFConfig(time_limit_fraction=0.0, clip_widening=False))
+    res = f.filter(pos, u_nom, extra_radius=extra)
+    assert not res.ok and res.status.startswith("primal_infeasible")   # the inner agents are pushed both ways
+    f = make(4, d_min=0.6)
+    res = f.filter(pos, u_nom, extra_radius=extra)
+    assert res.ok and res.status.endswith("+clipped"), res.status
+    # no pair closes over the period: each keeps at least the room it had
+    nxt = pos + T * res.u
+    gaps = np.linalg.norm(np.diff(nxt, axis=0), axis=1)
+    assert np.all(gaps >= 0.7 - 1e-6), gaps
+    assert np.all(np.linalg.norm(res.u, axis=1) <= 0.5 + 1e-9)
+    # feasible without the growth: no retry, no cut
+    res = f.filter(pos, np.zeros((4, 2)), extra_radius=np.zeros(4))
+    assert res.ok and "clipped" not in res.status
+    assert replace(CBFConfig(), clip_widening=True).clip_widening
+
+
+def test_a_fixed_partner_keeps_its_full_growth_when_the_rows_are_cut():
+    pos, _, extra = _crowd()
+    f = make(4, d_min=0.6)
+    fixed = np.array([False, False, False, True])            # agent 3 stale: it may be anywhere within its radius
+    pairs = np.array([[0, 1], [1, 2], [2, 3]])
+    _, full = f._pair_rows(pos, pairs, extra, fixed)
+    _, cut = f._pair_rows(pos, pairs, extra, fixed, clip=True)
+    full, cut = full.reshape(3, 2), cut.reshape(3, 2)
+    assert np.all(full[:2] > 0)                               # free pairs inside the growth: pushed apart
+    assert np.all(cut[:2] + f.settings.max_violation <= 0)    # cut: u = 0 meets the tightened rows
+    np.testing.assert_array_equal(cut[2], full[2])            # the stale agent's pair: the full growth
+    assert cut[2, 0] > 0                                      # agent 2 is still pushed out of its disk
