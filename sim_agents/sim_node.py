@@ -151,6 +151,7 @@ class SimAgentsNode(Node):
         self._next_due = -math.inf                            # monotonic time of the next paced step
         self._last_step_wall = time.monotonic()
         self._clock_due: float | None = None
+        self._clock_wall = -math.inf                          # monotonic time of the last /clock published
         self.dropped = 0
         self.t = 0.0
 
@@ -232,10 +233,15 @@ class SimAgentsNode(Node):
         if self._clock_due is not None:
             # lockstep: the new time goes out one poll after the poses of that time, so that the controller,
             # woken by it, has taken those poses first (its executor runs a ready timer before subscriptions)
-            self.clock_pub.publish(cv.clock_message(self._clock_due))
+            self._publish_clock(self._clock_due)
             self._clock_due = None
             return
         if self.publish_clock and not self._due():
+            if self.lockstep and time.monotonic() - self._clock_wall >= self.dt / self.real_time_factor:
+                # while waiting for commands, say the time again once a paced period: rclpy's time source takes
+                # /clock best-effort, keep-last 1, and a clock lost in a burst of 400 agent messages left the
+                # controller waiting for a time that never came (the lockstep timeout, 2 s, then stepped)
+                self._publish_clock(self.t)
             return
         self._last_step_wall = time.monotonic()
         now = self._now()
@@ -259,7 +265,11 @@ class SimAgentsNode(Node):
         if self.lockstep:
             self._clock_due = self.t
         elif self.clock_pub is not None:
-            self.clock_pub.publish(cv.clock_message(self.t))
+            self._publish_clock(self.t)
+
+    def _publish_clock(self, t: float) -> None:
+        self.clock_pub.publish(cv.clock_message(t))
+        self._clock_wall = time.monotonic()
 
     def _due(self) -> bool:
         """Whether a paced (and, in lockstep, commanded) step may run now."""
