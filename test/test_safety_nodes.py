@@ -497,6 +497,18 @@ def test_bad_start_up_argument_is_one_line_and_exit_2(module, args, words) -> No
 # --------------------------------------------------------------------------- 14: sim time without /clock
 
 
+def test_under_simulated_time_the_qp_has_no_wall_clock_limit(rig) -> None:
+    """The simulated clock does not move while a step computes: a wall-clock limit would only tie the commands
+    to the machine's load; the parameter keeps its value and applies again on the wall clock."""
+    node, ex, peer = rig(use_sim_time=True)
+    assert node.get_parameter("cbf.time_limit_fraction").value > 0
+    assert node.core.config.cbf.time_limit_fraction == 0.0
+    (res,) = node.set_parameters([Parameter("cbf.max_iter", value=3000)])    # a hot swap keeps the rule
+    assert res.successful and node.core.config.cbf.time_limit_fraction == 0.0
+    wall, _, _ = rig()
+    assert wall.core.config.cbf.time_limit_fraction == wall.get_parameter("cbf.time_limit_fraction").value > 0
+
+
 def test_use_sim_time_without_clock_commands_nothing_and_warns(rig, capfd) -> None:
     node, ex, peer = rig(use_sim_time=True)
     t0 = time.monotonic()

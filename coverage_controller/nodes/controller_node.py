@@ -215,13 +215,13 @@ class ControllerNode(Node):
         # the scenario's settings are the defaults of the parameters; overrides win
         self._base = replace(view.controller, n_agents=self.n)
         values = declare(self, CONTROLLER_TABLE, defaults=controller_values(self._base))
-        config = config_from_values(values, base=self._base, d_min_inflation=self._inflation)
+        self.sim_time: bool = bool(self.get_parameter("use_sim_time").value)
+        config = self._core_config(values)
         # a unicycle's turn-rate limit is two rows per agent inside the CBF-QP (clipping it afterwards would
         # move the look-ahead point off the filtered command and break its barrier)
         self.core = CoverageController(config, extra_rows=2 if self.robot_model == cv.UNICYCLE else 0)
         self.tracker = AgentTracker(self.n, stale_timeout=config.stale_timeout,
                                     dropout_timeout=config.dropout_timeout, max_speed=config.max_speed)
-        self.sim_time: bool = bool(self.get_parameter("use_sim_time").value)
         self._workspace = shapely.Polygon(config.workspace)
         shapely.prepare(self._workspace)
 
@@ -378,6 +378,20 @@ class ControllerNode(Node):
                                     d_min_inflation=self._inflation)
         return SetParametersResult(successful=not reason, reason=reason)
 
+    def _core_config(self, values: dict[str, Any]) -> Any:
+        """The core's configuration from the parameter values.
+
+        The QP's time limit is a wall-clock bound for real-time operation.
+        Under ``use_sim_time`` it is not applied (as in headless runs): the
+        simulated clock does not move while a step computes, so the limit
+        only made the commands depend on the machine's load (a lockstep
+        ``swarm_200`` run stopped every agent at 124 of 296 steps on it).
+        """
+        config = config_from_values(values, base=self._base, d_min_inflation=self._inflation)
+        if self.sim_time:
+            config = replace(config, cbf=replace(config.cbf, time_limit_fraction=0.0))
+        return config
+
     def _after_set_parameters(self, params: list[Parameter]) -> None:
         names = {p.name for p in params}
         self.max_angular_speed = self.get_parameter("max_angular_speed").value
@@ -387,7 +401,7 @@ class ControllerNode(Node):
         self.future_stamp_tolerance = self.get_parameter("future_stamp_tolerance").value
         if not names & {s.name for s in CONTROLLER_TABLE}:
             return
-        new = config_from_values(self._current_values(), base=self._base, d_min_inflation=self._inflation)
+        new = self._core_config(self._current_values())
         old = self.core.config
         # Hot swap: the core keeps its maps and rebuilds its CBF filter.  Settings the core bakes in at
         # construction (rasters, detected map) are read-only parameters.

@@ -88,7 +88,8 @@ _DESCRIPTIONS: dict[str, str] = {
     "cbf.clip_widening": "when the QP with distances grown by pose age and delay is infeasible, retry with each "
                          "free pair's growth cut to the room it has, before stopping every agent",
     "cbf.warm_start": "start OSQP from last step's solution (off: measured slower, see the README)",
-    "cbf.time_limit_fraction": "OSQP time limit as a fraction of the control period (0: none)",
+    "cbf.time_limit_fraction": "OSQP time limit as a fraction of the control period (0: none; wall clock only, "
+                               "not applied under use_sim_time)",
     "cbf.max_violation": "a QP solution violating a constraint by more than this (m/s) is rejected",
 }
 
