@@ -12,8 +12,9 @@ kinematics are :mod:`sim_agents.kinematics`'.  With ``publish_clock`` the
 node owns simulated time: every ``1 / (rate_hz * real_time_factor)`` wall
 seconds it advances the world by ``1 / rate_hz`` and publishes the new time.
 With ``hold_until_matched`` time stands still (poses and detections are still
-published) until every agent's ``cmd_vel`` has a publisher and
-``/sim/ground_truth`` has ``wait_for_observers`` subscribers, so a graph
+published) until every agent's ``cmd_vel`` has a publisher, its ``odom`` a
+subscriber, and ``/sim/ground_truth`` has
+``wait_for_observers`` subscribers, so a graph
 that comes up in pieces starts from the scenario's initial state.  A command
 older than ``cmd_timeout`` (simulated seconds) is replaced by zero.
 """
@@ -74,7 +75,8 @@ NODE_PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("seed", int, 0, "seed of the odometry noise (default: the scenario's)", read_only=True),
     ParamSpec("position_noise", float, 0.0, "std (m) of the noise on reported positions (default: the "
               "scenario's)", read_only=True),
-    ParamSpec("hold_until_matched", bool, True, "keep time at 0 until every cmd_vel topic has a publisher",
+    ParamSpec("hold_until_matched", bool, True, "keep time at 0 until every cmd_vel topic has a publisher and "
+              "every odom topic a subscriber",
               read_only=True),
     ParamSpec("wait_for_observers", int, 0, "also wait for this many subscribers of /sim/ground_truth",
               read_only=True),
@@ -220,7 +222,11 @@ class SimAgentsNode(Node):
         self._cmd_seq[i] += 1
 
     def _matched(self) -> bool:
+        # a reader of every odometry topic too: the controller's cmd_vel writers can be discovered before its
+        # odometry readers, and a step then ran before it had heard every agent (a start-up step whose inputs
+        # are not in the bag, seen once in CI)
         return (all(s.get_publisher_count() > 0 for s in self._cmd_subs)
+                and all(p.get_subscription_count() > 0 for p in self.odom_pubs)
                 and self.truth_pub.get_subscription_count() >= self.wait_for_observers)
 
     def _tick(self) -> None:
