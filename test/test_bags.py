@@ -861,3 +861,35 @@ def test_bag_copy_is_independent(tmp_path):
     shutil.copytree(tmp_path / "orig", tmp_path / "copy")
     with BagReader(tmp_path / "copy") as bag:
         assert bag.message_count == 15
+
+
+def _record_offsets(data: bytes) -> list[tuple[int, int, int]]:
+    """(opcode, offset, length) of every top-level record after the magic."""
+    out, pos = [], 8
+    while pos < len(data) - 8:
+        op, ln = data[pos], struct.unpack_from("<Q", data, pos + 1)[0]
+        out.append((op, pos, ln))
+        pos += 9 + ln
+    return out
+
+
+@pytest.mark.parametrize("opcode", [0x0C, 0x03])   # a data-section Metadata record; the summary's Schema
+def test_a_flipped_byte_in_a_record_without_its_own_crc_is_found_and_recovered(small_bag_bytes, tmp_path, opcode):
+    """Metadata, Schema and Channel records carry no CRC: the data-section CRC (DataEnd) and the summary CRC
+    (Footer) are what catch them (hypothesis found both passing validation as intact)."""
+    data, stamps = small_bag_bytes
+    recs = _record_offsets(data)
+    data_end = next(off for op, off, _ in recs if op == 0x0F)
+    op, off, ln = next(r for r in recs if r[0] == opcode and (r[1] > data_end) == (opcode == 0x03))
+    damaged = bytearray(data)
+    damaged[off + 9 + ln // 2] ^= 0x5A
+    bag_dir = tmp_path / "s"
+    bag_dir.mkdir()
+    (bag_dir / "s_0.mcap").write_bytes(bytes(damaged))
+    assert not validate(bag_dir).ok
+    report = recover(bag_dir)
+    assert report.files[0].status == "recovered"
+    assert (bag_dir / "s_0.mcap.damaged").read_bytes() == bytes(damaged)
+    assert validate(bag_dir).ok
+    with BagReader(bag_dir) as bag:
+        assert sorted(m[2] for m in bag.raw_messages()) == stamps

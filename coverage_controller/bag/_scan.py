@@ -442,6 +442,18 @@ class Scanner:
             if op == OP_DATA_END:
                 state.data_end = True
                 in_summary = True
+                (data_crc,) = struct.unpack_from("<I", view, body) if length >= 4 else (0,)
+                # written when the writer enables it (ours does): a CRC of every byte before this record, the
+                # only check on records that have none of their own (Metadata, Schema, Channel)
+                if data_crc and zlib.crc32(view[:pos]) != data_crc:
+                    state.bad_chunks.append(f"data section before offset {pos}: CRC mismatch")
+            if op == OP_FOOTER and rec.summary_crc and rec.summary_start:
+                # the summary's CRC runs from its start up to the footer's summary_crc field; without this a
+                # flipped byte in a summary record (a schema's text, found by the recover property test) passed
+                got = zlib.crc32(view[rec.summary_start : body + 16])
+                if not 0 < rec.summary_start <= pos or got != rec.summary_crc:
+                    state.bad_chunks.append(f"summary section at offset {rec.summary_start}: CRC mismatch")
+                    state.bad_chunk_bytes += pos - min(max(rec.summary_start, 0), pos)
             if rec is not None:
                 yield in_summary, rec
             pos = end

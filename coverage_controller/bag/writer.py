@@ -219,6 +219,8 @@ def _open_mcap(
         use_statistics=True,
         use_summary_offsets=True,
         enable_crcs=True,
+        # the data section's CRC (in DataEnd) is the only check on Metadata, Schema and Channel records
+        enable_data_crcs=True,
     )
     writer.start(profile="ros2", library=LIBRARY)
     return fh, writer
