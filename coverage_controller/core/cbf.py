@@ -43,6 +43,7 @@ import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import osqp
@@ -414,6 +415,31 @@ class CBFFilter:
         p = int(live.sum())
         if s.warm_start and self._x is not None:
             self._solver.warm_start(x=self._x, y=self._y)      # both: warm-starting x alone clears y
+        res, x, status, viol, iters = self._solve(A, lower, upper)
+        if status in _INFEASIBLE and s.clip_widening and p and np.any(extra > 0):
+            # the widened rows have no solution (crowded agents whose pose ages jittered): once more with each
+            # free pair's widening cut to the room it has, before everyone is stopped
+            _, clipped = self._pair_rows(pos, pairs, extra, fix, clip=True)
+            lower[: len(lower_pairs)] = np.where(rows_live, clipped, -np.inf) + tol
+            self._solver.update(l=lower)
+            res, x, status, viol, more = self._solve(A, lower, upper)
+            iters += more
+            status = f"{status}+clipped"
+        elapsed = time.perf_counter() - t0
+        if not (status.split("+")[0] in _ACCEPTABLE and viol <= s.max_violation):
+            self._x = self._y = None
+            if status.split("+")[0] in _ACCEPTABLE:
+                status = f"rejected:violation_{viol:.2e}"
+            return CBFResult(None, False, status, iters, elapsed, p, viol)
+        self._x = x
+        y = np.asarray(res.y, dtype=float) if res.y is not None else None
+        self._y = y if y is not None and y.shape == lower.shape and np.all(np.isfinite(y)) else None
+        return CBFResult(x.reshape(self.n, 2), True, status, iters, elapsed, p, viol)
+
+    def _solve(self, A: sp.csc_matrix, lower: np.ndarray,
+               upper: np.ndarray) -> tuple[Any, np.ndarray, str, float, int]:
+        """One solve of the set-up problem, polished on demand: (result, point, status, violation, iterations)."""
+        s = self.settings
         if s.polishing == "always":
             with _quiet_stdout():      # OSQP prints "Polishing not needed" on stdout even with verbose off
                 res = self._solver.solve(raise_error=False)
@@ -432,26 +458,7 @@ class CBFFilter:
             iters += int(res.info.iter)
             x, status, viol = self._check(res, A, lower, upper)
             status = status if status not in _ACCEPTABLE else f"{status}+polished"
-        if status in _INFEASIBLE and s.clip_widening and p and np.any(extra > 0):
-            # the widened rows have no solution (crowded agents whose pose ages jittered): once more with each
-            # free pair's widening cut to the room it has, before everyone is stopped
-            _, clipped = self._pair_rows(pos, pairs, extra, fix, clip=True)
-            lower[: len(lower_pairs)] = np.where(rows_live, clipped, -np.inf) + tol
-            self._solver.update(l=lower)
-            res = self._solver.solve(raise_error=False)
-            iters += int(res.info.iter)
-            x, status, viol = self._check(res, A, lower, upper)
-            status = f"{status}+clipped"
-        elapsed = time.perf_counter() - t0
-        if not (status.split("+")[0] in _ACCEPTABLE and viol <= s.max_violation):
-            self._x = self._y = None
-            if status.split("+")[0] in _ACCEPTABLE:
-                status = f"rejected:violation_{viol:.2e}"
-            return CBFResult(None, False, status, iters, elapsed, p, viol)
-        self._x = x
-        y = np.asarray(res.y, dtype=float) if res.y is not None else None
-        self._y = y if y is not None and y.shape == lower.shape and np.all(np.isfinite(y)) else None
-        return CBFResult(x.reshape(self.n, 2), True, status, iters, elapsed, p, viol)
+        return res, x, status, viol, iters
 
     @staticmethod
     def _check(res, A: sp.csc_matrix, lower: np.ndarray, upper: np.ndarray) -> tuple[np.ndarray, str, float]:
