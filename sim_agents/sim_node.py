@@ -41,7 +41,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from coverage_controller.core.errors import ConfigError
 from coverage_controller.nodes import conversions as cv
 from coverage_controller.nodes import stream_events
-from coverage_controller.nodes.params import ParamSpec, declare
+from coverage_controller.nodes.params import EXECUTOR_PARAMETER, ParamSpec, declare
 from coverage_controller.scenarios import load_scenario
 
 from .kinematics import saturate_unicycle, unicycle_displacement
@@ -85,6 +85,7 @@ NODE_PARAMETERS: tuple[ParamSpec, ...] = (
               read_only=True),
     ParamSpec("lockstep_timeout", float, 2.0, "wall seconds to wait for the commands of a lockstep step before "
               "advancing anyway"),
+    EXECUTOR_PARAMETER,
 )
 
 

@@ -33,7 +33,7 @@ from coverage_controller.nodes import conversions as cv
 from coverage_controller.nodes.controller_node import AGENT_QOS
 
 ROOT = Path(__file__).resolve().parents[1]
-DOMAIN = 160 + os.getpid() % 30  # two domains per test process: DOMAIN, DOMAIN + 31
+DOMAIN = 160 + os.getpid() % 30  # domains of a test process: DOMAIN and DOMAIN + 31 to + 34
 
 
 def _env(domain: int) -> dict[str, str]:
@@ -71,16 +71,19 @@ def test_coverage_run_reaches_the_headless_outcome(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
-def test_controller_process_stops_agents_on_signal(sig: signal.Signals) -> None:
-    domain = DOMAIN + 31 + (sig == signal.SIGTERM)
+@pytest.mark.parametrize("sig, executor", [(signal.SIGINT, "events"), (signal.SIGTERM, "events"),
+                                           (signal.SIGTERM, "single")],
+                         ids=["SIGINT", "SIGTERM", "SIGTERM-single-threaded-executor"])
+def test_controller_process_stops_agents_on_signal(sig: signal.Signals, executor: str) -> None:
+    domain = DOMAIN + 31 + (sig == signal.SIGTERM) + 2 * (executor == "single")
     env = _env(domain)
     for key in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "RMW_IMPLEMENTATION", "FASTRTPS_DEFAULT_PROFILES_FILE"):
         os.environ[key] = env[key]
     agents = ["agent_0", "agent_1"]
     ctl = subprocess.Popen(
         [sys.executable, "-m", "coverage_controller.nodes.controller_node", "--ros-args",
-         "-p", "scenario:=paper_two_areas", "-p", "agents:=[agent_0, agent_1]", "-p", "publish_markers:=false"],
+         "-p", "scenario:=paper_two_areas", "-p", "agents:=[agent_0, agent_1]", "-p", "publish_markers:=false",
+         "-p", f"executor:={executor}"],
         env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain)

@@ -483,6 +483,8 @@ def _env(domain: int) -> dict[str, str]:
     ("coverage_controller.nodes.controller_node", ["-p"], "error"),
     ("sim_agents.sim_node", ["-p", "scenario:=nope"], "nope"),
     ("sim_agents.sim_node", ["-p", "cmd_timeout:=0.0"], "cmd_timeout: must be a positive"),
+    ("coverage_controller.nodes.controller_node", ["-p", "executor:=tokio"], "executor: must be one of events, single"),
+    ("sim_agents.sim_node", ["-p", "executor:=tokio"], "executor: must be one of events, single"),
 ])
 def test_bad_start_up_argument_is_one_line_and_exit_2(module, args, words) -> None:
     proc = subprocess.run([sys.executable, "-m", module, "--ros-args", *args], env=_env(_domain()),

@@ -41,6 +41,24 @@ def stream_events(index: int, *, publisher: bool) -> Any:
     return cls() if index == 0 else cls(use_default_callbacks=False)
 
 
+def _make_executor(node: Any) -> Any:
+    """The executor named by the node's ``executor`` parameter (``events`` when it declares none)."""
+    from rclpy.executors import SingleThreadedExecutor
+
+    from ..core.errors import ConfigError
+    from .params import EXECUTOR_PARAMETER, EXECUTORS
+
+    kind = (node.get_parameter(EXECUTOR_PARAMETER.name).value if node.has_parameter(EXECUTOR_PARAMETER.name)
+            else EXECUTOR_PARAMETER.default)
+    if kind == "single":
+        return SingleThreadedExecutor()
+    if kind == "events":
+        from rclpy.experimental import EventsExecutor
+
+        return EventsExecutor()
+    raise ConfigError(EXECUTOR_PARAMETER.name, f"must be one of {', '.join(EXECUTORS)}, got {kind!r}")
+
+
 def spin_node(make_node: Callable[[], Any], *, prog: str, args: Sequence[str] | None = None) -> int:
     """Initialise rclpy, build a node, spin it until SIGINT/SIGTERM, shut down; return an exit status.
 
@@ -51,10 +69,11 @@ def spin_node(make_node: Callable[[], Any], *, prog: str, args: Sequence[str] | 
     its last word (the controller's zero commands).  And SIGINT/SIGTERM do not
     raise KeyboardInterrupt: raised inside a message conversion running in C,
     it surfaces as a RuntimeError from ``take_message``.  The handler only
-    sets a flag and triggers a guard condition that wakes the executor; the
-    spin loop sees the flag, the node's ``on_shutdown()`` (if any) runs while
+    sets a flag and wakes the executor (a guard condition, or the events
+    executor's ``wake``); the spin loop sees the flag, the node's ``on_shutdown()`` (if any) runs while
     the context is still valid, then the node is destroyed and the context
-    shut down.
+    shut down.  The executor is the node's ``executor`` parameter
+    (:data:`~.params.EXECUTOR_PARAMETER`).
 
     Parameters
     ----------
@@ -83,19 +102,22 @@ def spin_node(make_node: Callable[[], Any], *, prog: str, args: Sequence[str] | 
 
     def request_stop(signum: int, frame: FrameType | None) -> None:
         stop.set()
-        for guard in wake:
-            guard.trigger()
+        for trigger in wake:
+            trigger()
 
     previous = {s: signal.signal(s, request_stop) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         try:
             node = make_node()
+            executor = _make_executor(node)
         except (CoverageError, ParameterException, ValueError) as exc:
             print(f"{prog}: error: {' '.join(str(exc).split())}", file=sys.stderr)
             return 2
-        executor = SingleThreadedExecutor()
         executor.add_node(node)
-        wake.append(node.create_guard_condition(lambda: None))
+        if isinstance(executor, SingleThreadedExecutor):
+            wake.append(node.create_guard_condition(lambda: None).trigger)
+        else:
+            wake.append(executor.wake)          # the events executor supports no guard conditions
         try:
             while not stop.is_set():
                 executor.spin_once(timeout_sec=0.25)

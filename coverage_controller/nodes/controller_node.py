@@ -74,8 +74,8 @@ from ..core.health import AgentTracker
 from . import conversions as cv
 from . import stream_events
 from .params import (
-    CONTROLLER_TABLE, ParamSpec, config_from_values, controller_values, declare, load_controller_view,
-    validate_update,
+    CONTROLLER_TABLE, EXECUTOR_PARAMETER, ParamSpec, config_from_values, controller_values, declare,
+    load_controller_view, validate_update,
 )
 
 __all__ = ["ControllerNode", "NODE_PARAMETERS", "SCENARIO_PARAMETER", "main", "parameter_names", "parameter_specs"]
@@ -116,6 +116,7 @@ NODE_PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("future_stamp_tolerance", float, 0.1, "a pose stamped up to this far (s) ahead of the controller's "
               "clock is taken at its stamp (clocks agree to within this); further ahead the receipt time is used "
               "and the stamp counted as bad"),
+    EXECUTOR_PARAMETER,
 )
 
 

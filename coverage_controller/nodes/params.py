@@ -34,8 +34,8 @@ from ..core.config import (
 from ..core.errors import ConfigError, ScenarioError
 
 __all__ = [
-    "CONTROLLER_TABLE", "ParamSpec", "config_from_values", "controller_values", "declare", "load_controller_view",
-    "validate_update",
+    "CONTROLLER_TABLE", "EXECUTORS", "EXECUTOR_PARAMETER", "ParamSpec", "config_from_values", "controller_values",
+    "declare", "load_controller_view", "validate_update",
 ]
 
 # Scenario geometry and the agents' physical limits: given by the scenario and the agents list, not tunable.
@@ -289,6 +289,16 @@ def validate_update(current: Mapping[str, Any], update: Mapping[str, Any], *, ba
         return None, str(exc)
 
 
+#: the rclpy executors a node can spin in (:func:`~coverage_controller.nodes.spin_node`)
+EXECUTORS = ("events", "single")
+
+#: the ``executor`` parameter of every node of the project, read by :func:`~coverage_controller.nodes.spin_node`
+EXECUTOR_PARAMETER = ParamSpec(
+    "executor", str, "events",
+    "rclpy executor the process spins: events (rclpy.experimental.EventsExecutor, dispatch in C++) or "
+    "single (SingleThreadedExecutor, whose wait set is rebuilt in Python at every wait)", read_only=True)
+
+
 def declare(node: Any, specs: Sequence[ParamSpec], *, defaults: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """Declare ``specs`` on an rclpy node; return the values (overrides applied) by name.
 
@@ -328,4 +338,3 @@ def load_controller_view(name_or_path: str | Path) -> ScenarioConfig:
         data = dict(data)
         data["targets"] = []
     return scenario_from_mapping(data, default_name=Path(str(name_or_path)).stem)
-
