@@ -155,6 +155,7 @@ class SimAgentsNode(Node):
         self._last_step_wall = time.monotonic()
         self._clock_due: float | None = None
         self._clock_wall = -math.inf                          # monotonic time of the last /clock published
+        self._held_wall = -math.inf                           # ... of the last state published while holding
         self.dropped = 0
         self.t = 0.0
 
@@ -233,7 +234,10 @@ class SimAgentsNode(Node):
     def _tick(self) -> None:
         if self.holding:
             if not self._matched():
-                self._publish_state(self._now(), np.zeros((self.n, 3)))
+                wall = time.monotonic()
+                if wall - self._held_wall >= self.dt / self.real_time_factor:   # once a paced period, not a poll
+                    self._held_wall = wall
+                    self._publish_state(self._now(), np.zeros((self.n, 3)))
                 return
             self.holding = False
             self.get_logger().info("every cmd_vel is matched: starting time")
