@@ -63,7 +63,7 @@ def scenario_file(n: int, directory: Path) -> Path:
 
 
 def measure(n: int, *, rate_hz: float, window_s: float, domain: int, work: Path, scenario: str | None = None,
-            lockstep: bool = False) -> dict:
+            lockstep: bool = False, executor: str = "events") -> dict:
     """Run one case (``n`` agents on the generated layout, or the named ``scenario``) and summarise the
     controller's diagnostics.
 
@@ -71,6 +71,7 @@ def measure(n: int, *, rate_hz: float, window_s: float, domain: int, work: Path,
     controller steps at ``rate_hz`` on whatever poses it has.  ``lockstep``: simulated time, the
     simulator advances a step once every command of the last one has arrived (as ``coverage run``
     does), at most at real time, both at ``rate_hz``; the rate held is then the steps per wall second.
+    ``executor``: the nodes' ``executor`` parameter.
     """
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
@@ -88,10 +89,11 @@ def measure(n: int, *, rate_hz: float, window_s: float, domain: int, work: Path,
     if lockstep:
         sim = {"scenario": scen, "publish_clock": True, "lockstep": True, "real_time_factor": 1.0,
                "rate_hz": float(rate_hz)}
-        ctl = {"scenario": scen, "rate_hz": float(rate_hz), "use_sim_time": True}
+        ctl = {"scenario": scen, "rate_hz": float(rate_hz), "use_sim_time": True, "actuation_delay": 0.0}
     else:
         sim = {"scenario": scen, "publish_clock": False, "hold_until_matched": False}
         ctl = {"scenario": scen, "rate_hz": float(rate_hz)}
+    sim["executor"] = ctl["executor"] = executor
     specs = [ProcessSpec("sim_agents", "sim_agents.sim_node", sim),
              ProcessSpec("controller", "coverage_controller.nodes.controller_node", ctl)]
     ctx = Context()
@@ -102,8 +104,10 @@ def measure(n: int, *, rate_hz: float, window_s: float, domain: int, work: Path,
     samples: list[tuple[float, int, float, float, float]] = []   # stamp (s), step, latency ms, step ms, wall (s)
     health: list[tuple[int, int]] = []                            # stale agents, QP fallbacks so far
     last: dict[str, float] = {}
+    qp: list[tuple[float, int]] = []                              # QP solve time (ms), iterations
 
     def on_status(msg: CoverageStatus) -> None:
+        qp.append((msg.qp_solve_time_s * 1e3, int(msg.qp_iterations)))
         last.update(sensing=float(sum(msg.sensing)), min_distance=min(last.get("min_distance", math.inf),
                                                                       float(msg.min_pairwise_distance)),
                     fallbacks=float(msg.qp_fallbacks))
@@ -129,6 +133,7 @@ def measure(n: int, *, rate_hz: float, window_s: float, domain: int, work: Path,
         t0 = time.monotonic()
         samples.clear()
         health.clear()
+        qp.clear()
         while time.monotonic() < t0 + window_s:
             ex.spin_once(timeout_sec=0.05)
     finally:
@@ -161,13 +166,15 @@ def measure(n: int, *, rate_hz: float, window_s: float, domain: int, work: Path,
         "step_ms_p50": round(float(np.percentile(step, 50)), 2) if len(step) else None,
         "step_ms_p99": round(float(np.percentile(step, 99)), 2) if len(step) else None,
         "period_ms_p99": round(float(np.percentile(gaps, 99)) * 1e3, 2) if len(gaps) else None,
+        "qp_ms_p50": round(float(np.median([q[0] for q in qp])), 2) if qp else None,
+        "qp_iterations_p50": float(np.median([q[1] for q in qp])) if qp else None,
         "holds_rate": bool(achieved >= 0.95 * rate_hz),
         # in the window: steps that held a stale agent (zero command), QP fallbacks (every agent stopped)
         "stale_steps": int(sum(1 for st, _ in health if st > 0)),
         "window_qp_fallbacks": int(health[-1][1] - health[0][1]) if health else -1,
         "sensing_at_end": int(last.get("sensing", -1)), "min_distance_m": round(last.get("min_distance", math.nan), 3),
         "qp_fallbacks": int(last.get("fallbacks", -1)),
-        "exit_codes": codes,
+        "executor": executor, "exit_codes": codes,
     }
 
 
@@ -179,6 +186,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--scenario", action="append", default=[],
                         help="also run this scenario (built-in name or YAML path) at 10 Hz; repeatable")
     parser.add_argument("--lockstep", action="store_true", help="the scenario runs in lockstep (see measure)")
+    parser.add_argument("--executor", default="events", choices=("events", "single"),
+                        help="the nodes' executor parameter (default: events)")
     args = parser.parse_args(argv)
     domain = 1 + os.getpid() % 150
     with tempfile.TemporaryDirectory(prefix="bench_graph_") as tmp:
@@ -187,13 +196,14 @@ def main(argv: list[str] | None = None) -> int:
             from coverage_controller.scenarios import load_scenario
             n = len(load_scenario(name).agents.positions)
             result = measure(n, rate_hz=10.0, window_s=args.window, domain=domain + 50 + k, work=work, scenario=name,
-                             lockstep=args.lockstep)
+                             lockstep=args.lockstep, executor=args.executor)
             print(json.dumps({"case": "scenario_10hz", **result}), flush=True)
-        latency = measure(15, rate_hz=20.0, window_s=args.window, domain=domain, work=work)
+        latency = measure(15, rate_hz=20.0, window_s=args.window, domain=domain, work=work, executor=args.executor)
         print(json.dumps({"case": "latency_15_agents_20hz", **latency}), flush=True)
         largest = None
         for k, n in enumerate(int(c) for c in args.counts.split(",")):
-            result = measure(n, rate_hz=10.0, window_s=args.window, domain=domain + 1 + k, work=work)
+            result = measure(n, rate_hz=10.0, window_s=args.window, domain=domain + 1 + k, work=work,
+                             executor=args.executor)
             print(json.dumps({"case": "rate_10hz", **result}), flush=True)
             if not (result["holds_rate"] and result["stale_steps"] == 0 and result["window_qp_fallbacks"] == 0):
                 break

@@ -305,8 +305,11 @@ def run_graph(scenario_name: str, *, log_dir: Path, duration: float | None = Non
             "scenario": name_arg, "real_time_factor": float(real_time_factor),
             "wait_for_observers": 2 if bag_dir is not None else 1,     # this run's observer, and the recorder
             "robot_model": robot_model, "lockstep": bool(lockstep and same_rate)}),
+        # in lockstep a command acts from the very time of the poses it was computed from (the simulator
+        # waits for it), so no actuation delay is added, as in headless runs; free-running, the automatic one
         ProcessSpec("controller", "coverage_controller.nodes.controller_node", {
-            "scenario": name_arg, "use_sim_time": True, "robot_model": robot_model}),
+            "scenario": name_arg, "use_sim_time": True, "robot_model": robot_model,
+            "actuation_delay": 0.0 if lockstep and same_rate else -1.0}),
         *extra,
     ]
     if bag_dir is not None:      # first in the list: stopped last, after the simulator
