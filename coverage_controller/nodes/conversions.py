@@ -214,12 +214,19 @@ def pose_array_to_poses(msg: PoseArray) -> tuple[np.ndarray | None, Reason]:
 
 
 def _ring(points: Any) -> np.ndarray | None:
-    if len(points) > MAX_REGION_POINTS:
+    # called for every region of every detection (200 agents: up to 200 times a step), hence plain Python where
+    # numpy's per-call cost dominated: np.allclose on two points took 23 us of the 69 us this function took
+    n = len(points)
+    if n > MAX_REGION_POINTS or n < 3:
         return None
-    arr = np.array([(p.x, p.y) for p in points], dtype=float).reshape(-1, 2)
-    if len(arr) < 3 or not np.all(np.isfinite(arr)) or np.abs(arr).max() > COORDINATE_LIMIT:
+    xs = [p.x for p in points]
+    ys = [p.y for p in points]
+    arr = np.ascontiguousarray(np.array((xs, ys), dtype=float).T)
+    if not np.abs(arr).max() <= COORDINATE_LIMIT:          # NaN fails this too
         return None
-    if len(arr) > 3 and np.allclose(arr[0], arr[-1]):
+    # the closing point repeated (np.allclose's test, |a - b| <= 1e-8 + 1e-5 |b|, coordinate-wise)
+    if (n > 3 and abs(xs[0] - xs[-1]) <= 1e-8 + 1e-5 * abs(xs[-1])
+            and abs(ys[0] - ys[-1]) <= 1e-8 + 1e-5 * abs(ys[-1])):
         arr = arr[:-1]
     area = shapely.Polygon(arr).area
     if not (math.isfinite(area) and area > 0):
