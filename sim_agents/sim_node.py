@@ -153,7 +153,6 @@ class SimAgentsNode(Node):
         self._seq_at_step = np.zeros(self.n, dtype=np.int64)  # ... when the last state was published
         self._next_due = -math.inf                            # monotonic time of the next paced step
         self._last_step_wall = time.monotonic()
-        self._clock_due: float | None = None
         self._clock_wall = -math.inf                          # monotonic time of the last /clock published
         self._held_wall = -math.inf                           # ... of the last state published while holding
         self.dropped = 0
@@ -184,8 +183,9 @@ class SimAgentsNode(Node):
 
     def _make_timer(self) -> Any:
         if self.publish_clock:
-            # lockstep polls 4x per paced period so that a step follows its commands closely
-            poll = self.dt / self.real_time_factor / (4.0 if self.lockstep else 1.0)
+            # lockstep advances on the last command of a step (_on_cmd) when its paced time has come; the poll,
+            # 10 times a paced period, advances when the commands came early, and on the lockstep timeout
+            poll = self.dt / self.real_time_factor / (10.0 if self.lockstep else 1.0)
             return self.create_timer(poll, self._tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
         if self.real_time_factor != 1.0:
             self.get_logger().warn("real_time_factor is ignored without publish_clock")
@@ -222,6 +222,8 @@ class SimAgentsNode(Node):
         self._cmd[i] = vel
         self._cmd_at[i] = self._now()
         self._cmd_seq[i] += 1
+        if self.lockstep and not self.holding and self._cmd_seq[i] == self._seq_at_step[i] + 1 and self._due():
+            self._advance()         # the last command of the step, and its paced time has come: advance now
 
     def _matched(self) -> bool:
         # a reader of every odometry topic too: the controller's cmd_vel writers can be discovered before its
@@ -241,12 +243,6 @@ class SimAgentsNode(Node):
                 return
             self.holding = False
             self.get_logger().info("every cmd_vel is matched: starting time")
-        if self._clock_due is not None:
-            # lockstep: the new time goes out one poll after the poses of that time, so that the controller,
-            # woken by it, has taken those poses first (its executor runs a ready timer before subscriptions)
-            self._publish_clock(self._clock_due)
-            self._clock_due = None
-            return
         if self.publish_clock and not self._due():
             if self.lockstep and time.monotonic() - self._clock_wall >= self.dt / self.real_time_factor:
                 # while waiting for commands, say the time again once a paced period: rclpy's time source takes
@@ -254,6 +250,10 @@ class SimAgentsNode(Node):
                 # controller waiting for a time that never came (the lockstep timeout, 2 s, then stepped)
                 self._publish_clock(self.t)
             return
+        self._advance()
+
+    def _advance(self) -> None:
+        """One step of the world under the latest commands; then its time, and its state."""
         self._last_step_wall = time.monotonic()
         now = self._now()
         fresh = (now - self._cmd_at) <= self.cmd_timeout
@@ -271,12 +271,10 @@ class SimAgentsNode(Node):
             applied = np.column_stack([(self.world.positions - before) / self.dt, np.zeros(self.n)])
         if self.publish_clock:
             self.t = self.world.t
-        # state first, then the clock: a controller woken by the new time finds the poses of that time
-        self._publish_state(self._now(), applied)
-        if self.lockstep:
-            self._clock_due = self.t
-        elif self.clock_pub is not None:
+            # the time first: the state of that time is then never ahead of a listener's clock, and a controller
+            # under use_sim_time waits, at its new time, for a pose of every agent (input_grace)
             self._publish_clock(self.t)
+        self._publish_state(self._now(), applied)
 
     def _publish_clock(self, t: float) -> None:
         self.clock_pub.publish(cv.clock_message(t))
@@ -300,13 +298,14 @@ class SimAgentsNode(Node):
         stamp = cv.time_message(t)
         measured = self.world.measured_positions()
         var = self.position_noise ** 2
+        # detections before poses: a controller steps once it has a new pose of every agent
+        for rep in self.world.sense():
+            self.det_pubs[rep.agent].publish(cv.report_to_detection(rep, agent=self.agents[rep.agent], stamp=stamp,
+                                                                    frame_id=self.world_frame))
         for i, ns in enumerate(self.agents):
             self.odom_pubs[i].publish(cv.odometry_message(
                 position=measured[i], yaw=self.yaw[i], velocity=velocity[i], stamp=stamp, frame_id=self.world_frame,
                 child_frame_id=cv.base_link(ns), position_variance=var))
-        for rep in self.world.sense():
-            self.det_pubs[rep.agent].publish(cv.report_to_detection(rep, agent=self.agents[rep.agent], stamp=stamp,
-                                                                    frame_id=self.world_frame))
         self.truth_pub.publish(cv.pose_array_message(positions=self.world.positions, yaws=self.yaw, stamp=stamp,
                                                      frame_id=self.world_frame))
         self._seq_at_step = self._cmd_seq.copy()

@@ -116,6 +116,9 @@ NODE_PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("future_stamp_tolerance", float, 0.1, "a pose stamped up to this far (s) ahead of the controller's "
               "clock is taken at its stamp (clocks agree to within this); further ahead the receipt time is used "
               "and the stamp counted as bad"),
+    ParamSpec("input_grace", float, 0.25, "under use_sim_time: wall seconds a due step waits for a new pose of "
+              "every fresh agent before it runs on the poses it has (a simulated clock can run ahead of the "
+              "messages of its time)"),
     EXECUTOR_PARAMETER,
 )
 
@@ -151,7 +154,7 @@ def _check_node_values(v: dict[str, Any]) -> None:
     for key in ("lookahead", "max_angular_speed", "viz_rate_hz"):
         if not (math.isfinite(v[key]) and v[key] > 0):
             raise ConfigError(key, f"must be a positive finite number, got {v[key]!r}")
-    for key in ("actuation_delay", "future_stamp_tolerance"):
+    for key in ("actuation_delay", "future_stamp_tolerance", "input_grace"):
         reason = _node_value_problem(key, v[key])
         if reason:
             raise ConfigError(key, reason)
@@ -163,7 +166,7 @@ def _node_value_problem(key: str, value: Any) -> str:
         return f"must be a positive finite number, got {value!r}"
     if key == "actuation_delay" and not (math.isfinite(value) and value <= 10.0):
         return f"must be a finite number of seconds <= 10 (negative: automatic), got {value!r}"
-    if key == "future_stamp_tolerance" and not (math.isfinite(value) and value >= 0):
+    if key in ("future_stamp_tolerance", "input_grace") and not (math.isfinite(value) and value >= 0):
         return f"must be a non-negative finite number, got {value!r}"
     return ""
 
@@ -212,6 +215,7 @@ class ControllerNode(Node):
         self.viz_period: float = 1.0 / v["viz_rate_hz"]
         self.actuation_delay: float = v["actuation_delay"]
         self.future_stamp_tolerance: float = v["future_stamp_tolerance"]
+        self.input_grace: float = v["input_grace"]
         self._inflation = 2.0 * self.lookahead if self.robot_model == cv.UNICYCLE else 0.0
         # the scenario's settings are the defaults of the parameters; overrides win
         self._base = replace(view.controller, n_agents=self.n)
@@ -241,6 +245,7 @@ class ControllerNode(Node):
         self._last_viz = -math.inf
         self._last_step_t = -math.inf                      # node clock at the last step
         self._last_now = -math.inf                         # latest node clock reading (clock jumps)
+        self._due_wall: float | None = None                # perf_counter() since a sim-time step waits for poses
         self._stale_prev: tuple[int, ...] = ()
         self._stale_logged: dict[tuple[int, bool], float] = {}   # (agent, went stale): monotonic time last logged
 
@@ -264,6 +269,9 @@ class ControllerNode(Node):
         self.add_post_set_parameters_callback(self._after_set_parameters)
         self._timer = self.create_timer(config.period / POLLS_PER_PERIOD, self._poll)
         self._wall_timer = self.create_timer(2.0, self._check_inputs, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        if self.sim_time:   # the simulated clock stands still while a step waits for its poses: grace on the wall
+            self._grace_timer = self.create_timer(config.period / POLLS_PER_PERIOD, self._grace_over,
+                                                  clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(
             f"{self.n} agents ({', '.join(self.agents[:4])}{', ...' if self.n > 4 else ''}), scenario "
             f"{view.name}, {config.rate_hz:g} Hz, d_min {config.d_min:g} m, {self.robot_model}"
@@ -370,7 +378,7 @@ class ControllerNode(Node):
 
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
         update = {p.name: p.value for p in params}
-        for key in ("max_angular_speed", "actuation_delay", "future_stamp_tolerance"):
+        for key in ("max_angular_speed", "actuation_delay", "future_stamp_tolerance", "input_grace"):
             if key in update:
                 reason = _node_value_problem(key, update[key])
                 if reason:
@@ -400,6 +408,7 @@ class ControllerNode(Node):
         self.publish_density = self.get_parameter("publish_density").value
         self.actuation_delay = self.get_parameter("actuation_delay").value
         self.future_stamp_tolerance = self.get_parameter("future_stamp_tolerance").value
+        self.input_grace = self.get_parameter("input_grace").value
         if not names & {s.name for s in CONTROLLER_TABLE}:
             return
         new = self._core_config(self._current_values())
@@ -433,7 +442,19 @@ class ControllerNode(Node):
         now = self._now()
         if self.sim_time and now == 0.0:
             return
-        if now - self._last_step_t >= self._deadline() - 1e-9 or now < self._last_step_t:
+        if now < self._last_step_t:
+            self._step()                                   # the clock went back
+        elif now - self._last_step_t >= self._deadline() - 1e-9:
+            if self.sim_time and not self._pose_set_complete(now) and self.input_grace > 0:
+                # simulated time: the step of this time waits for its poses (a pose completing the set runs it,
+                # or _grace_over), so that it never runs on the previous time's poses of some agents
+                if self._due_wall is None:
+                    self._due_wall = time.perf_counter()
+                return
+            self._step()
+
+    def _grace_over(self) -> None:
+        if self._due_wall is not None and time.perf_counter() - self._due_wall >= self.input_grace:
             self._step()
 
     def _actuation_delay(self) -> float:
@@ -484,6 +505,7 @@ class ControllerNode(Node):
 
     def _step(self) -> None:
         wall0 = time.perf_counter()
+        self._due_wall = None
         now = self.get_clock().now()
         if self.sim_time and now.nanoseconds == 0:
             return
