@@ -10,7 +10,10 @@ and, with ``publish_clock``, ``/clock``.
 Dynamics and sensing are :class:`~sim_agents.world.World`'s; unicycle
 kinematics are :mod:`sim_agents.kinematics`'.  With ``publish_clock`` the
 node owns simulated time: every ``1 / (rate_hz * real_time_factor)`` wall
-seconds it advances the world by ``1 / rate_hz`` and publishes the new time.
+seconds it advances the world by ``1 / rate_hz`` and publishes the new time,
+then the detections and the odometry of that time.  With ``lockstep`` it
+advances as soon as every agent has sent a command since the last step (and
+the paced time has come).
 With ``hold_until_matched`` time stands still (poses and detections are still
 published) until every agent's ``cmd_vel`` has a publisher, its ``odom`` a
 subscriber, and ``/sim/ground_truth`` has
@@ -285,7 +288,8 @@ class SimAgentsNode(Node):
         wall = time.monotonic()
         if wall < self._next_due - 1e-4:
             return False
-        if self.lockstep and self._cmd_seq.any() and np.any(self._cmd_seq <= self._seq_at_step):
+        # every step after the first waits for its commands (the first one's state, at time 0, is the one held)
+        if self.lockstep and self.t > 0 and np.any(self._cmd_seq <= self._seq_at_step):
             if wall - self._last_step_wall < self.lockstep_timeout:
                 return False
             self.get_logger().warn(f"lockstep: no command from {int(np.sum(self._cmd_seq <= self._seq_at_step))} "

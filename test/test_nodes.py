@@ -238,6 +238,46 @@ def test_sim_time_without_clock_gives_no_commands(ctx) -> None:
         fake.destroy()
 
 
+def test_under_sim_time_a_step_waits_for_a_pose_of_every_agent_then_for_input_grace(ctx) -> None:
+    # the clock may reach a time before that time's poses (a simulator publishes its time first): the step of
+    # that time must run on them, not on the previous time's poses of the agents still to come
+    node, ex = make_controller(ctx, use_sim_time=True, input_grace=30.0)
+    fake = FakeAgents(ctx, clock=True)
+    try:
+        assert spin_until([ex, fake.executor], lambda: fake.matched(node))
+
+        def at(t: float, only: list[str] | None = None) -> Callable[[], None]:
+            def send() -> None:
+                fake.clock_pub.publish(cv.clock_message(t))
+                fake.publish(t=t, only=only)
+            return send
+
+        # a simulator's held state (time 0, before any /clock) starts no step: the first one runs on the poses of
+        # its own time, of all three agents
+        assert spin_until([ex, fake.executor], lambda: np.all(node.tracker.stamp == 0.0),
+                          between=lambda: fake.publish(t=0.0))
+        assert spin_until([ex, fake.executor], lambda: node.steps >= 1, between=at(0.05))
+        assert spin_until([ex, fake.executor], lambda: fake.status and fake.status[-1].step == 1)
+        np.testing.assert_allclose(fake.status[-1].pose_times, [0.05] * 3)
+        steps = node.steps
+        two = AGENTS[:2]
+        spin_until([ex, fake.executor], lambda: False, limit_s=1.0, between=at(0.10, only=two))
+        assert node.steps == steps, "stepped without agent_2's pose of the new time"
+        assert spin_until([ex, fake.executor], lambda: node.steps == steps + 1, between=at(0.10, only=AGENTS[2:]))
+        assert spin_until([ex, fake.executor], lambda: fake.status and fake.status[-1].step == steps + 1)
+        np.testing.assert_allclose(fake.status[-1].pose_times, [0.10] * 3)
+
+        # a pose that never comes: the step runs after input_grace (wall seconds) on what it has
+        node.set_parameters([Parameter("input_grace", value=0.2)])
+        assert spin_until([ex, fake.executor], lambda: node.steps == steps + 2, between=at(0.15, only=two))
+        assert spin_until([ex, fake.executor], lambda: fake.status and fake.status[-1].step == steps + 2)
+        np.testing.assert_allclose(fake.status[-1].pose_times, [0.15, 0.15, 0.10])
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+        fake.destroy()
+
+
 def test_garbage_odometry_is_counted_and_dropped(graph) -> None:
     node, ex, fake = graph
     assert spin_until([ex, fake.executor], lambda: fake.matched(node))

@@ -25,11 +25,14 @@ zero command before the context goes.
 When a step runs: as soon as every fresh agent has sent a new pose since the last step (and
 0.8 of a period has passed, so the rate stays near ``rate_hz`` when odometry is faster): the
 odometry-to-command latency is then the step's own time, not the phase between the robots'
-odometry and a timer.  Without a complete pose set, one period after the last step on simulated
-time (the clock is discrete: lockstep keeps its one-command-per-step rhythm), and
-``min(1.25 period, 1 / gamma)`` after it on the wall clock (a little slack, so a pose set arriving
-with jitter still triggers the step).  A hold never exceeds ``1 / gamma``, the discrete-time CBF
-bound.
+odometry and a timer.  Without a complete pose set: on the wall clock, ``min(1.25 period,
+1 / gamma)`` after the last step (a little slack, so a pose set arriving with jitter still triggers
+the step; a hold never exceeds ``1 / gamma``, the discrete-time CBF bound); on simulated time, a
+step that is due (one period after the last: the clock is discrete, and lockstep keeps its
+one-command-per-step rhythm) waits for a new pose of every fresh agent, for at most
+``input_grace`` wall seconds, so that the step of a time runs on that time's poses even when the
+clock arrives before them.  A pose with the time of the agent's previous one (a repeat), or taken
+before the first ``/clock``, completes no pose set.
 
 Time of a pose (see the README's "Safety and faults"): its header stamp.  On the wall clock a zero
 stamp means "unstamped" and the receipt time is used (counted in ``bad_stamps``, as
@@ -347,12 +350,15 @@ class ControllerNode(Node):
         t_pose = self._pose_time(i, msg, now)
         # the tracker keeps the point the core controls: the body, or a unicycle's look-ahead point
         point = cv.lookahead_points(pose, self.lookahead)[0] if self.robot_model == cv.UNICYCLE else pose[:2]
+        previous = self.tracker.stamp[i]
         if not self.tracker.seen(i, t_pose, point):
             self._drop(f"pose of {self.agents[i]}: stamped before its previous pose", bad_stamp=True)
             return
         self._yaw[i] = pose[2]
         self._pose_wall[i] = time.perf_counter()
-        self._new_pose[i] = True
+        # a pose of a time already had (a repeat) completes no pose set, nor one taken before the first /clock
+        # (the state a simulator holds before its time starts: the first step waits for that of its own time)
+        self._new_pose[i] |= t_pose > previous and not (self.sim_time and now == 0.0)
         if self._pose_set_complete(now):
             self._step()
 
