@@ -388,6 +388,19 @@ class RecorderNode(Node):
         split = split_agent_topic(topic)
         return split is not None and (split[0] in self.agents or bool(v["any_agent"]))
 
+    def _event_callbacks(self, topic: str) -> Any:
+        """rclpy's default QoS event handlers on every topic but the agent topics of other agents than the first.
+
+        The single-threaded executor re-enters every handler in Python at each wait; with 200 agents the
+        recorder has 600 agent subscriptions of four kinds, and a QoS or type mismatch shows on the first
+        agent's topic of that kind (as :func:`~coverage_controller.nodes.stream_events` does in the nodes).
+        """
+        from rclpy.event_handler import SubscriptionEventCallbacks
+
+        split = split_agent_topic(topic)
+        first = not self.agents or split is None or split[0] == self.agents[0]
+        return SubscriptionEventCallbacks() if first else SubscriptionEventCallbacks(use_default_callbacks=False)
+
     def _subscribe(self, topic: str, msgtype: str, qos: QoSProfile | None = None) -> None:
         qos = qos or _adapted_qos(self.get_publishers_info_by_topic(topic), self.depth)
         old = self._subs.get(topic)
@@ -408,7 +421,8 @@ class RecorderNode(Node):
             # one participant may not subscribe one topic with two types: the old one goes first
             self.destroy_subscription(old.handle)
         try:
-            handle = self.create_subscription(cls, topic, partial(self._on_message, topic), qos, raw=True)
+            handle = self.create_subscription(cls, topic, partial(self._on_message, topic), qos, raw=True,
+                                              event_callbacks=self._event_callbacks(topic))
         except (RuntimeError, InvalidHandle) as exc:        # rclpy's RCLError is a RuntimeError
             self._log_once(f"create:{topic}:{msgtype}", f"cannot subscribe {topic} as {msgtype}: "
                                                         f"{' '.join(str(exc).split())}")
