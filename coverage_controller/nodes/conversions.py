@@ -302,9 +302,20 @@ def report_to_detection(report: SensorReport, *, agent: str, stamp: Time, frame_
     msg = Detection(header=_header(stamp, frame_id), agent=agent, detected=bool(report.detected),
                     origin=Point(x=float(report.origin[0]), y=float(report.origin[1]), z=0.0),
                     sensor_radius=float(report.radius))
-    msg.regions = [Polygon(points=[Point32(x=float(x), y=float(y), z=0.0) for x, y in np.asarray(ring)])
-                   for ring in report.polygons]
+    msg.regions = [Polygon(points=_points32(ring)) for ring in report.polygons]
     return msg
+
+
+def _points32(ring: np.ndarray) -> list[Point32]:
+    # set field by field: Point32's keyword constructor checks its keywords and took 96 us for 40 points, this 26
+    ring = np.asarray(ring, dtype=float)
+    out = []
+    for x, y in zip(ring[:, 0].tolist(), ring[:, 1].tolist()):
+        p = Point32()
+        p.x = x
+        p.y = y
+        out.append(p)
+    return out
 
 
 # --------------------------------------------------------------------------- commands
