@@ -140,6 +140,7 @@ class Observer:
         from sim_agents.sim_node import AGENT_QOS, GROUND_TRUTH_TOPIC, TRUTH_QOS
 
         from .nodes import conversions as cv
+        from .nodes import stream_events
 
         self.cv = cv
         self.node = Node("coverage_run_observer", context=context, start_parameter_services=False)
@@ -160,7 +161,9 @@ class Observer:
         self.status_count = 0
         n_sub = self.node.create_subscription
         self.truth_sub = n_sub(PoseArray, GROUND_TRUTH_TOPIC, self._on_truth, TRUTH_QOS)
-        self.cmd_subs = [n_sub(Twist, f"/{ns}/cmd_vel", self._cmd_callback(i), AGENT_QOS)
+        # rclpy's default QoS event handlers on the first agent's topic only, as in the nodes
+        self.cmd_subs = [n_sub(Twist, f"/{ns}/cmd_vel", self._cmd_callback(i), AGENT_QOS,
+                               event_callbacks=stream_events(i, publisher=False))
                          for i, ns in enumerate(self.agents)]
         self.status_sub = n_sub(CoverageStatus, "/coverage/status", self._on_status, 10)
         n_sub(DiagnosticArray, "/diagnostics", self._on_diagnostics, 50)
