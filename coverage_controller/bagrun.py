@@ -181,7 +181,10 @@ class ControllerSetup:
     ----------
     config : ControllerConfig
         The core's configuration (parameter overrides and the unicycle's
-        ``d_min`` inflation applied, as the node does).
+        ``d_min`` inflation applied, as the node does), with no wall-clock
+        time limit on the QP: a re-run is a computation, not a real-time
+        loop (a limit cut re-run solves wherever this machine's load put it:
+        a 200-agent bag's check failed at the steps its own QPs were cut).
     robot_model : str
     lookahead, max_angular_speed : float
     world_frame : str
@@ -235,6 +238,7 @@ def controller_parameters(scenario: ScenarioConfig, values: Mapping[str, Any] | 
     base = replace(scenario.controller, n_agents=n_agents)
     config = config_from_values({k: val for k, val in v.items() if k in names}, base=base,
                                 d_min_inflation=inflation)
+    config = replace(config, cbf=replace(config.cbf, time_limit_fraction=0.0))
     return ControllerSetup(config=config, robot_model=robot_model, lookahead=lookahead,
                            max_angular_speed=float(v.get("max_angular_speed", 2.0)),
                            world_frame=str(v.get("world_frame", "world")),

@@ -29,9 +29,9 @@ from rosbags.highlevel import AnyReader
 
 from coverage_controller.bag import BagReader, BagWriter, validate
 from coverage_controller.bagrun import (
-    HeadlessBagWriter, agent_topic, read_recorded, run_from_bag,
+    HeadlessBagWriter, agent_topic, controller_parameters, headless_controller_parameters, read_recorded, run_from_bag,
 )
-from coverage_controller.check import check_bag
+from coverage_controller.check import check_bag, check_recorded
 from coverage_controller.cli import main
 from coverage_controller.results import load_run
 from coverage_controller.scenarios import load_scenario, scenario_text
@@ -230,6 +230,18 @@ def test_check_uses_the_inputs_the_status_names_not_publish_order(simulated, tmp
     report = check_bag(bag, tolerance=1e-9)
     assert report.ok and report.max_difference <= 1e-9, report.summary()
     assert report.map_differs == 0 and report.positions_differ == 0
+
+
+def test_the_check_re_runs_without_a_qp_time_limit(simulated):
+    # a re-run is a computation: with the recorded wall-clock limit, a loaded machine cut its own QPs (a
+    # 200-agent lockstep bag: 541 of 600 steps identical; 600 of 600 without the limit)
+    rec = read_recorded(simulated / "bag")
+    values = headless_controller_parameters(rec.scenario)
+    values["cbf.time_limit_fraction"] = 1e-6               # 50 ns of a 50 ms period: every solve would be cut
+    setup = controller_parameters(rec.scenario, values, n_agents=len(rec.agents))
+    assert setup.config.cbf.time_limit_fraction == 0.0
+    report = check_recorded(dataclasses.replace(rec, setup=setup))
+    assert report.ok and report.max_difference == 0.0, report.summary()
 
 
 def test_check_fails_when_the_commands_do_not_match(simulated, tmp_path, capsys):
