@@ -389,17 +389,21 @@ class RecorderNode(Node):
         return split is not None and (split[0] in self.agents or bool(v["any_agent"]))
 
     def _event_callbacks(self, topic: str) -> Any:
-        """rclpy's default QoS event handlers on every topic but the agent topics of other agents than the first.
+        """rclpy's default QoS event handlers on every topic but the agent topics of agents other than the first.
 
-        The single-threaded executor re-enters every handler in Python at each wait; with 200 agents the
-        recorder has 600 agent subscriptions of four kinds, and a QoS or type mismatch shows on the first
-        agent's topic of that kind (as :func:`~coverage_controller.nodes.stream_events` does in the nodes).
+        :func:`~coverage_controller.nodes.stream_events`' policy, as in the nodes: the single-threaded
+        executor re-enters every handler in Python at each wait (600 agent subscriptions at 200 agents),
+        and a QoS or type mismatch of a kind of agent topic shows on the first agent's.  A topic that is
+        not an agent's counts as the first agent's; one of a namespace not in ``agents`` as another's.
         """
-        from rclpy.event_handler import SubscriptionEventCallbacks
+        from . import stream_events
 
         split = split_agent_topic(topic)
-        first = not self.agents or split is None or split[0] == self.agents[0]
-        return SubscriptionEventCallbacks() if first else SubscriptionEventCallbacks(use_default_callbacks=False)
+        if split is None or not self.agents:
+            index = 0
+        else:
+            index = self.agents.index(split[0]) if split[0] in self.agents else -1
+        return stream_events(index, publisher=False)
 
     def _subscribe(self, topic: str, msgtype: str, qos: QoSProfile | None = None) -> None:
         qos = qos or _adapted_qos(self.get_publishers_info_by_topic(topic), self.depth)
