@@ -302,17 +302,18 @@ def run_graph(scenario_name: str, *, log_dir: Path, duration: float | None = Non
             os.environ[key] = env[key]
     name_arg = str(Path(scenario_name).resolve()) if Path(scenario_name).is_file() else scenario_name
     agents = list(scenario.agents.names)
-    same_rate = abs(scenario.controller.rate_hz * sim_cfg.dt - 1.0) < 1e-9
+    # lockstep needs the simulator and the controller at one rate (one command per simulated step)
+    stepped = bool(lockstep) and abs(scenario.controller.rate_hz * sim_cfg.dt - 1.0) < 1e-9
     children_specs = [
         ProcessSpec("sim_agents", "sim_agents.sim_node", {
             "scenario": name_arg, "real_time_factor": float(real_time_factor),
             "wait_for_observers": 2 if bag_dir is not None else 1,     # this run's observer, and the recorder
-            "robot_model": robot_model, "lockstep": bool(lockstep and same_rate)}),
+            "robot_model": robot_model, "lockstep": stepped}),
         # in lockstep a command acts from the very time of the poses it was computed from (the simulator
         # waits for it), so no actuation delay is added, as in headless runs; free-running, the automatic one
         ProcessSpec("controller", "coverage_controller.nodes.controller_node", {
             "scenario": name_arg, "use_sim_time": True, "robot_model": robot_model,
-            "actuation_delay": 0.0 if lockstep and same_rate else -1.0}),
+            "actuation_delay": 0.0 if stepped else -1.0}),
         *extra,
     ]
     if bag_dir is not None:      # first in the list: stopped last, after the simulator
@@ -403,7 +404,7 @@ def run_graph(scenario_name: str, *, log_dir: Path, duration: float | None = Non
     lat = np.asarray(observer.latency_ms)
     info = {
         "domain_id": domain, "real_time_factor": float(real_time_factor), "robot_model": robot_model,
-        "lockstep": bool(lockstep and same_rate),
+        "lockstep": stepped,
         "wall_time_s": round(wall, 3), "graph_matched_after_s": round(matched_s, 3),
         "controller_steps": observer.status_count,
         "controller_rate_hz_sim": round(observer.status_count / max(float(t[-1] - t[0]), 1e-9), 3) if len(t) > 1
