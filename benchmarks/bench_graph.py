@@ -107,17 +107,18 @@ def measure(n: int, *, rate_hz: float, window_s: float, domain: int, work: Path,
     qp: list[tuple[float, int]] = []                              # QP solve time (ms), iterations
 
     def on_status(msg: CoverageStatus) -> None:
-        qp.append((msg.qp_solve_time_s * 1e3, int(msg.qp_iterations)))
-        last.update(sensing=float(sum(msg.sensing)), min_distance=min(last.get("min_distance", math.inf),
-                                                                      float(msg.min_pairwise_distance)),
-                    fallbacks=float(msg.qp_fallbacks))
+        st = cv.status_values(msg)
+        qp.append((st["qp_solve_time_s"] * 1e3, st["qp_iterations"]))
+        last.update(sensing=float(st["sensing"].sum()), min_distance=min(last.get("min_distance", math.inf),
+                                                                         st["min_pairwise_distance"]),
+                    fallbacks=float(st["qp_fallbacks"]))
 
     status = node.create_subscription(CoverageStatus, "/coverage/status", on_status, 10)
 
     def on_diag(msg: DiagnosticArray) -> None:
         v = cv.diagnostics_values(msg)
         if "odom_to_cmd_latency_ms" in v and v.get("missing_agents", "0") == "0":
-            stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+            stamp = cv.stamp_to_seconds(msg.header.stamp)
             samples.append((stamp, int(v["step"]), float(v["odom_to_cmd_latency_ms"]), float(v["step_time_ms"]),
                             time.monotonic()))
             health.append((int(v.get("stale_agents", "0")), int(v.get("qp_fallbacks", "0"))))
