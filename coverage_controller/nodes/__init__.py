@@ -70,9 +70,9 @@ def spin_node(make_node: Callable[[], Any], *, prog: str, args: Sequence[str] | 
     raise KeyboardInterrupt: raised inside a message conversion running in C,
     it surfaces as a RuntimeError from ``take_message``.  The handler only
     sets a flag and wakes the executor (a guard condition, or the events
-    executor's ``wake``); the spin loop sees the flag, the node's ``on_shutdown()`` (if any) runs while
-    the context is still valid, then the node is destroyed and the context
-    shut down.  The executor is the node's ``executor`` parameter
+    executor's ``wake``); the spin loop sees the flag, the node's
+    ``on_shutdown()`` (if any) runs while the context is still valid, then
+    the node is destroyed and the context shut down.  The executor is the node's ``executor`` parameter
     (:data:`~.params.EXECUTOR_PARAMETER`).
 
     Parameters
