@@ -63,19 +63,21 @@ class World:
 
     def sense(self) -> list[SensorReport]:
         """Every agent's report: rho_i and the parts of the targets inside its disk."""
-        reports = []
         disks = shapely.buffer(shapely.points(self.positions), self.sensor_radius, quad_segs=16)
-        hits = shapely.intersects(disks, self._target_union)
-        for i, (disk, hit) in enumerate(zip(disks, hits)):
-            polygons: list[np.ndarray] = []
-            if hit:
-                part = shapely.intersection(disk, self._target_union)
-                for poly in shapely.get_parts(part):
-                    if isinstance(poly, shapely.Polygon) and poly.area > 0:
-                        polygons.append(np.asarray(poly.exterior.coords)[:-1])
-            reports.append(SensorReport(agent=i, origin=tuple(self.positions[i]), radius=self.sensor_radius,
-                                        detected=bool(polygons), polygons=tuple(polygons)))
-        return reports
+        hit = np.flatnonzero(shapely.intersects(disks, self._target_union))
+        polygons: list[list[np.ndarray]] = [[] for _ in range(self.n)]
+        if len(hit):
+            # one vectorised call per operation, not one per agent (at 200 agents, 150 of them sensing, the
+            # per-agent loop took 7 of the simulator's 50 ms a step); the same GEOS operations, so the same values
+            parts, owner = shapely.get_parts(shapely.intersection(disks[hit], self._target_union), return_index=True)
+            keep = (shapely.get_type_id(parts) == shapely.GeometryType.POLYGON) & (shapely.area(parts) > 0)
+            parts, owner = parts[keep], hit[owner[keep]]
+            coords, ring = shapely.get_coordinates(shapely.get_exterior_ring(parts), return_index=True)
+            ends = np.flatnonzero(np.diff(ring)) + 1
+            for k, xy in zip(owner, np.split(coords, ends)):
+                polygons[k].append(xy[:-1])                   # the closing point is not repeated
+        return [SensorReport(agent=i, origin=tuple(self.positions[i]), radius=self.sensor_radius,
+                             detected=bool(polygons[i]), polygons=tuple(polygons[i])) for i in range(self.n)]
 
     def sensing(self) -> np.ndarray:
         """(N,) bool: which agents' disks meet a target."""

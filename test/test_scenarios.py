@@ -80,3 +80,25 @@ def test_headless_run_is_deterministic():
     a, b = run_headless(sc), run_headless(sc)
     np.testing.assert_array_equal(a.positions, b.positions)
     np.testing.assert_array_equal(a.commands, b.commands)
+
+
+def test_the_worlds_reports_are_the_parts_of_each_disk_inside_the_targets():
+    """World.sense's vectorised GEOS calls give, agent by agent, what one intersection per disk gives."""
+    import shapely
+
+    from sim_agents.world import World
+
+    sc = load_scenario("swarm_200")
+    rng = np.random.default_rng(11)
+    union = shapely.union_all([shapely.Polygon(t) for t in sc.targets])
+    for _ in range(5):
+        pos = rng.uniform(0.0, 40.0, (sc.agents.n, 2))
+        reports = World(targets=sc.targets, positions=pos, sensor_radius=1.5, max_speed=0.5).sense()
+        assert 10 < sum(r.detected for r in reports) < sc.agents.n
+        for i, rep in enumerate(reports):
+            disk = shapely.buffer(shapely.Point(pos[i]), 1.5, quad_segs=16)
+            want = [np.asarray(p.exterior.coords)[:-1] for p in shapely.get_parts(shapely.intersection(disk, union))
+                    if isinstance(p, shapely.Polygon) and p.area > 0]
+            assert rep.agent == i and rep.origin == tuple(pos[i]) and rep.detected == bool(want)
+            assert len(rep.polygons) == len(want)
+            assert all(np.array_equal(a, b) for a, b in zip(rep.polygons, want))
