@@ -162,9 +162,10 @@ class SimAgentsNode(Node):
         self.t = 0.0
 
         cmd_type = TwistStamped if v["cmd_vel_stamped"] else Twist
+        self._decode_cmd = cv.RawDecoder(cmd_type)     # raw: half rclpy's cost per message (see RawDecoder)
         self._cmd_subs = [
             self.create_subscription(cmd_type, f"/{ns}/cmd_vel", partial(self._on_cmd, i), AGENT_QOS,
-                                     event_callbacks=stream_events(i, publisher=False))
+                                     event_callbacks=stream_events(i, publisher=False), raw=True)
             for i, ns in enumerate(agents)]
         self.odom_pubs = [self.create_publisher(Odometry, f"/{ns}/odom", AGENT_QOS,
                                                 event_callbacks=stream_events(i, publisher=True))
@@ -175,6 +176,12 @@ class SimAgentsNode(Node):
                                                event_callbacks=stream_events(i, publisher=True))
                          for i, ns in enumerate(agents)]
         self.truth_pub = self.create_publisher(PoseArray, GROUND_TRUTH_TOPIC, TRUTH_QOS)
+        # one message per publisher, filled in place each step (a publish serialises it at once): at 200 agents,
+        # building 400 messages afresh took 5 of the 12 ms of a step's publishing
+        self._odom_msgs = [Odometry() for _ in agents]
+        self._det_msgs = [Detection() for _ in agents]
+        self._truth_msg: PoseArray | None = None
+        self._base_links = [cv.base_link(ns) for ns in agents]
         self.clock_pub = self.create_publisher(ClockMsg, "/clock", 10) if self.publish_clock else None
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.add_post_set_parameters_callback(self._after_set_parameters)
@@ -216,8 +223,9 @@ class SimAgentsNode(Node):
     def _now(self) -> float:
         return self.t if self.publish_clock else self.get_clock().now().nanoseconds * 1e-9
 
-    def _on_cmd(self, i: int, msg: Twist | TwistStamped) -> None:
-        vel, why = cv.twist_to_velocity(msg)
+    def _on_cmd(self, i: int, data: bytes) -> None:
+        msg, why = self._decode_cmd(data)
+        vel, why = (None, why) if msg is None else cv.twist_to_velocity(msg)
         if vel is None:
             self.dropped += 1
             self.get_logger().warn(f"dropped cmd_vel of {self.agents[i]}: {why}", throttle_duration_sec=5.0)
@@ -304,14 +312,16 @@ class SimAgentsNode(Node):
         var = self.position_noise ** 2
         # detections before poses: a controller steps once it has a new pose of every agent
         for rep in self.world.sense():
-            self.det_pubs[rep.agent].publish(cv.report_to_detection(rep, agent=self.agents[rep.agent], stamp=stamp,
-                                                                    frame_id=self.world_frame))
-        for i, ns in enumerate(self.agents):
+            i = rep.agent
+            self.det_pubs[i].publish(cv.report_to_detection(rep, agent=self.agents[i], stamp=stamp,
+                                                            frame_id=self.world_frame, out=self._det_msgs[i]))
+        for i, (xy, yaw, vel) in enumerate(zip(measured.tolist(), self.yaw.tolist(), velocity.tolist())):
             self.odom_pubs[i].publish(cv.odometry_message(
-                position=measured[i], yaw=self.yaw[i], velocity=velocity[i], stamp=stamp, frame_id=self.world_frame,
-                child_frame_id=cv.base_link(ns), position_variance=var))
-        self.truth_pub.publish(cv.pose_array_message(positions=self.world.positions, yaws=self.yaw, stamp=stamp,
-                                                     frame_id=self.world_frame))
+                position=xy, yaw=yaw, velocity=vel, stamp=stamp, frame_id=self.world_frame,
+                child_frame_id=self._base_links[i], position_variance=var, out=self._odom_msgs[i]))
+        self._truth_msg = cv.pose_array_message(positions=self.world.positions, yaws=self.yaw, stamp=stamp,
+                                                frame_id=self.world_frame, out=self._truth_msg)
+        self.truth_pub.publish(self._truth_msg)
         self._seq_at_step = self._cmd_seq.copy()
 
 

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from geometry_msgs.msg import Point32, Polygon, PoseStamped, Quaternion, Twist, TwistStamped
+from geometry_msgs.msg import Point32, Polygon, PoseStamped, Quaternion, Twist, TwistStamped, Vector3
 from nav_msgs.msg import Odometry
 
 from coverage_controller.core.controller import CoverageController
@@ -230,3 +230,84 @@ def test_diagnostics_round_trip() -> None:
     msg = cv.diagnostics_message(name="x", values={"step_time_ms": 1.25, "step": 3}, stamp=STAMP)
     vals = cv.diagnostics_values(msg)
     assert float(vals["step_time_ms"]) == 1.25 and vals["step"] == "3"
+
+
+# --------------------------------------------------------------------------- reuse and raw decoding
+
+
+def _reports_of_random_worlds(seed: int = 3) -> list[SensorReport]:
+    sc = load_scenario("swarm_200")
+    rng = np.random.default_rng(seed)
+    reports = []
+    for _ in range(3):
+        pos = rng.uniform(0.0, 40.0, (sc.agents.n, 2))
+        reports += World(targets=sc.targets, positions=pos, sensor_radius=1.0, max_speed=0.5).sense()
+    assert sum(r.detected for r in reports) > 20 and sum(not r.detected for r in reports) > 20
+    return reports
+
+
+def test_a_message_filled_in_place_serialises_as_a_fresh_one() -> None:
+    from rclpy.serialization import serialize_message
+
+    rng = np.random.default_rng(0)
+    odom, det, twist, stamped, truth = Odometry(), None, Twist(), TwistStamped(), None
+    reports = _reports_of_random_worlds()
+    for k, rep in enumerate(reports[:200]):
+        stamp = cv.time_message(0.05 * k)
+        xy, yaw, vel, var = rng.normal(size=2), rng.uniform(-3, 3), rng.normal(size=3), [0.0, 0.01][k % 2]
+        kw = dict(position=xy, yaw=yaw, velocity=vel, stamp=stamp, frame_id="world", child_frame_id=f"a{k}/base_link",
+                  position_variance=var)
+        odom = cv.odometry_message(**kw, out=odom)            # the variance alternates: a filled one is zeroed again
+        assert serialize_message(odom) == serialize_message(cv.odometry_message(**kw))
+        det = cv.report_to_detection(rep, agent=f"agent_{k}", stamp=stamp, frame_id="world", out=det)
+        assert serialize_message(det) == serialize_message(
+            cv.report_to_detection(rep, agent=f"agent_{k}", stamp=stamp, frame_id="world"))
+        for out, is_stamped in ((twist, False), (stamped, True)):
+            filled = cv.velocity_to_twist(vel, stamped=is_stamped, stamp=stamp, frame_id="b", out=out)
+            assert filled is out
+            assert serialize_message(filled) == serialize_message(
+                cv.velocity_to_twist(vel, stamped=is_stamped, stamp=stamp, frame_id="b"))
+        positions, yaws = rng.normal(size=(5, 2)), rng.normal(size=5)
+        truth = cv.pose_array_message(positions=positions, yaws=yaws, stamp=stamp, frame_id="world", out=truth)
+        assert serialize_message(truth) == serialize_message(
+            cv.pose_array_message(positions=positions, yaws=yaws, stamp=stamp, frame_id="world"))
+
+
+def test_raw_decoder_reads_what_rclpy_reads() -> None:
+    from coverage_interfaces.msg import Detection
+    from rclpy.serialization import deserialize_message, serialize_message
+
+    decode = cv.RawDecoder(Detection)
+    assert decode.type_name == "coverage_interfaces/msg/Detection"
+    for rep in _reports_of_random_worlds(seed=4):
+        raw = serialize_message(cv.report_to_detection(rep, agent="agent_7", stamp=STAMP, frame_id="world"))
+        ours, why = decode(raw)
+        assert why is None
+        a = cv.detection_to_report(ours, agent_index=7, expected_agent="agent_7", expected_frame="world")
+        b = cv.detection_to_report(deserialize_message(raw, Detection), agent_index=7, expected_agent="agent_7",
+                                   expected_frame="world")
+        assert a[1:] == b[1:] and a[0].origin == b[0].origin and a[0].detected == b[0].detected
+        assert len(a[0].polygons) == len(b[0].polygons)
+        assert all(np.array_equal(p, q) for p, q in zip(a[0].polygons, b[0].polygons))
+        assert cv.header_stamp_ns(ours) == cv.header_stamp_ns(deserialize_message(raw, Detection))
+    for msg in (_odom(yaw=0.7), _odom(frame="odom")):
+        raw = serialize_message(msg)
+        ours, _ = cv.RawDecoder(Odometry)(raw)
+        theirs = deserialize_message(raw, Odometry)
+        for frame in ("world", None):
+            p, q = cv.odometry_to_pose(ours, expected_frame=frame), cv.odometry_to_pose(theirs, expected_frame=frame)
+            assert p[1] == q[1] and (p[0] is None or np.array_equal(p[0], q[0]))
+        assert cv.message_stamp(ours) == cv.message_stamp(theirs)
+    for msg in (Twist(linear=Vector3(x=0.1, y=-0.2, z=0.0)), TwistStamped()):
+        ours, _ = cv.RawDecoder(type(msg))(serialize_message(msg))
+        np.testing.assert_array_equal(cv.twist_to_velocity(ours)[0], cv.twist_to_velocity(msg)[0])
+
+
+@pytest.mark.parametrize("data", [b"", b"\x00\x01\x00\x00", b"\x07\x07\x00\x00" + bytes(60), b"\x00\x01\x00\x00\xff"])
+def test_raw_decoder_refuses_bytes_that_are_no_message_with_a_reason(data: bytes) -> None:
+    from rclpy.serialization import serialize_message
+
+    msg, why = cv.RawDecoder(Odometry)(data)
+    assert msg is None and why.startswith("undecodable nav_msgs/msg/Odometry: ") and "\n" not in why
+    msg, why = cv.RawDecoder(Odometry)(serialize_message(_odom())[:-9])          # truncated
+    assert msg is None and why.startswith("undecodable")

@@ -28,6 +28,7 @@ from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.serialization import serialize_message
 from rosgraph_msgs.msg import Clock
 
 from coverage_controller.dds_env import graph_env
@@ -211,12 +212,15 @@ def test_nan_inf_zero_quaternion_and_garbage_polygons_are_dropped_and_counted(ri
             m.pose.pose.orientation.x = m.pose.pose.orientation.y = m.pose.pose.orientation.z = 0.0
             m.pose.pose.orientation.w = q
         bad_poses.append(m)
+    # bytes that are no Odometry: the controller's subscriptions are raw, decoded in cv.RawDecoder
+    bad_poses.append(serialize_message(bad_poses[0])[:40])
     bad_dets = [
         _detection("agent_1", regions=[[(math.nan, 1.0), (2.0, math.inf), (0.0, 0.0)]]),    # non-finite only
         _detection("agent_1", regions=[[(5.0, 4.5), (5.5, 4.5)]]),                          # two points
         _detection("agent_1", regions=[]),                                                  # detected, no region
         _detection("agent_1", regions=[[(5, 4), (6, 4), (6, 5)]], radius=1e9),              # absurd footprint
         _detection("agent_1", regions=[[(5, 4), (6, 4), (6, 5)]], origin=(math.nan, 0.0)),
+        b"\x00\x01\x00\x00",                                                                # an empty payload
     ]
     before = node.counts["dropped_messages"]
     # one at a time: the controller keeps only the newest sample of each agent stream (keep-last 1), so a burst
@@ -237,6 +241,8 @@ def test_nan_inf_zero_quaternion_and_garbage_polygons_are_dropped_and_counted(ri
     assert any("zero quaternion" in k for k in node.drops)
     assert any("beyond" in k for k in node.drops)
     assert any("sensor radius" in k for k in node.drops)
+    assert any("agent_0: undecodable nav_msgs/msg/Odometry" in k for k in node.drops)
+    assert any("agent_1: undecodable coverage_interfaces/msg/Detection" in k for k in node.drops)
     assert np.all(np.isfinite(node.tracker.positions[0]))
     np.testing.assert_allclose(node.tracker.positions[0], POSITIONS[0])   # the last good pose is kept
     assert _all_finite(peer) and node.counts["non_finite_outputs"] == 0

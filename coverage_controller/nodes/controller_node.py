@@ -12,7 +12,10 @@ Publishes:
   latest odometry receipt to the last command publication, dropped-message counts.
 
 Subscription callbacks only convert and store; a timer at ``rate_hz`` on the
-node's clock (simulated time under ``use_sim_time``) runs the core's step.
+node's clock (simulated time under ``use_sim_time``) runs the core's step.  The
+per-agent subscriptions are raw: :class:`~.conversions.RawDecoder` decodes them
+at less than half the cost of rclpy's generated classes, and bytes that are no
+message of the topic's type are dropped and counted like any bad message.
 The controller is given the workspace and the settings of a scenario, never
 its targets (:func:`~.params.load_controller_view` deletes them).
 
@@ -253,16 +256,22 @@ class ControllerNode(Node):
         self._stale_logged: dict[tuple[int, bool], float] = {}   # (agent, went stale): monotonic time last logged
 
         pose_type, pose_topic = (Odometry, "odom") if v["pose_source"] == "odom" else (PoseStamped, "pose")
+        self._to_pose = cv.odometry_to_pose if pose_type is Odometry else cv.pose_stamped_to_pose
         from coverage_interfaces.msg import CoverageStatus, Detection
 
+        # raw subscriptions, decoded by cv.RawDecoder at less than half rclpy's cost per message
+        self._decode_pose, self._decode_detection = cv.RawDecoder(pose_type), cv.RawDecoder(Detection)
         for i, ns in enumerate(self.agents):
             self.create_subscription(pose_type, f"/{ns}/{pose_topic}", partial(self._on_pose, i), AGENT_QOS,
-                                     event_callbacks=stream_events(i, publisher=False))
+                                     event_callbacks=stream_events(i, publisher=False), raw=True)
             self.create_subscription(Detection, f"/{ns}/detection", partial(self._on_detection, i), AGENT_QOS,
-                                     event_callbacks=stream_events(i, publisher=False))
+                                     event_callbacks=stream_events(i, publisher=False), raw=True)
         self.cmd_pubs = [self.create_publisher(TwistStamped if self.stamped else Twist, f"/{ns}/cmd_vel", AGENT_QOS,
                                                event_callbacks=stream_events(i, publisher=True))
                          for i, ns in enumerate(self.agents)]
+        # filled in place at every step (a publish serialises at once): building 200 afresh cost 1 ms a step
+        self._cmd_msgs = [TwistStamped() if self.stamped else Twist() for _ in self.agents]
+        self._base_links = [cv.base_link(ns) for ns in self.agents]
         self.status_pub = self.create_publisher(CoverageStatus, "/coverage/status", 10)
         self.markers_pub = self.create_publisher(MarkerArray, "/coverage/markers", 10)
         self.density_pub = self.create_publisher(OccupancyGrid, "/coverage/density", 10)
@@ -337,11 +346,9 @@ class ControllerNode(Node):
                 throttle_duration_sec=5.0)
         return stamp
 
-    def _on_pose(self, i: int, msg: Odometry | PoseStamped) -> None:
-        if isinstance(msg, Odometry):
-            pose, why = cv.odometry_to_pose(msg, expected_frame=self.world_frame)
-        else:
-            pose, why = cv.pose_stamped_to_pose(msg, expected_frame=self.world_frame)
+    def _on_pose(self, i: int, data: bytes) -> None:
+        msg, why = self._decode_pose(data)
+        pose, why = (None, why) if msg is None else self._to_pose(msg, expected_frame=self.world_frame)
         if pose is None:
             self._drop(f"pose of {self.agents[i]}: {why}")
             return
@@ -362,7 +369,11 @@ class ControllerNode(Node):
         if self._pose_set_complete(now):
             self._step()
 
-    def _on_detection(self, i: int, msg: Any) -> None:
+    def _on_detection(self, i: int, data: bytes) -> None:
+        msg, why = self._decode_detection(data)
+        if msg is None:
+            self._drop(f"detection of {self.agents[i]}: {why}")
+            return
         report, why, bad = cv.detection_to_report(msg, agent_index=i, expected_agent=self.agents[i],
                                                   expected_frame=self.world_frame,
                                                   default_radius=self.core.config.sensor_radius)
@@ -480,9 +491,9 @@ class ControllerNode(Node):
                                    f"{' ...' if len(missing) > 5 else ''}")
 
     def _publish_commands(self, velocities: np.ndarray, stamp: Any) -> None:
-        for i, pub in enumerate(self.cmd_pubs):
-            pub.publish(cv.velocity_to_twist(velocities[i], stamped=self.stamped, stamp=stamp,
-                                             frame_id=cv.base_link(self.agents[i])))
+        for i, (pub, vel) in enumerate(zip(self.cmd_pubs, np.asarray(velocities, dtype=float).tolist())):
+            pub.publish(cv.velocity_to_twist(vel, stamped=self.stamped, stamp=stamp, frame_id=self._base_links[i],
+                                             out=self._cmd_msgs[i]))
 
     def _guard_outputs(self, vel: np.ndarray) -> np.ndarray:
         """Last check before the wire (the Robotarium's actuator check): finite and within the limits."""

@@ -29,9 +29,12 @@ from geometry_msgs.msg import (
     Point, Point32, Polygon, Pose, PoseArray, PoseStamped, Quaternion, Twist, TwistStamped, Vector3,
 )
 from nav_msgs.msg import OccupancyGrid, Odometry
+from rosbags.serde import SerdeError
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import ColorRGBA, Header
 from visualization_msgs.msg import Marker, MarkerArray
+
+from ..bag.types import typestore
 
 from ..core.detected import SensorReport
 from ..core.partition import voronoi_cells
@@ -42,7 +45,7 @@ if TYPE_CHECKING:  # the generated package exists only once coverage_interfaces 
     from ..core.controller import StepDiagnostics
 
 __all__ = [
-    "HOLONOMIC", "ROBOT_MODELS", "UNICYCLE",
+    "HOLONOMIC", "ROBOT_MODELS", "UNICYCLE", "RawDecoder",
     "base_link", "clock_message", "commands_to_velocities", "coverage_markers", "density_grid",
     "detection_to_report", "diagnostics_message", "diagnostics_values", "grid_to_density", "lookahead_points",
     "message_stamp", "odometry_message", "odometry_to_pose", "pose_array_message", "pose_array_to_poses",
@@ -67,6 +70,39 @@ MAX_REGION_POINTS = 4096
 #: a reported footprint radius above this multiple of the configured one is refused: a report claims what its
 #: footprint holds, and an absurd footprint would clear the whole detected map
 MAX_RADIUS_FACTOR = 4.0
+
+
+# --------------------------------------------------------------------------- raw subscriptions
+
+
+class RawDecoder:
+    """Decodes the CDR bytes of a raw subscription into a message with the ROS fields.
+
+    rclpy builds a received message through the generated Python classes,
+    whose constructors and checked setters dominate: 37 us for an Odometry,
+    43 us for a detection with a 27-point region.  rosbags' CDR deserializer
+    (the typestore of :mod:`coverage_controller.bag.types`, which also knows
+    ``coverage_interfaces``) builds plain dataclasses with the same field
+    names in 15 and 23 us; at 200 agents that is 400 messages a control
+    step.  Every parser of this module reads either kind of message.
+
+    Parameters
+    ----------
+    msg_type : type
+        The rclpy message class the topic carries (``nav_msgs.msg.Odometry``).
+    """
+
+    def __init__(self, msg_type: type) -> None:
+        package = msg_type.__module__.split(".")[0]
+        self.type_name = f"{package}/msg/{msg_type.__name__}"
+        self._deserialize = typestore().deserialize_cdr
+
+    def __call__(self, data: bytes) -> tuple[Any | None, Reason]:
+        """``(message, None)``, or ``(None, reason)`` for bytes that are not a ``type_name``."""
+        try:
+            return self._deserialize(data, self.type_name), None
+        except SerdeError as err:
+            return None, f"undecodable {self.type_name}: {' '.join(str(err).split())}"
 
 
 # --------------------------------------------------------------------------- time, frames
@@ -165,7 +201,8 @@ def pose_stamped_to_pose(msg: PoseStamped, *, expected_frame: str | None = None
 
 
 def odometry_message(*, position: Sequence[float], yaw: float, velocity: Sequence[float], stamp: Time,
-                     frame_id: str, child_frame_id: str, position_variance: float = 0.0) -> Odometry:
+                     frame_id: str, child_frame_id: str, position_variance: float = 0.0,
+                     out: Odometry | None = None) -> Odometry:
     """An odometry message (REP-105: pose in ``frame_id``, twist in ``child_frame_id``).
 
     Parameters
@@ -178,25 +215,46 @@ def odometry_message(*, position: Sequence[float], yaw: float, velocity: Sequenc
     frame_id, child_frame_id : str
     position_variance : float
         Variance (m^2) put on the x and y diagonal of the pose covariance.
+    out : nav_msgs/Odometry, optional
+        A message to fill in place (every field this function sets is set) and return: a publisher's
+        message reused per step.  Building one took 16 us, mostly the generated constructors; filling, 3.
     """
-    msg = Odometry(header=_header(stamp, frame_id), child_frame_id=child_frame_id)
-    msg.pose.pose.position = Point(x=float(position[0]), y=float(position[1]), z=0.0)
-    msg.pose.pose.orientation = yaw_to_quaternion(float(yaw))
+    msg = Odometry() if out is None else out
+    msg.header.stamp = stamp
+    msg.header.frame_id = frame_id
+    msg.child_frame_id = child_frame_id
+    p, q = msg.pose.pose.position, msg.pose.pose.orientation
+    p.x, p.y, p.z = float(position[0]), float(position[1]), 0.0
+    q.x, q.y, q.z, q.w = 0.0, 0.0, math.sin(float(yaw) / 2.0), math.cos(float(yaw) / 2.0)
     if position_variance > 0:
         cov = np.zeros(36)
         cov[0] = cov[7] = position_variance
         msg.pose.covariance = cov
-    msg.twist.twist.linear = Vector3(x=float(velocity[0]), y=float(velocity[1]), z=0.0)
-    msg.twist.twist.angular = Vector3(x=0.0, y=0.0, z=float(velocity[2]))
+    elif out is not None and msg.pose.covariance.any():
+        msg.pose.covariance = np.zeros(36)
+    lin, ang = msg.twist.twist.linear, msg.twist.twist.angular
+    lin.x, lin.y, lin.z = float(velocity[0]), float(velocity[1]), 0.0
+    ang.x, ang.y, ang.z = 0.0, 0.0, float(velocity[2])
     return msg
 
 
-def pose_array_message(*, positions: np.ndarray, yaws: np.ndarray, stamp: Time, frame_id: str) -> PoseArray:
-    """All agents' poses in one ``geometry_msgs/PoseArray`` (the simulator's ground truth)."""
-    msg = PoseArray(header=_header(stamp, frame_id))
-    msg.poses = [Pose(position=Point(x=float(p[0]), y=float(p[1]), z=0.0), orientation=yaw_to_quaternion(float(th)))
-                 for p, th in zip(np.asarray(positions, dtype=float), np.asarray(yaws, dtype=float))]
-    return msg
+def pose_array_message(*, positions: np.ndarray, yaws: np.ndarray, stamp: Time, frame_id: str,
+                       out: PoseArray | None = None) -> PoseArray:
+    """All agents' poses in one ``geometry_msgs/PoseArray`` (the simulator's ground truth).
+
+    ``out``, a PoseArray of as many poses, is filled in place and returned (see :func:`odometry_message`).
+    """
+    positions = np.asarray(positions, dtype=float).reshape(-1, 2)
+    yaws = np.asarray(yaws, dtype=float).reshape(-1)
+    if out is None or len(out.poses) != len(positions):
+        out = PoseArray(poses=[Pose() for _ in range(len(positions))])
+    out.header.stamp = stamp
+    out.header.frame_id = frame_id
+    for pose, (x, y), th in zip(out.poses, positions.tolist(), yaws.tolist()):
+        p, q = pose.position, pose.orientation
+        p.x, p.y, p.z = x, y, 0.0
+        q.x, q.y, q.z, q.w = 0.0, 0.0, math.sin(th / 2.0), math.cos(th / 2.0)
+    return out
 
 
 def pose_array_to_poses(msg: PoseArray) -> tuple[np.ndarray | None, Reason]:
@@ -228,8 +286,9 @@ def _ring(points: Any) -> np.ndarray | None:
     if (n > 3 and abs(xs[0] - xs[-1]) <= 1e-8 + 1e-5 * abs(xs[-1])
             and abs(ys[0] - ys[-1]) <= 1e-8 + 1e-5 * abs(ys[-1])):
         arr = arr[:-1]
-    area = shapely.Polygon(arr).area
-    if not (math.isfinite(area) and area > 0):
+    # twice the area by the shoelace formula, in plain Python: building a shapely Polygon for its area took 10 us
+    twice_area = abs(sum(x0 * y1 - x1 * y0 for x0, y0, x1, y1 in zip(xs, ys, xs[1:] + xs[:1], ys[1:] + ys[:1])))
+    if not (math.isfinite(twice_area) and twice_area > 0):
         return None
     return arr
 
@@ -295,15 +354,25 @@ def detection_to_report(msg: Detection, *, agent_index: int, expected_agent: str
                          detected=detected, polygons=tuple(polygons) if detected else ()), None, dropped)
 
 
-def report_to_detection(report: SensorReport, *, agent: str, stamp: Time, frame_id: str) -> Detection:
-    """A ``coverage_interfaces/Detection`` of a :class:`SensorReport` (regions as Point32 polygons)."""
-    from coverage_interfaces.msg import Detection
+def report_to_detection(report: SensorReport, *, agent: str, stamp: Time, frame_id: str,
+                        out: Detection | None = None) -> Detection:
+    """A ``coverage_interfaces/Detection`` of a :class:`SensorReport` (regions as Point32 polygons).
 
-    msg = Detection(header=_header(stamp, frame_id), agent=agent, detected=bool(report.detected),
-                    origin=Point(x=float(report.origin[0]), y=float(report.origin[1]), z=0.0),
-                    sensor_radius=float(report.radius))
-    msg.regions = [Polygon(points=_points32(ring)) for ring in report.polygons]
-    return msg
+    ``out`` is filled in place and returned (see :func:`odometry_message`).
+    """
+    if out is None:
+        from coverage_interfaces.msg import Detection
+
+        out = Detection()
+    out.header.stamp = stamp
+    out.header.frame_id = frame_id
+    out.agent = agent
+    out.detected = bool(report.detected)
+    o = out.origin
+    o.x, o.y, o.z = float(report.origin[0]), float(report.origin[1]), 0.0
+    out.sensor_radius = float(report.radius)
+    out.regions = [Polygon(points=_points32(ring)) for ring in report.polygons]
+    return out
 
 
 def _points32(ring: np.ndarray) -> list[Point32]:
@@ -365,28 +434,36 @@ def commands_to_velocities(commands: np.ndarray, *, yaws: np.ndarray, robot_mode
 
 
 def velocity_to_twist(velocity: Sequence[float], *, stamped: bool, stamp: Time | None = None,
-                      frame_id: str = "") -> Twist | TwistStamped:
+                      frame_id: str = "", out: Twist | TwistStamped | None = None) -> Twist | TwistStamped:
     """``Twist`` (or ``TwistStamped``, which Jazzy's diff_drive_controller requires) of ``(vx, vy, wz)``.
 
     A velocity with a non-finite component becomes the zero twist (a stop): no message of this function
-    is ever non-finite.
+    is ever non-finite.  ``out``, of the type ``stamped`` names, is filled in place and returned (see
+    :func:`odometry_message`).
     """
     vx, vy, wz = (float(v) for v in velocity[:3])
     if not (math.isfinite(vx) and math.isfinite(vy) and math.isfinite(wz)):
         vx = vy = wz = 0.0
-    tw = Twist(linear=Vector3(x=vx, y=vy, z=0.0), angular=Vector3(x=0.0, y=0.0, z=wz))
-    if not stamped:
-        return tw
-    return TwistStamped(header=_header(stamp if stamp is not None else Time(), frame_id), twist=tw)
+    msg = out if out is not None else (TwistStamped() if stamped else Twist())
+    if stamped:
+        msg.header.stamp = stamp if stamp is not None else Time()
+        msg.header.frame_id = frame_id
+        tw = msg.twist
+    else:
+        tw = msg
+    lin, ang = tw.linear, tw.angular
+    lin.x, lin.y, lin.z = vx, vy, 0.0
+    ang.x, ang.y, ang.z = 0.0, 0.0, wz
+    return msg
 
 
 def twist_to_velocity(msg: Twist | TwistStamped) -> tuple[np.ndarray | None, Reason]:
     """``(vx, vy, wz)`` of a Twist or TwistStamped, or ``(None, reason)`` when not finite."""
-    tw = msg.twist if isinstance(msg, TwistStamped) else msg
-    v = np.array([tw.linear.x, tw.linear.y, tw.angular.z], dtype=float)
-    if not np.all(np.isfinite(v)):
+    tw = msg.twist if hasattr(msg, "header") else msg       # rclpy's or rosbags' (RawDecoder) TwistStamped
+    vx, vy, wz = tw.linear.x, tw.linear.y, tw.angular.z
+    if not (math.isfinite(vx) and math.isfinite(vy) and math.isfinite(wz)):
         return None, "velocity is not finite"
-    return v, None
+    return np.array((vx, vy, wz), dtype=float), None
 
 
 # --------------------------------------------------------------------------- status, diagnostics
