@@ -162,7 +162,7 @@ class SimAgentsNode(Node):
         self.t = 0.0
 
         cmd_type = TwistStamped if v["cmd_vel_stamped"] else Twist
-        self._decode_cmd = cv.RawDecoder(cmd_type)     # raw: half rclpy's cost per message (see RawDecoder)
+        self._stamped = cmd_type is TwistStamped       # raw: read from the bytes (cv.velocity_from_cdr)
         self._cmd_subs = [
             self.create_subscription(cmd_type, f"/{ns}/cmd_vel", partial(self._on_cmd, i), AGENT_QOS,
                                      event_callbacks=stream_events(i, publisher=False), raw=True)
@@ -224,8 +224,7 @@ class SimAgentsNode(Node):
         return self.t if self.publish_clock else self.get_clock().now().nanoseconds * 1e-9
 
     def _on_cmd(self, i: int, data: bytes) -> None:
-        msg, why = self._decode_cmd(data)
-        vel, why = (None, why) if msg is None else cv.twist_to_velocity(msg)
+        vel, _, why = cv.velocity_from_cdr(data, stamped=self._stamped)
         if vel is None:
             self.dropped += 1
             self.get_logger().warn(f"dropped cmd_vel of {self.agents[i]}: {why}", throttle_duration_sec=5.0)

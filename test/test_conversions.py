@@ -247,7 +247,10 @@ def _reports_of_random_worlds(seed: int = 3) -> list[SensorReport]:
 
 
 def test_a_message_filled_in_place_serialises_as_a_fresh_one() -> None:
-    from rclpy.serialization import serialize_message
+    from rclpy.serialization import deserialize_message, serialize_message
+
+    def wire(msg):      # what a subscriber gets (the bytes themselves may differ: CDR padding is not zeroed)
+        return deserialize_message(serialize_message(msg), type(msg))
 
     rng = np.random.default_rng(0)
     odom, det, twist, stamped, truth = Odometry(), None, Twist(), TwistStamped(), None
@@ -258,56 +261,147 @@ def test_a_message_filled_in_place_serialises_as_a_fresh_one() -> None:
         kw = dict(position=xy, yaw=yaw, velocity=vel, stamp=stamp, frame_id="world", child_frame_id=f"a{k}/base_link",
                   position_variance=var)
         odom = cv.odometry_message(**kw, out=odom)            # the variance alternates: a filled one is zeroed again
-        assert serialize_message(odom) == serialize_message(cv.odometry_message(**kw))
+        assert wire(odom) == wire(cv.odometry_message(**kw))
         det = cv.report_to_detection(rep, agent=f"agent_{k}", stamp=stamp, frame_id="world", out=det)
-        assert serialize_message(det) == serialize_message(
-            cv.report_to_detection(rep, agent=f"agent_{k}", stamp=stamp, frame_id="world"))
+        assert wire(det) == wire(cv.report_to_detection(rep, agent=f"agent_{k}", stamp=stamp, frame_id="world"))
         for out, is_stamped in ((twist, False), (stamped, True)):
             filled = cv.velocity_to_twist(vel, stamped=is_stamped, stamp=stamp, frame_id="b", out=out)
             assert filled is out
-            assert serialize_message(filled) == serialize_message(
-                cv.velocity_to_twist(vel, stamped=is_stamped, stamp=stamp, frame_id="b"))
+            assert wire(filled) == wire(cv.velocity_to_twist(vel, stamped=is_stamped, stamp=stamp, frame_id="b"))
         positions, yaws = rng.normal(size=(5, 2)), rng.normal(size=5)
         truth = cv.pose_array_message(positions=positions, yaws=yaws, stamp=stamp, frame_id="world", out=truth)
-        assert serialize_message(truth) == serialize_message(
-            cv.pose_array_message(positions=positions, yaws=yaws, stamp=stamp, frame_id="world"))
+        assert wire(truth) == wire(cv.pose_array_message(positions=positions, yaws=yaws, stamp=stamp,
+                                                         frame_id="world"))
 
 
-def test_raw_decoder_reads_what_rclpy_reads() -> None:
+def _same_report(a, b) -> None:
+    assert a[1:] == b[1:], (a, b)
+    if a[0] is None:
+        assert b[0] is None
+        return
+    assert (a[0].agent, a[0].origin, a[0].radius, a[0].detected) == (b[0].agent, b[0].origin, b[0].radius,
+                                                                     b[0].detected)
+    assert len(a[0].polygons) == len(b[0].polygons)
+    for p, q in zip(a[0].polygons, b[0].polygons):
+        assert p.dtype == q.dtype and p.shape == q.shape and np.array_equal(p, q)
+
+
+def _big_endian(msg, type_name: str) -> bytes:
+    from rclpy.serialization import serialize_message
+
+    from coverage_controller.bag.types import typestore
+
+    store = typestore()
+    ours = store.deserialize_cdr(serialize_message(msg), type_name)
+    return bytes(store.serialize_cdr(ours, type_name, little_endian=False))
+
+
+def _garbage_detections() -> list:
+    from coverage_interfaces.msg import Detection
+
+    def det(regions, *, agent="agent_7", frame="world", detected=True, origin=(1.0, 2.0), radius=1.0):
+        return Detection(header=cv._header(STAMP, frame), agent=agent, detected=detected,
+                         origin=cv._point(origin), sensor_radius=radius,
+                         regions=[Polygon(points=[Point32(x=float(x), y=float(y), z=0.0) for x, y in r])
+                                  for r in regions])
+
+    tri = [(1, 1), (2, 1), (2, 2)]
+    return [det([tri]), det([tri + [(1, 1)]]), det([[(0, 0), (1, 1), (2, 2), (0, 0)]]), det([[(1, 1), (1, 1)]]),
+            det([[(math.nan, 1), (2, 1), (2, 2)]]), det([[(1e7, 1), (2, 1), (2, 2)]]), det([]), det([], detected=False),
+            det([tri], agent="agent_8"), det([tri], frame="odom"), det([tri], origin=(math.inf, 0.0)),
+            det([tri], radius=0.0), det([tri], radius=50.0), det([tri], radius=math.nan), det([tri] * 65),
+            det([tri, [(1, 1), (1, 1)]]), det([[(float(i), float(i * i % 7)) for i in range(5000)]])]
+
+
+def test_cdr_readers_decide_as_the_message_functions() -> None:
+    """pose/report/velocity_from_cdr (the nodes' raw subscriptions) against rclpy's message and the functions
+    on it, on random and garbage messages, little-endian (the fast path) and big-endian (RawDecoder)."""
     from coverage_interfaces.msg import Detection
     from rclpy.serialization import deserialize_message, serialize_message
 
-    decode = cv.RawDecoder(Detection)
-    assert decode.type_name == "coverage_interfaces/msg/Detection"
-    for rep in _reports_of_random_worlds(seed=4):
-        raw = serialize_message(cv.report_to_detection(rep, agent="agent_7", stamp=STAMP, frame_id="world"))
-        ours, why = decode(raw)
-        assert why is None
-        a = cv.detection_to_report(ours, agent_index=7, expected_agent="agent_7", expected_frame="world")
-        b = cv.detection_to_report(deserialize_message(raw, Detection), agent_index=7, expected_agent="agent_7",
-                                   expected_frame="world")
-        assert a[1:] == b[1:] and a[0].origin == b[0].origin and a[0].detected == b[0].detected
-        assert len(a[0].polygons) == len(b[0].polygons)
-        assert all(np.array_equal(p, q) for p, q in zip(a[0].polygons, b[0].polygons))
-        assert cv.header_stamp_ns(ours) == cv.header_stamp_ns(deserialize_message(raw, Detection))
-    for msg in (_odom(yaw=0.7), _odom(frame="odom")):
-        raw = serialize_message(msg)
-        ours, _ = cv.RawDecoder(Odometry)(raw)
-        theirs = deserialize_message(raw, Odometry)
-        for frame in ("world", None):
-            p, q = cv.odometry_to_pose(ours, expected_frame=frame), cv.odometry_to_pose(theirs, expected_frame=frame)
-            assert p[1] == q[1] and (p[0] is None or np.array_equal(p[0], q[0]))
-        assert cv.message_stamp(ours) == cv.message_stamp(theirs)
-    for msg in (Twist(linear=Vector3(x=0.1, y=-0.2, z=0.0)), TwistStamped()):
-        ours, _ = cv.RawDecoder(type(msg))(serialize_message(msg))
-        np.testing.assert_array_equal(cv.twist_to_velocity(ours)[0], cv.twist_to_velocity(msg)[0])
+    rng = np.random.default_rng(5)
+    detections = [cv.report_to_detection(r, agent="agent_7", stamp=STAMP, frame_id="world")
+                  for r in _reports_of_random_worlds(seed=4)] + _garbage_detections()
+    for msg in detections:
+        want = cv.detection_to_report(deserialize_message(serialize_message(msg), Detection), agent_index=7,
+                                      expected_agent="agent_7", expected_frame="world", default_radius=1.0)
+        for raw in (serialize_message(msg), _big_endian(msg, "coverage_interfaces/msg/Detection")):
+            report, stamp_ns, *rest = cv.report_from_cdr(raw, agent_index=7, expected_agent="agent_7",
+                                                         expected_frame="world", default_radius=1.0)
+            _same_report((report, *rest), want)
+            assert stamp_ns == cv.header_stamp_ns(msg)
+    for k in range(300):
+        yaw = rng.uniform(-4, 4)
+        x, y = rng.choice([rng.normal(), math.nan, math.inf, 3e6]), rng.normal()
+        msg = _odom(x=x, y=y, yaw=yaw, frame=["world", "odom"][k % 7 == 0])
+        if k % 11 == 0:
+            msg.pose.pose.orientation = Quaternion(x=0.0, y=0.0, z=0.0, w=0.0)
+        if k % 13 == 0:
+            msg.header.stamp = cv.time_message(0.0)
+        stamped = PoseStamped(header=msg.header, pose=msg.pose.pose)
+        for m, kind in ((msg, Odometry), (stamped, PoseStamped)):
+            back = deserialize_message(serialize_message(m), kind)
+            want = (cv.odometry_to_pose if kind is Odometry else cv.pose_stamped_to_pose)(back, expected_frame="world")
+            for raw in (serialize_message(m), _big_endian(m, {Odometry: "nav_msgs/msg/Odometry",
+                                                               PoseStamped: "geometry_msgs/msg/PoseStamped"}[kind])):
+                pose, stamp, why = cv.pose_from_cdr(raw, msg_type=kind, expected_frame="world")
+                assert why == want[1] and (pose is None) == (want[0] is None)
+                if pose is not None:
+                    np.testing.assert_array_equal(pose, want[0])
+                    assert stamp == cv.message_stamp(back)
+        vel = (rng.choice([rng.normal(), math.nan]), rng.normal(), rng.normal())
+        for is_stamped in (False, True):
+            tw = Twist(linear=Vector3(x=vel[0], y=vel[1], z=0.0), angular=Vector3(x=0.0, y=0.0, z=vel[2]))
+            m = TwistStamped(header=cv._header(STAMP, "b"), twist=tw) if is_stamped else tw
+            want = cv.twist_to_velocity(m)
+            got, stamp_ns, why = cv.velocity_from_cdr(serialize_message(m), stamped=is_stamped)
+            assert why == want[1] and (got is None) == (want[0] is None)
+            if got is not None:
+                np.testing.assert_array_equal(got, want[0])
+                assert stamp_ns == (cv.header_stamp_ns(m) if is_stamped else None)
 
 
 @pytest.mark.parametrize("data", [b"", b"\x00\x01\x00\x00", b"\x07\x07\x00\x00" + bytes(60), b"\x00\x01\x00\x00\xff"])
-def test_raw_decoder_refuses_bytes_that_are_no_message_with_a_reason(data: bytes) -> None:
-    from rclpy.serialization import serialize_message
-
+def test_bytes_that_are_no_message_are_refused_with_a_reason(data: bytes) -> None:
     msg, why = cv.RawDecoder(Odometry)(data)
     assert msg is None and why.startswith("undecodable nav_msgs/msg/Odometry: ") and "\n" not in why
-    msg, why = cv.RawDecoder(Odometry)(serialize_message(_odom())[:-9])          # truncated
-    assert msg is None and why.startswith("undecodable")
+    pose, stamp, why = cv.pose_from_cdr(data, msg_type=Odometry)
+    assert pose is None and stamp is None and why.startswith("undecodable nav_msgs/msg/Odometry: ")
+    report, stamp_ns, why, _ = cv.report_from_cdr(data, agent_index=0)
+    assert report is None and stamp_ns is None and why.startswith("undecodable coverage_interfaces/msg/Detection: ")
+    vel, _, why = cv.velocity_from_cdr(data, stamped=True)
+    assert vel is None and why.startswith("undecodable geometry_msgs/msg/TwistStamped: ")
+
+
+def test_a_truncated_message_is_refused_though_its_fields_in_use_are_there() -> None:
+    from rclpy.serialization import serialize_message
+
+    odom = serialize_message(_odom())
+    detection = serialize_message(cv.report_to_detection(
+        SensorReport(agent=0, origin=(0.0, 0.0), radius=1.0, detected=True, polygons=(np.eye(3)[:, :2] + 1,)),
+        agent="a", stamp=STAMP, frame_id="world"))
+    twist = serialize_message(TwistStamped())
+    assert cv.pose_from_cdr(odom, msg_type=Odometry)[2] is None                     # whole, they are read
+    assert cv.report_from_cdr(detection, agent_index=0)[2] is None
+    assert cv.velocity_from_cdr(twist, stamped=True)[2] is None
+    assert cv.pose_from_cdr(odom[:-9], msg_type=Odometry)[2].startswith("undecodable")   # the twist part cut
+    assert cv.report_from_cdr(detection[:-3], agent_index=0)[2].startswith("undecodable")
+    assert cv.velocity_from_cdr(twist[:-5], stamped=True)[2].startswith("undecodable")
+
+
+def test_little_endian_messages_are_read_without_rosbags(monkeypatch) -> None:
+    """The fast path is the one taken for what a ROS 2 middleware sends (RawDecoder only for the rest)."""
+    from rclpy.serialization import serialize_message
+
+    def no_decoder(msg_type):
+        raise AssertionError(f"RawDecoder used for {msg_type}")
+
+    monkeypatch.setattr(cv, "_decoder", no_decoder)
+    rep = _reports_of_random_worlds()[0]
+    assert cv.pose_from_cdr(serialize_message(_odom()), msg_type=Odometry, expected_frame="world")[0] is not None
+    stamped = PoseStamped(header=_odom().header, pose=_odom().pose.pose)
+    assert cv.pose_from_cdr(serialize_message(stamped), msg_type=PoseStamped)[0] is not None
+    raw = serialize_message(cv.report_to_detection(rep, agent="a", stamp=STAMP, frame_id="world"))
+    assert cv.report_from_cdr(raw, agent_index=rep.agent)[0] is not None
+    for m, is_stamped in ((Twist(), False), (TwistStamped(), True)):
+        assert cv.velocity_from_cdr(serialize_message(m), stamped=is_stamped)[0] is not None

@@ -13,9 +13,10 @@ Publishes:
 
 Subscription callbacks only convert and store; a timer at ``rate_hz`` on the
 node's clock (simulated time under ``use_sim_time``) runs the core's step.  The
-per-agent subscriptions are raw: :class:`~.conversions.RawDecoder` decodes them
-at less than half the cost of rclpy's generated classes, and bytes that are no
-message of the topic's type are dropped and counted like any bad message.
+per-agent subscriptions are raw, read from their bytes by
+:func:`~.conversions.pose_from_cdr` and :func:`~.conversions.report_from_cdr` at a
+small part of the cost of rclpy's generated classes; bytes that are no message of
+the topic's type are dropped and counted like any bad message.
 The controller is given the workspace and the settings of a scenario, never
 its targets (:func:`~.params.load_controller_view` deletes them).
 
@@ -256,11 +257,11 @@ class ControllerNode(Node):
         self._stale_logged: dict[tuple[int, bool], float] = {}   # (agent, went stale): monotonic time last logged
 
         pose_type, pose_topic = (Odometry, "odom") if v["pose_source"] == "odom" else (PoseStamped, "pose")
-        self._to_pose = cv.odometry_to_pose if pose_type is Odometry else cv.pose_stamped_to_pose
+        self._pose_type = pose_type
         from coverage_interfaces.msg import CoverageStatus, Detection
 
-        # raw subscriptions, decoded by cv.RawDecoder at less than half rclpy's cost per message
-        self._decode_pose, self._decode_detection = cv.RawDecoder(pose_type), cv.RawDecoder(Detection)
+        # raw subscriptions, read from their bytes (cv.pose_from_cdr, cv.report_from_cdr): rclpy's generated classes
+        # took 37 us an Odometry, 400 messages a step at 200 agents
         for i, ns in enumerate(self.agents):
             self.create_subscription(pose_type, f"/{ns}/{pose_topic}", partial(self._on_pose, i), AGENT_QOS,
                                      event_callbacks=stream_events(i, publisher=False), raw=True)
@@ -317,9 +318,9 @@ class ControllerNode(Node):
             self._last_viz = -math.inf
         self._last_now = now
 
-    def _pose_time(self, i: int, msg: Any, now: float) -> float:
-        """The time a pose is taken at (see the module docstring), counting bad stamps."""
-        stamp = cv.message_stamp(msg)
+    def _pose_time(self, i: int, stamp: float | None, now: float) -> float:
+        """The time a pose of header stamp ``stamp`` (None: zero) is taken at (see the module docstring), counting
+        bad stamps."""
         if self.sim_time and now == 0.0:
             # no /clock yet: a stamped pose is simulated time already (a simulator publishes the state of a tick
             # before its /clock), an unstamped one is time 0; nothing is commanded before the clock anyway
@@ -347,14 +348,13 @@ class ControllerNode(Node):
         return stamp
 
     def _on_pose(self, i: int, data: bytes) -> None:
-        msg, why = self._decode_pose(data)
-        pose, why = (None, why) if msg is None else self._to_pose(msg, expected_frame=self.world_frame)
+        pose, stamp, why = cv.pose_from_cdr(data, msg_type=self._pose_type, expected_frame=self.world_frame)
         if pose is None:
             self._drop(f"pose of {self.agents[i]}: {why}")
             return
         now = self._now()
         self._note_clock(now)
-        t_pose = self._pose_time(i, msg, now)
+        t_pose = self._pose_time(i, stamp, now)
         # the tracker keeps the point the core controls: the body, or a unicycle's look-ahead point
         point = cv.lookahead_points(pose, self.lookahead)[0] if self.robot_model == cv.UNICYCLE else pose[:2]
         previous = self.tracker.stamp[i]
@@ -370,13 +370,9 @@ class ControllerNode(Node):
             self._step()
 
     def _on_detection(self, i: int, data: bytes) -> None:
-        msg, why = self._decode_detection(data)
-        if msg is None:
-            self._drop(f"detection of {self.agents[i]}: {why}")
-            return
-        report, why, bad = cv.detection_to_report(msg, agent_index=i, expected_agent=self.agents[i],
-                                                  expected_frame=self.world_frame,
-                                                  default_radius=self.core.config.sensor_radius)
+        report, stamp_ns, why, bad = cv.report_from_cdr(data, agent_index=i, expected_agent=self.agents[i],
+                                                        expected_frame=self.world_frame,
+                                                        default_radius=self.core.config.sensor_radius)
         if bad:
             self.drops[f"polygons of {self.agents[i]}"] += bad
             self.counts["dropped_polygons"] += bad
@@ -385,8 +381,7 @@ class ControllerNode(Node):
             return
         # only the latest report of each agent is kept until the step: a flood costs a conversion per message,
         # never a longer step (inside a footprint the latest observation wins anyway)
-        stamp_ns = cv.header_stamp_ns(msg) or 0
-        self._reports[i] = (report, stamp_ns if stamp_ns > 0 else self.get_clock().now().nanoseconds)
+        self._reports[i] = (report, stamp_ns if stamp_ns else self.get_clock().now().nanoseconds)
 
     # ------------------------------------------------------------------ parameters
 
