@@ -105,13 +105,17 @@ def measure(n: int, *, rate_hz: float, window_s: float, domain: int, work: Path,
     health: list[tuple[int, int]] = []                            # stale agents, QP fallbacks so far
     last: dict[str, float] = {}
     qp: list[tuple[float, int]] = []                              # QP solve time (ms), iterations
+    old_poses: list[bool] = []                                    # per status: a pose older than the step
 
     def on_status(msg: CoverageStatus) -> None:
         st = cv.status_values(msg)
         qp.append((st["qp_solve_time_s"] * 1e3, st["qp_iterations"]))
         last.update(sensing=float(st["sensing"].sum()), min_distance=min(last.get("min_distance", math.inf),
                                                                          st["min_pairwise_distance"]),
-                    fallbacks=float(st["qp_fallbacks"]))
+                    fallbacks=float(st["qp_fallbacks"]), bad_stamps=float(st["bad_stamps"]))
+        # simulated time: a step that ran on a pose older than its own time (lockstep steps on the poses of t)
+        t_step = st["stamp_ns"] * 1e-9
+        old_poses.append(bool(np.any(st["pose_times"] < t_step - 1e-6)))
 
     status = node.create_subscription(CoverageStatus, "/coverage/status", on_status, 10)
 
@@ -135,6 +139,7 @@ def measure(n: int, *, rate_hz: float, window_s: float, domain: int, work: Path,
         samples.clear()
         health.clear()
         qp.clear()
+        old_poses.clear()
         while time.monotonic() < t0 + window_s:
             ex.spin_once(timeout_sec=0.05)
     finally:
@@ -174,7 +179,8 @@ def measure(n: int, *, rate_hz: float, window_s: float, domain: int, work: Path,
         "stale_steps": int(sum(1 for st, _ in health if st > 0)),
         "window_qp_fallbacks": int(health[-1][1] - health[0][1]) if health else -1,
         "sensing_at_end": int(last.get("sensing", -1)), "min_distance_m": round(last.get("min_distance", math.nan), 3),
-        "qp_fallbacks": int(last.get("fallbacks", -1)),
+        "qp_fallbacks": int(last.get("fallbacks", -1)), "bad_stamps": int(last.get("bad_stamps", -1)),
+        "steps_on_older_poses": int(sum(old_poses)) if lockstep else None,
         "executor": executor, "exit_codes": codes,
     }
 
