@@ -54,8 +54,9 @@ __all__ = ["GROUND_TRUTH_TOPIC", "NODE_PARAMETERS", "SimAgentsNode", "main", "pa
 
 GROUND_TRUTH_TOPIC = "/sim/ground_truth"
 
-# Reliable keep-last 10 for odom/detection/cmd_vel (see the controller node: lost detections are lost map, and
-# reliable subscriptions match any publisher); ground truth is deeper so an observer never loses a sample.
+# Reliable keep-last 10 for odom/detection/cmd_vel: a reliable writer matches every reader (the controller's
+# are best effort); the cmd_vel reader is reliable, as lockstep needs every command, and so matches reliable
+# writers only (rclpy's and rclcpp's default).  Ground truth is deeper so an observer never loses a sample.
 AGENT_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
 TRUTH_QOS = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
 

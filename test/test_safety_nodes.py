@@ -248,6 +248,28 @@ def test_nan_inf_zero_quaternion_and_garbage_polygons_are_dropped_and_counted(ri
     assert _all_finite(peer) and node.counts["non_finite_outputs"] == 0
 
 
+def test_odometry_and_detections_with_the_sensor_data_qos_are_heard(rig) -> None:
+    """A robot's odometry is often best effort (rclpy's qos_profile_sensor_data), which a reliable subscription
+    never matches: the controller's per-agent subscriptions are best effort and hear it."""
+    from rclpy.qos import qos_profile_sensor_data
+
+    node, ex, peer = rig()
+    odom = peer.node.create_publisher(Odometry, "/agent_0/odom", qos_profile_sensor_data)
+    det = peer.node.create_publisher(Detection, "/agent_0/detection", qos_profile_sensor_data)
+    assert _run(node, ex, peer, lambda: odom.get_subscription_count() > 0 and det.get_subscription_count() > 0)
+    target = (3.25, 4.75)
+
+    def publish() -> None:
+        stamp = cv.time_message(node._now())
+        odom.publish(cv.odometry_message(position=target, yaw=0.0, velocity=(0.0, 0.0, 0.0), stamp=stamp,
+                                         frame_id="world", child_frame_id="agent_0/base_link"))
+        det.publish(_detection("agent_0", regions=[[(3, 4), (4, 4), (4, 5)]], origin=target))
+
+    assert not node.core.rho[0] and 0 not in node._reports
+    assert _run(node, ex, peer, lambda: np.allclose(node.tracker.positions[0], target)
+                and (0 in node._reports or bool(node.core.rho[0])), between=publish, limit_s=5.0)
+
+
 # --------------------------------------------------------------------------- 5, 6: geometry faults
 
 

@@ -85,14 +85,20 @@ from .params import (
     load_controller_view, validate_update,
 )
 
-__all__ = ["ControllerNode", "NODE_PARAMETERS", "SCENARIO_PARAMETER", "main", "parameter_names", "parameter_specs"]
+__all__ = ["AGENT_QOS", "ControllerNode", "INPUT_QOS", "NODE_PARAMETERS", "SCENARIO_PARAMETER", "main", "parameter_names",
+           "parameter_specs"]
 
-# Reliable, keep-last 1 for the per-agent streams.  A step uses the latest pose and the latest detection of each
-# agent and nothing older (the tracker refuses older poses; a newer detection replaces an unfolded one), so a
-# deeper queue only makes a loaded controller work through stale samples: with depth 10, 200 agents at 20 Hz put
-# poses 0.5 s old into the steps (every agent stale in turn, QP fallbacks, nobody reached a target), and with
-# depth 1 the middleware drops what is superseded before it is deserialised.  Reliable matches both reliable
-# and best-effort publishers.
+# Keep-last 1 for the per-agent streams.  A step uses the latest pose and the latest detection of each agent and
+# nothing older (the tracker refuses older poses; a newer detection replaces an unfolded one), so a deeper queue
+# only makes a loaded controller work through stale samples: with depth 10, 200 agents at 20 Hz put poses 0.5 s
+# old into the steps (every agent stale in turn, QP fallbacks, nobody reached a target), and with depth 1 the
+# middleware drops what is superseded before it is read.
+# The subscriptions are best effort: a best-effort reader matches every writer, a reliable one only reliable
+# writers, and odometry often comes with the sensor-data QoS (best effort), which a reliable subscription never
+# hears.  From a reliable writer delivery is then best effort; a sample lost is superseded by the next one (a
+# footprint mostly overlaps the previous one).  Commands go out reliable, which matches every subscriber.
+INPUT_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST)
+#: the commands (and what the tests' stand-ins for robots publish)
 AGENT_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
 
 SCENARIO_PARAMETER = ParamSpec(
@@ -263,9 +269,9 @@ class ControllerNode(Node):
         # raw subscriptions, read from their bytes (cv.pose_from_cdr, cv.report_from_cdr): rclpy's generated classes
         # took 37 us an Odometry, 400 messages a step at 200 agents
         for i, ns in enumerate(self.agents):
-            self.create_subscription(pose_type, f"/{ns}/{pose_topic}", partial(self._on_pose, i), AGENT_QOS,
+            self.create_subscription(pose_type, f"/{ns}/{pose_topic}", partial(self._on_pose, i), INPUT_QOS,
                                      event_callbacks=stream_events(i, publisher=False), raw=True)
-            self.create_subscription(Detection, f"/{ns}/detection", partial(self._on_detection, i), AGENT_QOS,
+            self.create_subscription(Detection, f"/{ns}/detection", partial(self._on_detection, i), INPUT_QOS,
                                      event_callbacks=stream_events(i, publisher=False), raw=True)
         self.cmd_pubs = [self.create_publisher(TwistStamped if self.stamped else Twist, f"/{ns}/cmd_vel", AGENT_QOS,
                                                event_callbacks=stream_events(i, publisher=True))
