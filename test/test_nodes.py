@@ -272,6 +272,18 @@ def test_under_sim_time_a_step_waits_for_a_pose_of_every_agent_then_for_input_gr
         assert spin_until([ex, fake.executor], lambda: node.steps == steps + 2, between=at(0.15, only=two))
         assert spin_until([ex, fake.executor], lambda: fake.status and fake.status[-1].step == steps + 2)
         np.testing.assert_allclose(fake.status[-1].pose_times, [0.15, 0.15, 0.10])
+
+        # a pose of a time already stepped (agent_2's late one of 0.15) completes no pose set: with it counted, the
+        # next step ran as soon as agent_0's and agent_1's poses came, on agent_2's old one, and a graph could
+        # lock into that phase for good (seen at 200 agents: every step on 199 poses a period old)
+        node.set_parameters([Parameter("input_grace", value=30.0)])
+        late = AGENTS[2:]
+        spin_until([ex, fake.executor], lambda: False, limit_s=0.5, between=lambda: fake.publish(t=0.15, only=late))
+        spin_until([ex, fake.executor], lambda: False, limit_s=1.0, between=at(0.20, only=two))
+        assert node.steps == steps + 2, "stepped on agent_2's pose of a time already stepped"
+        assert spin_until([ex, fake.executor], lambda: node.steps == steps + 3, between=at(0.20, only=AGENTS[2:]))
+        assert spin_until([ex, fake.executor], lambda: fake.status and fake.status[-1].step == steps + 3)
+        np.testing.assert_allclose(fake.status[-1].pose_times, [0.20] * 3)
     finally:
         ex.shutdown()
         node.destroy_node()

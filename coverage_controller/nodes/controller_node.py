@@ -85,8 +85,8 @@ from .params import (
     load_controller_view, validate_update,
 )
 
-__all__ = ["AGENT_QOS", "ControllerNode", "INPUT_QOS", "NODE_PARAMETERS", "SCENARIO_PARAMETER", "main", "parameter_names",
-           "parameter_specs"]
+__all__ = ["AGENT_QOS", "ControllerNode", "INPUT_QOS", "NODE_PARAMETERS", "SCENARIO_PARAMETER", "main",
+           "parameter_names", "parameter_specs"]
 
 # Keep-last 1 for the per-agent streams.  A step uses the latest pose and the latest detection of each agent and
 # nothing older (the tracker refuses older poses; a newer detection replaces an unfolded one), so a deeper queue
@@ -370,8 +370,12 @@ class ControllerNode(Node):
         self._yaw[i] = pose[2]
         self._pose_wall[i] = time.perf_counter()
         # a pose of a time already had (a repeat) completes no pose set, nor one taken before the first /clock
-        # (the state a simulator holds before its time starts: the first step waits for that of its own time)
-        self._new_pose[i] |= t_pose > previous and not (self.sim_time and now == 0.0)
+        # (the state a simulator holds before its time starts: the first step waits for that of its own time), nor,
+        # under simulated time, one of a time already stepped (a late one: counted, the next step ran on it as
+        # soon as the other agents' new poses came, and a 200-agent graph locked into stepping every time on
+        # 199 poses of the time before)
+        stepped = self.sim_time and (now == 0.0 or t_pose <= self._last_step_t)
+        self._new_pose[i] |= t_pose > previous and not stepped
         if self._pose_set_complete(now):
             self._step()
 
