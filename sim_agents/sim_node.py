@@ -177,11 +177,6 @@ class SimAgentsNode(Node):
                                                event_callbacks=stream_events(i, publisher=True))
                          for i, ns in enumerate(agents)]
         self.truth_pub = self.create_publisher(PoseArray, GROUND_TRUTH_TOPIC, TRUTH_QOS)
-        # one message per publisher, filled in place each step (a publish serialises it at once): at 200 agents,
-        # building 400 messages afresh took 5 of the 12 ms of a step's publishing
-        self._odom_msgs = [Odometry() for _ in agents]
-        self._det_msgs = [Detection() for _ in agents]
-        self._truth_msg: PoseArray | None = None
         self._base_links = [cv.base_link(ns) for ns in agents]
         self.clock_pub = self.create_publisher(ClockMsg, "/clock", 10) if self.publish_clock else None
         self.add_on_set_parameters_callback(self._on_set_parameters)
@@ -311,17 +306,18 @@ class SimAgentsNode(Node):
         measured = self.world.measured_positions()
         var = self.position_noise ** 2
         # detections before poses: a controller steps once it has a new pose of every agent
+        # the messages go out as their CDR bytes (cv.*_cdr, tested against rclpy's): at 200 agents rclpy's message
+        # classes, conversion and serialisation took 11 ms a step, 55 us for a detection with a 40-point region
         for rep in self.world.sense():
             i = rep.agent
-            self.det_pubs[i].publish(cv.report_to_detection(rep, agent=self.agents[i], stamp=stamp,
-                                                            frame_id=self.world_frame, out=self._det_msgs[i]))
+            self.det_pubs[i].publish(cv.detection_cdr(rep, agent=self.agents[i], stamp=stamp,
+                                                      frame_id=self.world_frame))
         for i, (xy, yaw, vel) in enumerate(zip(measured.tolist(), self.yaw.tolist(), velocity.tolist())):
-            self.odom_pubs[i].publish(cv.odometry_message(
+            self.odom_pubs[i].publish(cv.odometry_cdr(
                 position=xy, yaw=yaw, velocity=vel, stamp=stamp, frame_id=self.world_frame,
-                child_frame_id=self._base_links[i], position_variance=var, out=self._odom_msgs[i]))
-        self._truth_msg = cv.pose_array_message(positions=self.world.positions, yaws=self.yaw, stamp=stamp,
-                                                frame_id=self.world_frame, out=self._truth_msg)
-        self.truth_pub.publish(self._truth_msg)
+                child_frame_id=self._base_links[i], position_variance=var))
+        self.truth_pub.publish(cv.pose_array_cdr(positions=self.world.positions, yaws=self.yaw, stamp=stamp,
+                                                 frame_id=self.world_frame))
         self._seq_at_step = self._cmd_seq.copy()
 
 

@@ -246,32 +246,37 @@ def _reports_of_random_worlds(seed: int = 3) -> list[SensorReport]:
     return reports
 
 
-def test_a_message_filled_in_place_serialises_as_a_fresh_one() -> None:
+def test_the_cdr_writers_give_what_rclpy_serialises() -> None:
+    """odometry_cdr, detection_cdr, pose_array_cdr and twist_cdr (what the nodes publish) against rclpy's
+    serialisation of the message functions' messages, compared as received (CDR padding is not zeroed, so the
+    bytes themselves may differ)."""
+    from coverage_interfaces.msg import Detection
+    from geometry_msgs.msg import PoseArray
     from rclpy.serialization import deserialize_message, serialize_message
 
-    def wire(msg):      # what a subscriber gets (the bytes themselves may differ: CDR padding is not zeroed)
-        return deserialize_message(serialize_message(msg), type(msg))
+    def received(data: bytes, kind: type):
+        return deserialize_message(data, kind)
 
     rng = np.random.default_rng(0)
-    odom, det, twist, stamped, truth = Odometry(), None, Twist(), TwistStamped(), None
     reports = _reports_of_random_worlds()
-    for k, rep in enumerate(reports[:200]):
+    for k, rep in enumerate(reports[:300]):
         stamp = cv.time_message(0.05 * k)
-        xy, yaw, vel, var = rng.normal(size=2), rng.uniform(-3, 3), rng.normal(size=3), [0.0, 0.01][k % 2]
-        kw = dict(position=xy, yaw=yaw, velocity=vel, stamp=stamp, frame_id="world", child_frame_id=f"a{k}/base_link",
-                  position_variance=var)
-        odom = cv.odometry_message(**kw, out=odom)            # the variance alternates: a filled one is zeroed again
-        assert wire(odom) == wire(cv.odometry_message(**kw))
-        det = cv.report_to_detection(rep, agent=f"agent_{k}", stamp=stamp, frame_id="world", out=det)
-        assert wire(det) == wire(cv.report_to_detection(rep, agent=f"agent_{k}", stamp=stamp, frame_id="world"))
-        for out, is_stamped in ((twist, False), (stamped, True)):
-            filled = cv.velocity_to_twist(vel, stamped=is_stamped, stamp=stamp, frame_id="b", out=out)
-            assert filled is out
-            assert wire(filled) == wire(cv.velocity_to_twist(vel, stamped=is_stamped, stamp=stamp, frame_id="b"))
-        positions, yaws = rng.normal(size=(5, 2)), rng.normal(size=5)
-        truth = cv.pose_array_message(positions=positions, yaws=yaws, stamp=stamp, frame_id="world", out=truth)
-        assert wire(truth) == wire(cv.pose_array_message(positions=positions, yaws=yaws, stamp=stamp,
-                                                         frame_id="world"))
+        kw = dict(position=rng.normal(size=2), yaw=rng.uniform(-4, 4), velocity=rng.normal(size=3), stamp=stamp,
+                  frame_id=["world", "map", ""][k % 3], child_frame_id=f"agent_{k}/base_link",
+                  position_variance=[0.0, 0.01][k % 2])
+        assert received(cv.odometry_cdr(**kw), Odometry) == received(serialize_message(cv.odometry_message(**kw)),
+                                                                     Odometry)
+        agent = ["agent_7", "ä", ""][k % 3]
+        assert received(cv.detection_cdr(rep, agent=agent, stamp=stamp, frame_id="world"), Detection) == received(
+            serialize_message(cv.report_to_detection(rep, agent=agent, stamp=stamp, frame_id="world")), Detection)
+        vel = [*rng.normal(size=2), [rng.normal(), math.nan][k % 5 == 0]]
+        for stamped, kind in ((False, Twist), (True, TwistStamped)):
+            assert received(cv.twist_cdr(vel, stamped=stamped, stamp=stamp, frame_id="b"), kind) == received(
+                serialize_message(cv.velocity_to_twist(vel, stamped=stamped, stamp=stamp, frame_id="b")), kind)
+        positions, yaws = rng.normal(size=(k % 6, 2)), rng.normal(size=k % 6)
+        assert received(cv.pose_array_cdr(positions=positions, yaws=yaws, stamp=stamp, frame_id="world"),
+                        PoseArray) == received(serialize_message(cv.pose_array_message(
+                            positions=positions, yaws=yaws, stamp=stamp, frame_id="world")), PoseArray)
 
 
 def _same_report(a, b) -> None:

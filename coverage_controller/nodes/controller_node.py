@@ -276,8 +276,6 @@ class ControllerNode(Node):
         self.cmd_pubs = [self.create_publisher(TwistStamped if self.stamped else Twist, f"/{ns}/cmd_vel", AGENT_QOS,
                                                event_callbacks=stream_events(i, publisher=True))
                          for i, ns in enumerate(self.agents)]
-        # filled in place at every step (a publish serialises at once): building 200 afresh cost 1 ms a step
-        self._cmd_msgs = [TwistStamped() if self.stamped else Twist() for _ in self.agents]
         self._base_links = [cv.base_link(ns) for ns in self.agents]
         self.status_pub = self.create_publisher(CoverageStatus, "/coverage/status", 10)
         self.markers_pub = self.create_publisher(MarkerArray, "/coverage/markers", 10)
@@ -496,9 +494,10 @@ class ControllerNode(Node):
                                    f"{' ...' if len(missing) > 5 else ''}")
 
     def _publish_commands(self, velocities: np.ndarray, stamp: Any) -> None:
+        # as CDR bytes (cv.twist_cdr, tested against rclpy's): rclpy's classes, conversion and serialisation cost
+        # about as much again as the publish
         for i, (pub, vel) in enumerate(zip(self.cmd_pubs, np.asarray(velocities, dtype=float).tolist())):
-            pub.publish(cv.velocity_to_twist(vel, stamped=self.stamped, stamp=stamp, frame_id=self._base_links[i],
-                                             out=self._cmd_msgs[i]))
+            pub.publish(cv.twist_cdr(vel, stamped=self.stamped, stamp=stamp, frame_id=self._base_links[i]))
 
     def _guard_outputs(self, vel: np.ndarray) -> np.ndarray:
         """Last check before the wire (the Robotarium's actuator check): finite and within the limits."""

@@ -49,10 +49,10 @@ if TYPE_CHECKING:  # the generated package exists only once coverage_interfaces 
 __all__ = [
     "HOLONOMIC", "ROBOT_MODELS", "UNICYCLE", "RawDecoder", "pose_from_cdr", "report_from_cdr", "velocity_from_cdr",
     "base_link", "clock_message", "commands_to_velocities", "coverage_markers", "density_grid",
-    "detection_to_report", "diagnostics_message", "diagnostics_values", "grid_to_density", "lookahead_points",
+    "detection_cdr", "detection_to_report", "diagnostics_message", "odometry_cdr", "pose_array_cdr", "diagnostics_values", "grid_to_density", "lookahead_points",
     "message_stamp", "odometry_message", "odometry_to_pose", "pose_array_message", "pose_array_to_poses",
     "pose_stamped_to_pose",
-    "report_to_detection", "status_message", "stamp_to_seconds", "time_message", "twist_to_velocity",
+    "report_to_detection", "status_message", "stamp_to_seconds", "time_message", "twist_cdr", "twist_to_velocity",
     "velocity_to_twist", "yaw_from_quaternion", "yaw_to_quaternion",
 ]
 
@@ -350,8 +350,7 @@ def pose_stamped_to_pose(msg: PoseStamped, *, expected_frame: str | None = None
 
 
 def odometry_message(*, position: Sequence[float], yaw: float, velocity: Sequence[float], stamp: Time,
-                     frame_id: str, child_frame_id: str, position_variance: float = 0.0,
-                     out: Odometry | None = None) -> Odometry:
+                     frame_id: str, child_frame_id: str, position_variance: float = 0.0) -> Odometry:
     """An odometry message (REP-105: pose in ``frame_id``, twist in ``child_frame_id``).
 
     Parameters
@@ -364,46 +363,25 @@ def odometry_message(*, position: Sequence[float], yaw: float, velocity: Sequenc
     frame_id, child_frame_id : str
     position_variance : float
         Variance (m^2) put on the x and y diagonal of the pose covariance.
-    out : nav_msgs/Odometry, optional
-        A message to fill in place (every field this function sets is set) and return: a publisher's
-        message reused per step.  Building one took 16 us, mostly the generated constructors; filling, 3.
     """
-    msg = Odometry() if out is None else out
-    msg.header.stamp = stamp
-    msg.header.frame_id = frame_id
-    msg.child_frame_id = child_frame_id
-    p, q = msg.pose.pose.position, msg.pose.pose.orientation
-    p.x, p.y, p.z = float(position[0]), float(position[1]), 0.0
-    q.x, q.y, q.z, q.w = 0.0, 0.0, math.sin(float(yaw) / 2.0), math.cos(float(yaw) / 2.0)
+    msg = Odometry(header=_header(stamp, frame_id), child_frame_id=child_frame_id)
+    msg.pose.pose.position = Point(x=float(position[0]), y=float(position[1]), z=0.0)
+    msg.pose.pose.orientation = yaw_to_quaternion(float(yaw))
     if position_variance > 0:
         cov = np.zeros(36)
         cov[0] = cov[7] = position_variance
         msg.pose.covariance = cov
-    elif out is not None and msg.pose.covariance.any():
-        msg.pose.covariance = np.zeros(36)
-    lin, ang = msg.twist.twist.linear, msg.twist.twist.angular
-    lin.x, lin.y, lin.z = float(velocity[0]), float(velocity[1]), 0.0
-    ang.x, ang.y, ang.z = 0.0, 0.0, float(velocity[2])
+    msg.twist.twist.linear = Vector3(x=float(velocity[0]), y=float(velocity[1]), z=0.0)
+    msg.twist.twist.angular = Vector3(x=0.0, y=0.0, z=float(velocity[2]))
     return msg
 
 
-def pose_array_message(*, positions: np.ndarray, yaws: np.ndarray, stamp: Time, frame_id: str,
-                       out: PoseArray | None = None) -> PoseArray:
-    """All agents' poses in one ``geometry_msgs/PoseArray`` (the simulator's ground truth).
-
-    ``out``, a PoseArray of as many poses, is filled in place and returned (see :func:`odometry_message`).
-    """
-    positions = np.asarray(positions, dtype=float).reshape(-1, 2)
-    yaws = np.asarray(yaws, dtype=float).reshape(-1)
-    if out is None or len(out.poses) != len(positions):
-        out = PoseArray(poses=[Pose() for _ in range(len(positions))])
-    out.header.stamp = stamp
-    out.header.frame_id = frame_id
-    for pose, (x, y), th in zip(out.poses, positions.tolist(), yaws.tolist()):
-        p, q = pose.position, pose.orientation
-        p.x, p.y, p.z = x, y, 0.0
-        q.x, q.y, q.z, q.w = 0.0, 0.0, math.sin(th / 2.0), math.cos(th / 2.0)
-    return out
+def pose_array_message(*, positions: np.ndarray, yaws: np.ndarray, stamp: Time, frame_id: str) -> PoseArray:
+    """All agents' poses in one ``geometry_msgs/PoseArray`` (the simulator's ground truth)."""
+    msg = PoseArray(header=_header(stamp, frame_id))
+    msg.poses = [Pose(position=Point(x=float(p[0]), y=float(p[1]), z=0.0), orientation=yaw_to_quaternion(float(th)))
+                 for p, th in zip(np.asarray(positions, dtype=float), np.asarray(yaws, dtype=float))]
+    return msg
 
 
 def pose_array_to_poses(msg: PoseArray) -> tuple[np.ndarray | None, Reason]:
@@ -516,25 +494,89 @@ def _report(*, agent_index: int, agent: str, frame_id: str, detected: bool, ox: 
                          detected=detected, polygons=tuple(polygons) if detected else ()), None, dropped)
 
 
-def report_to_detection(report: SensorReport, *, agent: str, stamp: Time, frame_id: str,
-                        out: Detection | None = None) -> Detection:
-    """A ``coverage_interfaces/Detection`` of a :class:`SensorReport` (regions as Point32 polygons).
+def report_to_detection(report: SensorReport, *, agent: str, stamp: Time, frame_id: str) -> Detection:
+    """A ``coverage_interfaces/Detection`` of a :class:`SensorReport` (regions as Point32 polygons)."""
+    from coverage_interfaces.msg import Detection
 
-    ``out`` is filled in place and returned (see :func:`odometry_message`).
-    """
-    if out is None:
-        from coverage_interfaces.msg import Detection
+    msg = Detection(header=_header(stamp, frame_id), agent=agent, detected=bool(report.detected),
+                    origin=Point(x=float(report.origin[0]), y=float(report.origin[1]), z=0.0),
+                    sensor_radius=float(report.radius))
+    msg.regions = [Polygon(points=_points32(ring)) for ring in report.polygons]
+    return msg
 
-        out = Detection()
-    out.header.stamp = stamp
-    out.header.frame_id = frame_id
-    out.agent = agent
-    out.detected = bool(report.detected)
-    o = out.origin
-    o.x, o.y, o.z = float(report.origin[0]), float(report.origin[1]), 0.0
-    out.sensor_radius = float(report.radius)
-    out.regions = [Polygon(points=_points32(ring)) for ring in report.polygons]
+
+# --------------------------------------------------------------------------- CDR writers
+# What the nodes publish per agent and step (the simulator 400 messages at 200 agents, the controller 200) goes
+# out as its CDR bytes, written here with struct and numpy: through rclpy's message classes, conversion and
+# serialisation a detection with a 40-point region took 55 us, an odometry 13, the 200-pose ground truth 1 ms;
+# written here 3.6, 3.7 and 8 us.  A test holds every writer to what rclpy serialises for the message functions'
+# messages.  Alignment is relative to the CDR body, after the 4-byte encapsulation; padding is zero.
+
+
+def _cdr_begin(stamp: Time, frame_id: str) -> bytearray:
+    """Encapsulation (CDR little-endian) and a ``std_msgs/Header``."""
+    out = bytearray(_CDR_LE + b"\x00\x00")
+    out += _STAMP.pack(int(stamp.sec), int(stamp.nanosec))
+    _cdr_put_string(out, frame_id)
     return out
+
+
+def _cdr_put_string(out: bytearray, text: str) -> None:
+    raw = text.encode("utf-8") + b"\x00"
+    _cdr_align(out, 4)
+    out += _U32.pack(len(raw)) + raw
+
+
+def _cdr_align(out: bytearray, n: int) -> None:
+    out += bytes(-(len(out) - 4) % n)
+
+
+_ODOM_TAIL = struct.Struct("<7d36d6d36d")
+
+
+def odometry_cdr(*, position: Sequence[float], yaw: float, velocity: Sequence[float], stamp: Time,
+                 frame_id: str, child_frame_id: str, position_variance: float = 0.0) -> bytes:
+    """The CDR bytes of :func:`odometry_message`'s message."""
+    out = _cdr_begin(stamp, frame_id)
+    _cdr_put_string(out, child_frame_id)
+    _cdr_align(out, 8)
+    cov = [0.0] * 36
+    if position_variance > 0:
+        cov[0] = cov[7] = float(position_variance)
+    out += _ODOM_TAIL.pack(float(position[0]), float(position[1]), 0.0, 0.0, 0.0, math.sin(float(yaw) / 2.0),
+                           math.cos(float(yaw) / 2.0), *cov, float(velocity[0]), float(velocity[1]), 0.0, 0.0, 0.0,
+                           float(velocity[2]), *([0.0] * 36))
+    return bytes(out)
+
+
+def pose_array_cdr(*, positions: np.ndarray, yaws: np.ndarray, stamp: Time, frame_id: str) -> bytes:
+    """The CDR bytes of :func:`pose_array_message`'s message."""
+    positions = np.asarray(positions, dtype=float).reshape(-1, 2)
+    yaws = np.asarray(yaws, dtype=float).reshape(-1)
+    out = _cdr_begin(stamp, frame_id)
+    _cdr_align(out, 4)
+    out += _U32.pack(len(positions))
+    _cdr_align(out, 8)
+    poses = np.zeros((len(positions), 7), dtype="<f8")
+    poses[:, :2] = positions
+    poses[:, 5], poses[:, 6] = np.sin(yaws / 2.0), np.cos(yaws / 2.0)
+    return bytes(out) + poses.tobytes()
+
+
+def detection_cdr(report: SensorReport, *, agent: str, stamp: Time, frame_id: str) -> bytes:
+    """The CDR bytes of :func:`report_to_detection`'s message."""
+    out = _cdr_begin(stamp, frame_id)
+    _cdr_put_string(out, agent)
+    out += b"\x01" if report.detected else b"\x00"
+    _cdr_align(out, 8)
+    out += _ORIGIN_RADIUS.pack(float(report.origin[0]), float(report.origin[1]), 0.0, float(report.radius))
+    out += _U32.pack(len(report.polygons))
+    for ring in report.polygons:
+        ring = np.asarray(ring, dtype=float)
+        xyz = np.zeros((len(ring), 3), dtype="<f4")
+        xyz[:, :2] = ring
+        out += _U32.pack(len(ring)) + xyz.tobytes()
+    return bytes(out)
 
 
 def _points32(ring: np.ndarray) -> list[Point32]:
@@ -596,27 +638,32 @@ def commands_to_velocities(commands: np.ndarray, *, yaws: np.ndarray, robot_mode
 
 
 def velocity_to_twist(velocity: Sequence[float], *, stamped: bool, stamp: Time | None = None,
-                      frame_id: str = "", out: Twist | TwistStamped | None = None) -> Twist | TwistStamped:
+                      frame_id: str = "") -> Twist | TwistStamped:
     """``Twist`` (or ``TwistStamped``, which Jazzy's diff_drive_controller requires) of ``(vx, vy, wz)``.
 
     A velocity with a non-finite component becomes the zero twist (a stop): no message of this function
-    is ever non-finite.  ``out``, of the type ``stamped`` names, is filled in place and returned (see
-    :func:`odometry_message`).
+    is ever non-finite.
     """
     vx, vy, wz = (float(v) for v in velocity[:3])
     if not (math.isfinite(vx) and math.isfinite(vy) and math.isfinite(wz)):
         vx = vy = wz = 0.0
-    msg = out if out is not None else (TwistStamped() if stamped else Twist())
-    if stamped:
-        msg.header.stamp = stamp if stamp is not None else Time()
-        msg.header.frame_id = frame_id
-        tw = msg.twist
-    else:
-        tw = msg
-    lin, ang = tw.linear, tw.angular
-    lin.x, lin.y, lin.z = vx, vy, 0.0
-    ang.x, ang.y, ang.z = 0.0, 0.0, wz
-    return msg
+    tw = Twist(linear=Vector3(x=vx, y=vy, z=0.0), angular=Vector3(x=0.0, y=0.0, z=wz))
+    if not stamped:
+        return tw
+    return TwistStamped(header=_header(stamp if stamp is not None else Time(), frame_id), twist=tw)
+
+
+def twist_cdr(velocity: Sequence[float], *, stamped: bool, stamp: Time | None = None, frame_id: str = "") -> bytes:
+    """The CDR bytes of :func:`velocity_to_twist`'s message (the same zero twist for a non-finite velocity)."""
+    vx, vy, wz = (float(v) for v in velocity[:3])
+    if not (math.isfinite(vx) and math.isfinite(vy) and math.isfinite(wz)):
+        vx = vy = wz = 0.0
+    six = _TWIST.pack(vx, vy, 0.0, 0.0, 0.0, wz)
+    if not stamped:
+        return _CDR_LE + b"\x00\x00" + six
+    out = _cdr_begin(stamp if stamp is not None else Time(), frame_id)
+    _cdr_align(out, 8)
+    return bytes(out) + six
 
 
 def twist_to_velocity(msg: Twist | TwistStamped) -> tuple[np.ndarray | None, Reason]:
