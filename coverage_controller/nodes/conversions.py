@@ -47,12 +47,12 @@ if TYPE_CHECKING:  # the generated package exists only once coverage_interfaces 
     from ..core.controller import StepDiagnostics
 
 __all__ = [
-    "HOLONOMIC", "ROBOT_MODELS", "UNICYCLE", "RawDecoder", "pose_from_cdr", "report_from_cdr", "velocity_from_cdr",
-    "base_link", "clock_message", "commands_to_velocities", "coverage_markers", "density_grid",
-    "detection_cdr", "detection_to_report", "diagnostics_message", "odometry_cdr", "pose_array_cdr", "diagnostics_values", "grid_to_density", "lookahead_points",
-    "message_stamp", "odometry_message", "odometry_to_pose", "pose_array_message", "pose_array_to_poses",
-    "pose_stamped_to_pose",
-    "report_to_detection", "status_message", "stamp_to_seconds", "time_message", "twist_cdr", "twist_to_velocity",
+    "HOLONOMIC", "ROBOT_MODELS", "UNICYCLE", "base_link", "clock_message", "commands_to_velocities",
+    "coverage_markers", "density_grid", "detection_cdr", "detection_to_report", "diagnostics_message",
+    "diagnostics_values", "grid_to_density", "lookahead_points", "message_stamp", "odometry_cdr",
+    "odometry_message", "odometry_to_pose", "pose_array_cdr", "pose_array_message", "pose_array_to_poses",
+    "pose_from_cdr", "pose_stamped_to_pose", "RawDecoder", "report_from_cdr", "report_to_detection",
+    "stamp_to_seconds", "status_message", "time_message", "twist_cdr", "twist_to_velocity", "velocity_from_cdr",
     "velocity_to_twist", "yaw_from_quaternion", "yaw_to_quaternion",
 ]
 
