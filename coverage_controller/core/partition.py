@@ -4,7 +4,8 @@ Numerically the partition is a nearest-site assignment of raster cell
 centres.  :func:`labels_at` labels the cells the controller integrates over
 (the detected region) exactly, block by block: a block whose corners share
 their nearest site lies inside that site's (convex) Voronoi cell, so only
-the cells of blocks a Voronoi edge crosses are looked up one by one.
+the cells of blocks a Voronoi edge crosses are looked up, each among the few
+sites that can own a point of its block.
 :func:`raster_labels` labels a whole raster at once with a Euclidean
 distance transform seeded at the agents' cells (O(cells), a site placed at
 its cell's centre; used on the coarse exploration raster), and
@@ -14,6 +15,7 @@ clipped polygons (:func:`voronoi_cells`) are for figures and tests.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -95,8 +97,9 @@ def labels_at(raster: Raster, flat_index: np.ndarray, sites: np.ndarray, *, bloc
     query over the corners only).  A Voronoi cell is convex, so a block whose
     four corners have the same nearest site lies entirely in that site's
     cell: its cells take that label with no further work.  Only the cells of
-    blocks whose corners disagree (those a Voronoi edge crosses) are queried
-    one by one.  The labels are exactly :func:`nearest_site`'s (up to ties)
+    blocks whose corners disagree (those a Voronoi edge crosses) are looked
+    up, each among its block's candidate sites (:func:`_nearest_in_blocks`).
+    The labels are exactly :func:`nearest_site`'s (up to ties)
     for any layout, near sites or not; ``block`` only trades corner queries
     (``cells / block^2``) against cell queries along the edges
     (``edge length x block``).
@@ -147,7 +150,59 @@ def labels_at(raster: Raster, flat_index: np.ndarray, sites: np.ndarray, *, bloc
     out = a.copy()
     mixed = np.flatnonzero((a != b) | (a != c) | (a != d))
     if len(mixed):
-        out[mixed] = tree.query(raster.centres(idx[mixed]), workers=workers)[1]
+        pts = np.column_stack([raster.xs[cols[mixed]], raster.ys[rows[mixed]]])
+        out[mixed] = _nearest_in_blocks(tree, s, raster, pts, k00[mixed], nbx, f, workers)
+    return out
+
+
+#: candidate sites looked up per mixed block (a block with more within its bound is queried cell by cell)
+_CANDIDATES = 8
+
+
+def _nearest_in_blocks(tree: cKDTree, sites: np.ndarray, raster: Raster, pts: np.ndarray, block_of: np.ndarray,
+                       nbx: int, f: int, workers: int) -> np.ndarray:
+    """Exact nearest site of cell centres ``pts`` in the mixed blocks ``block_of`` (corner keys), among few
+    candidates.
+
+    For a block of centre ``c`` and half-diagonal ``r`` whose nearest site is at ``d1`` from ``c``, a cell
+    centre ``p`` of the block has its nearest site within ``d1 + r`` of ``p`` (``s1`` is), hence within
+    ``d1 + 2 r`` of ``c``: every site in that disk is a candidate, so the argmin over the candidates is the
+    argmin over all sites.  One k-d tree query per block instead of one per cell, then a few distances per
+    cell; a block with ``_CANDIDATES`` or more candidates is queried cell by cell.
+    """
+    flag = np.zeros(int(block_of.max()) + 1, dtype=bool)
+    flag[block_of] = True
+    blocks = np.flatnonzero(flag)
+    slot = np.zeros(len(flag), dtype=np.intp)
+    slot[blocks] = np.arange(len(blocks))
+    inv = slot[block_of]                                # block of each cell, 0..len(blocks)-1
+    by, bx = np.divmod(blocks, nbx)
+    step = raster.resolution * f
+    centre = np.column_stack([raster.origin[0] + (bx + 0.5) * step, raster.origin[1] + (by + 0.5) * step])
+    reach = 2.0 * step * math.sqrt(0.5) * (1.0 + 1e-9) + 1e-12
+    n = len(sites)
+    k = min(_CANDIDATES, n)
+    dk, cand = tree.query(centre, k=k, workers=workers)
+    dk, cand = dk.reshape(len(blocks), k), cand.reshape(len(blocks), k)
+    within = dk <= dk[:, :1] + reach
+    count = np.count_nonzero(within, axis=1)            # candidates per block
+    if k < n:
+        count[count == k] = 0                           # maybe more than looked up: cell by cell
+    # each block's candidates by site index, the others (n) after them: argmin takes the first of equal
+    # distances, so ties go to the lower index
+    cand = np.sort(np.where(within, cand, n), axis=1)
+    per_cell = count[inv]
+    out = np.empty(len(pts), dtype=np.intp)
+    lone = per_cell == 0
+    if lone.any():
+        out[lone] = tree.query(pts[lone], workers=workers)[1]
+    sizes = np.flatnonzero(np.bincount(per_cell, minlength=1))
+    for m in sizes[sizes > 0]:
+        sel = np.flatnonzero(per_cell == m)
+        c = cand[inv[sel], :m]
+        dx = sites[c, 0] - pts[sel, 0:1]
+        dy = sites[c, 1] - pts[sel, 1:2]
+        out[sel] = c[np.arange(len(sel)), np.argmin(dx * dx + dy * dy, axis=1)]
     return out
 
 
