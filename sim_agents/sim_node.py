@@ -155,6 +155,7 @@ class SimAgentsNode(Node):
         self._cmd_at = np.full(self.n, -np.inf)
         self._cmd_seq = np.zeros(self.n, dtype=np.int64)      # commands received per agent
         self._seq_at_step = np.zeros(self.n, dtype=np.int64)  # ... when the last state was published
+        self._silent = self.n                                 # agents with no command since then
         self._next_due = -math.inf                            # monotonic time of the next paced step
         self._last_step_wall = time.monotonic()
         self._clock_wall = -math.inf                          # monotonic time of the last /clock published
@@ -228,7 +229,9 @@ class SimAgentsNode(Node):
         self._cmd[i] = vel
         self._cmd_at[i] = self._now()
         self._cmd_seq[i] += 1
-        if self.lockstep and not self.holding and self._cmd_seq[i] == self._seq_at_step[i] + 1 and self._due():
+        first = self._cmd_seq[i] == self._seq_at_step[i] + 1
+        self._silent -= int(first)
+        if self.lockstep and not self.holding and first and self._silent == 0 and self._due():
             self._advance()         # the last command of the step, and its paced time has come: advance now
 
     def _matched(self) -> bool:
@@ -292,10 +295,10 @@ class SimAgentsNode(Node):
         if wall < self._next_due - 1e-4:
             return False
         # every step after the first waits for its commands (the first one's state, at time 0, is the one held)
-        if self.lockstep and self.t > 0 and np.any(self._cmd_seq <= self._seq_at_step):
+        if self.lockstep and self.t > 0 and self._silent > 0:
             if wall - self._last_step_wall < self.lockstep_timeout:
                 return False
-            self.get_logger().warn(f"lockstep: no command from {int(np.sum(self._cmd_seq <= self._seq_at_step))} "
+            self.get_logger().warn(f"lockstep: no command from {self._silent} "
                                    f"agents in {self.lockstep_timeout:g} s; stepping anyway",
                                    throttle_duration_sec=5.0)
         self._next_due = max(self._next_due + self.dt / self.real_time_factor, wall)
@@ -319,6 +322,7 @@ class SimAgentsNode(Node):
         self.truth_pub.publish(cv.pose_array_cdr(positions=self.world.positions, yaws=self.yaw, stamp=stamp,
                                                  frame_id=self.world_frame))
         self._seq_at_step = self._cmd_seq.copy()
+        self._silent = self.n
 
 
 def main(args: Sequence[str] | None = None) -> int:
