@@ -37,7 +37,6 @@ from std_msgs.msg import ColorRGBA, Header
 from visualization_msgs.msg import Marker, MarkerArray
 
 from ..bag.types import typestore
-
 from ..core.detected import SensorReport
 from ..core.partition import voronoi_cells
 
@@ -115,6 +114,7 @@ class RawDecoder:
 # message functions, which decide exactly as they do for a message object (tested on random messages).
 
 _CDR_LE = b"\x00\x01"
+_ENCAPSULATION = _CDR_LE + b"\x00\x00"          # CDR little-endian, no options
 _U32 = struct.Struct("<I")
 _STAMP = struct.Struct("<iI")
 _POSE7 = struct.Struct("<7d")
@@ -163,7 +163,7 @@ def pose_from_cdr(data: bytes, *, msg_type: type, expected_frame: str | None = N
     try:
         body = _body(data)
         sec, nanosec, frame_id, off = _cdr_header(body)
-        stamp = None if sec == 0 and nanosec == 0 else float(sec) + 1e-9 * float(nanosec)
+        stamp = None if sec == 0 and nanosec == 0 else _seconds(sec, nanosec)
         if msg_type is Odometry:
             _, off = _string(body, off)                                        # child_frame_id
         off = (off + 7) & ~7
@@ -193,7 +193,7 @@ def report_from_cdr(data: bytes, *, agent_index: int, expected_agent: str | None
     try:
         body = _body(data)
         sec, nanosec, frame_id, off = _cdr_header(body)
-        stamp_ns = sec * 1_000_000_000 + nanosec
+        stamp_ns = _nanoseconds(sec, nanosec)
         agent, off = _string(body, off)
         detected = body[off] != 0
         off = (off + 1 + 7) & ~7
@@ -233,17 +233,16 @@ def velocity_from_cdr(data: bytes, *, stamped: bool) -> tuple[np.ndarray | None,
         stamp_ns, off = None, 0
         if stamped:
             sec, nanosec, _, off = _cdr_header(body)
-            stamp_ns = sec * 1_000_000_000 + nanosec
+            stamp_ns = _nanoseconds(sec, nanosec)
         vx, vy, _vz, _wx, _wy, wz = _TWIST.unpack_from(body, (off + 7) & ~7)
-        if not (math.isfinite(vx) and math.isfinite(vy) and math.isfinite(wz)):
-            return None, None, "velocity is not finite"
-        return np.array((vx, vy, wz), dtype=float), stamp_ns, None
+        vel, why = _velocity(vx, vy, wz)
     except _FAST_ERRORS:
         msg, why = _decoder(TwistStamped if stamped else Twist)(data)
         if msg is None:
             return None, None, why
         vel, why = twist_to_velocity(msg)
-        return vel, header_stamp_ns(msg), why
+        stamp_ns = header_stamp_ns(msg)
+    return vel, (stamp_ns if vel is not None else None), why
 
 
 # --------------------------------------------------------------------------- time, frames
@@ -257,7 +256,15 @@ def time_message(seconds: float) -> Time:
 
 def stamp_to_seconds(stamp: Time) -> float:
     """Seconds of a ``builtin_interfaces/Time``."""
-    return float(stamp.sec) + 1e-9 * float(stamp.nanosec)
+    return _seconds(stamp.sec, stamp.nanosec)
+
+
+def _seconds(sec: int, nanosec: int) -> float:
+    return float(sec) + 1e-9 * float(nanosec)
+
+
+def _nanoseconds(sec: int, nanosec: int) -> int:
+    return int(sec) * 1_000_000_000 + int(nanosec)
 
 
 def message_stamp(msg: Any) -> float | None:
@@ -515,7 +522,7 @@ def report_to_detection(report: SensorReport, *, agent: str, stamp: Time, frame_
 
 def _cdr_begin(stamp: Time, frame_id: str) -> bytearray:
     """Encapsulation (CDR little-endian) and a ``std_msgs/Header``."""
-    out = bytearray(_CDR_LE + b"\x00\x00")
+    out = bytearray(_ENCAPSULATION)
     out += _STAMP.pack(int(stamp.sec), int(stamp.nanosec))
     _cdr_put_string(out, frame_id)
     return out
@@ -644,23 +651,27 @@ def velocity_to_twist(velocity: Sequence[float], *, stamped: bool, stamp: Time |
     A velocity with a non-finite component becomes the zero twist (a stop): no message of this function
     is ever non-finite.
     """
-    vx, vy, wz = (float(v) for v in velocity[:3])
-    if not (math.isfinite(vx) and math.isfinite(vy) and math.isfinite(wz)):
-        vx = vy = wz = 0.0
+    vx, vy, wz = _command(velocity)
     tw = Twist(linear=Vector3(x=vx, y=vy, z=0.0), angular=Vector3(x=0.0, y=0.0, z=wz))
     if not stamped:
         return tw
     return TwistStamped(header=_header(stamp if stamp is not None else Time(), frame_id), twist=tw)
 
 
-def twist_cdr(velocity: Sequence[float], *, stamped: bool, stamp: Time | None = None, frame_id: str = "") -> bytes:
-    """The CDR bytes of :func:`velocity_to_twist`'s message (the same zero twist for a non-finite velocity)."""
+def _command(velocity: Sequence[float]) -> tuple[float, float, float]:
+    """``(vx, vy, wz)`` to send: the zero twist (a stop) for a velocity with a non-finite component."""
     vx, vy, wz = (float(v) for v in velocity[:3])
     if not (math.isfinite(vx) and math.isfinite(vy) and math.isfinite(wz)):
-        vx = vy = wz = 0.0
+        return 0.0, 0.0, 0.0
+    return vx, vy, wz
+
+
+def twist_cdr(velocity: Sequence[float], *, stamped: bool, stamp: Time | None = None, frame_id: str = "") -> bytes:
+    """The CDR bytes of :func:`velocity_to_twist`'s message (the same zero twist for a non-finite velocity)."""
+    vx, vy, wz = _command(velocity)
     six = _TWIST.pack(vx, vy, 0.0, 0.0, 0.0, wz)
     if not stamped:
-        return _CDR_LE + b"\x00\x00" + six
+        return _ENCAPSULATION + six
     out = _cdr_begin(stamp if stamp is not None else Time(), frame_id)
     _cdr_align(out, 8)
     return bytes(out) + six
@@ -669,7 +680,10 @@ def twist_cdr(velocity: Sequence[float], *, stamped: bool, stamp: Time | None = 
 def twist_to_velocity(msg: Twist | TwistStamped) -> tuple[np.ndarray | None, Reason]:
     """``(vx, vy, wz)`` of a Twist or TwistStamped, or ``(None, reason)`` when not finite."""
     tw = msg.twist if hasattr(msg, "header") else msg       # rclpy's or rosbags' (RawDecoder) TwistStamped
-    vx, vy, wz = tw.linear.x, tw.linear.y, tw.angular.z
+    return _velocity(tw.linear.x, tw.linear.y, tw.angular.z)
+
+
+def _velocity(vx: float, vy: float, wz: float) -> tuple[np.ndarray | None, Reason]:
     if not (math.isfinite(vx) and math.isfinite(vy) and math.isfinite(wz)):
         return None, "velocity is not finite"
     return np.array((vx, vy, wz), dtype=float), None
@@ -851,7 +865,7 @@ def header_stamp_ns(msg: Any) -> int | None:
     header = getattr(msg, "header", None)
     if header is None:
         return None
-    return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
+    return _nanoseconds(header.stamp.sec, header.stamp.nanosec)
 
 
 def status_values(msg: CoverageStatus) -> dict[str, Any]:
