@@ -153,9 +153,8 @@ class SimAgentsNode(Node):
         self.yaw = np.zeros(self.n)
         self._cmd = np.zeros((self.n, 3))
         self._cmd_at = np.full(self.n, -np.inf)
-        self._cmd_seq = np.zeros(self.n, dtype=np.int64)      # commands received per agent
-        self._seq_at_step = np.zeros(self.n, dtype=np.int64)  # ... when the last state was published
-        self._silent = self.n                                 # agents with no command since then
+        self._heard = np.zeros(self.n, dtype=bool)            # a command since the last state was published
+        self._silent = self.n                                 # agents without one (the count of ~_heard)
         self._next_due = -math.inf                            # monotonic time of the next paced step
         self._last_step_wall = time.monotonic()
         self._clock_wall = -math.inf                          # monotonic time of the last /clock published
@@ -228,8 +227,8 @@ class SimAgentsNode(Node):
             return
         self._cmd[i] = vel
         self._cmd_at[i] = self._now()
-        self._cmd_seq[i] += 1
-        first = self._cmd_seq[i] == self._seq_at_step[i] + 1
+        first = not self._heard[i]
+        self._heard[i] = True
         self._silent -= int(first)
         if self.lockstep and not self.holding and first and self._silent == 0 and self._due():
             self._advance()         # the last command of the step, and its paced time has come: advance now
@@ -321,7 +320,7 @@ class SimAgentsNode(Node):
                 child_frame_id=self._base_links[i], position_variance=var))
         self.truth_pub.publish(cv.pose_array_cdr(positions=self.world.positions, yaws=self.yaw, stamp=stamp,
                                                  frame_id=self.world_frame))
-        self._seq_at_step = self._cmd_seq.copy()
+        self._heard[:] = False
         self._silent = self.n
 
 
