@@ -15,6 +15,7 @@ set, never cleared, so a polygonised disk edge does not erase what was seen).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Hashable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -84,6 +85,18 @@ def clean_polygons(polygons: Sequence[np.ndarray], clip: shapely.Geometry | None
     return geom
 
 
+def _origin(origin: Any) -> tuple[float, float] | None:
+    """A report's footprint centre as two finite floats, or None when it is not one."""
+    if type(origin) is tuple and len(origin) == 2 and isinstance(origin[0], float) and isinstance(origin[1], float):
+        x, y = float(origin[0]), float(origin[1])          # the common case, without a numpy round trip
+    else:
+        arr = np.asarray(origin, dtype=float)
+        if arr.shape != (2,):
+            return None
+        x, y = float(arr[0]), float(arr[1])
+    return (x, y) if math.isfinite(x) and math.isfinite(y) else None
+
+
 class DetectedMap:
     """Accumulated detected region (fine raster) and explored space (coarse raster)."""
 
@@ -94,7 +107,7 @@ class DetectedMap:
         self.detected = np.zeros(fine.shape, dtype=bool)
         self.explored = np.zeros(coarse.shape, dtype=bool)
         self.version = 0
-        self._last: dict[int, tuple[np.ndarray, bool]] = {}
+        self._last: dict[int, tuple[float, float, bool]] = {}   # agent -> last folded origin and rho
         self._cache: dict[Hashable, tuple[int, Any]] = {}
 
     def copy(self) -> DetectedMap:
@@ -121,19 +134,19 @@ class DetectedMap:
         """
         todo = []
         for rep in reports:
-            origin = np.asarray(rep.origin, dtype=float)
+            xy = _origin(rep.origin)
             r = float(rep.radius)
-            if origin.shape != (2,) or not (np.all(np.isfinite(origin)) and np.isfinite(r) and r > 0):
+            if xy is None or not (math.isfinite(r) and r > 0):
                 continue
+            det = bool(rep.detected)
             last = self._last.get(rep.agent)
-            if (last is not None and last[1] == bool(rep.detected)
-                    and float(np.hypot(*(origin - last[0]))) < self.min_shift):
+            if last is not None and last[2] == det and math.hypot(xy[0] - last[0], xy[1] - last[1]) < self.min_shift:
                 continue
-            self._last[rep.agent] = (origin, bool(rep.detected))
-            todo.append((origin, r, rep))
+            self._last[rep.agent] = (xy[0], xy[1], det)
+            todo.append((xy, r, rep))
         if not todo:
             return
-        origins = np.array([o for o, _, _ in todo])
+        origins = np.array([o for o, _, _ in todo], dtype=float)
         radii = np.array([r for _, r, _ in todo])
         self._explore(origins, radii)
         # on the fine raster, a report that claims nothing can only clear detected cells: skip those whose window
