@@ -103,14 +103,28 @@ class StepDiagnostics:
 def _cell_totals(mass_ac: np.ndarray, mx_ac: np.ndarray, my_ac: np.ndarray, pts: np.ndarray, phi: np.ndarray,
                  owner: np.ndarray, pos: np.ndarray, cell_area: float) -> CellMoments:
     """Each agent's whole-cell moments from its per-cluster ones (:func:`~.centroids.cell_moments`' values,
-    summed in another order), and the cost of eq. (2), the one sum that needs every cell again."""
+    summed in another order), and the cost of eq. (2).
+
+    The cost is expanded about each agent, ``sum phi ||q - p||^2 = S2 - 2 p . S1 + ||p||^2 S0``, with the
+    points taken about the middle of their bounding box (so the second moments stay small and the
+    cancellation costs at most ~1e-12 relative): one more weighted sum instead of a gather of every
+    point's agent position.
+    """
     mass = mass_ac.sum(axis=1)
+    mx, my = mx_ac.sum(axis=1), my_ac.sum(axis=1)
     centroid = np.full((len(pos), 2), np.nan)
     ok = mass > 0
-    centroid[ok, 0] = mx_ac.sum(axis=1)[ok] / mass[ok]
-    centroid[ok, 1] = my_ac.sum(axis=1)[ok] / mass[ok]
-    d2 = ((pts - pos[owner]) ** 2).sum(axis=1)
-    cost = np.bincount(owner, weights=phi * d2, minlength=len(pos))[: len(pos)] * cell_area
+    centroid[ok, 0] = mx[ok] / mass[ok]
+    centroid[ok, 1] = my[ok] / mass[ok]
+    if len(pts) == 0:
+        return CellMoments(mass=mass, centroid=centroid, cost=np.zeros(len(pos)))
+    mid = 0.5 * (pts[0] + pts[-1])              # points are row-major sorted: first and last rows bound y
+    mid[0] = 0.5 * (pts[:, 0].min() + pts[:, 0].max())
+    qx, qy = pts[:, 0] - mid[0], pts[:, 1] - mid[1]
+    s2 = np.bincount(owner, weights=phi * (qx * qx + qy * qy), minlength=len(pos))[: len(pos)] * cell_area
+    px, py = pos[:, 0] - mid[0], pos[:, 1] - mid[1]
+    s1x, s1y = mx - mass * mid[0], my - mass * mid[1]
+    cost = np.maximum(s2 - 2.0 * (px * s1x + py * s1y) + (px * px + py * py) * mass, 0.0)
     return CellMoments(mass=mass, centroid=centroid, cost=cost)
 
 
