@@ -137,18 +137,27 @@ def labels_at(raster: Raster, flat_index: np.ndarray, sites: np.ndarray, *, bloc
     nbx = -(-raster.shape[1] // f) + 1                     # corners per row
     nby = -(-raster.shape[0] // f) + 1
     k00 = br * nbx + bc
-    need = np.zeros(nby * nbx, dtype=bool)
-    for off in (0, 1, nbx, nbx + 1):
-        need[k00 + off] = True
+    # per block, not per cell: the blocks in use, the corners they need (a block's corners are its own key,
+    # +1, +nbx, +nbx+1; the last corner column and row hold no block, so nothing wraps)
+    used = np.zeros(nby * nbx, dtype=bool)
+    used[k00] = True
+    need = used.copy()
+    need[1:] |= used[:-1]
+    need[nbx:] |= used[:-nbx]
+    need[nbx + 1:] |= used[:-nbx - 1]
     corner = np.flatnonzero(need)
     cy, cx = np.divmod(corner, nbx)
     step = raster.resolution * f
     pts = np.column_stack([raster.origin[0] + cx * step, raster.origin[1] + cy * step])
     corner_label = np.zeros(nby * nbx, dtype=np.intp)
     corner_label[corner] = tree.query(pts, workers=workers)[1]
-    a, b, c, d = (corner_label[k00 + off] for off in (0, 1, nbx, nbx + 1))
-    out = a.copy()
-    mixed = np.flatnonzero((a != b) | (a != c) | (a != d))
+    blocks = np.flatnonzero(used)
+    a, b, c, d = (corner_label[blocks + off] for off in (0, 1, nbx, nbx + 1))
+    # a block's label is its first corner's; -1 marks a mixed block (the corners disagree)
+    block_label = corner_label.copy()
+    block_label[blocks] = np.where((a != b) | (a != c) | (a != d), -1, a)
+    out = block_label[k00]
+    mixed = np.flatnonzero(out < 0)
     if len(mixed):
         pts = np.column_stack([raster.xs[cols[mixed]], raster.ys[rows[mixed]]])
         out[mixed] = _nearest_in_blocks(tree, s, raster, pts, k00[mixed], nbx, f, workers)
