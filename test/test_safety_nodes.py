@@ -431,9 +431,11 @@ def test_qp_not_solved_falls_back_to_zero_counted_and_logged(rig, capfd) -> None
                 between=peer.tick)
     # the solver's time limit is the documented fraction of the control period
     frac = node.core.config.cbf.time_limit_fraction
-    assert frac > 0 and node.core.cbf._solver.settings.time_limit == pytest.approx(frac * period)
-    (res,) = node.set_parameters([Parameter("cbf.max_iter", value=1)])
-    assert res.successful
+    assert frac > 0 and node.core.cbf.time_limit == pytest.approx(frac * period)
+    # one OSQP problem over every agent (agents no pair links are otherwise solved in closed form), capped at
+    # one iteration
+    results = node.set_parameters([Parameter("cbf.decompose", value=False), Parameter("cbf.max_iter", value=1)])
+    assert all(r.successful for r in results)
     assert _run(node, ex, peer, lambda: bool(peer.status) and peer.status[-1].qp_status.startswith("fallback")
                 and peer.status[-1].qp_fallbacks >= 3, between=peer.tick)
     assert all(np.all(peer.cmds[a][-1] == 0.0) for a in AGENTS)
@@ -443,7 +445,7 @@ def test_qp_not_solved_falls_back_to_zero_counted_and_logged(rig, capfd) -> None
     (res,) = node.set_parameters([Parameter("cbf.max_iter", value=4000)])
     assert _run(node, ex, peer, lambda: bool(peer.status) and not peer.status[-1].qp_status.startswith("fallback"),
                 between=peer.tick)
-    assert node.core.cbf._solver.settings.time_limit == pytest.approx(frac * 0.1)
+    assert node.core.cbf.time_limit == pytest.approx(frac * 0.1)
 
 
 @pytest.mark.parametrize("model, stamped", [("holonomic", False), ("holonomic", True), ("unicycle", True)])

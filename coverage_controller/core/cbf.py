@@ -28,7 +28,11 @@ agent was killed).  ``sharing = "joint"`` is the paper's QP as written.
 
 Pairs far enough apart that their row is implied by the speed limits are
 left out (see :attr:`CBFFilter.prune_radius`): the solution is the same as
-with every pair.
+with every pair.  What is left is block-diagonal: an agent in no remaining
+pair has only its own rows, and its part of the QP is the projection of
+``u_nom_i`` onto a convex polygon, solved exactly in closed form
+(:func:`project_polygons`); OSQP gets a problem over the agents of some
+pair only, set up afresh every step (``CBFConfig.decompose``).
 
 The filter returns a :class:`CBFResult` with the solver status; it never
 substitutes a command of its own: the controller decides the fallback.
@@ -52,7 +56,7 @@ from scipy.spatial import cKDTree
 
 from .config import CBFConfig
 
-__all__ = ["CBFFilter", "CBFResult", "pairs_within", "status_name"]
+__all__ = ["CBFFilter", "CBFResult", "pairs_within", "project_polygons", "status_name"]
 
 
 @contextlib.contextmanager
@@ -136,8 +140,105 @@ def pairs_within(positions: np.ndarray, radius: float) -> np.ndarray:
     return pairs[order].astype(np.intp)
 
 
+def project_polygons(dirs: np.ndarray, bounds: np.ndarray, points: np.ndarray,
+                     *, tol: float = 1e-12) -> tuple[np.ndarray, np.ndarray]:
+    """Nearest point of each convex polygon ``{x : dirs[s] x <= bounds[s]}`` to ``points[s]``.
+
+    Exact: the point itself when it is inside; otherwise the nearest point
+    lies on an edge (the projection onto that row's line) or at a vertex
+    (where two rows' lines meet), so the nearest of those candidates that
+    is inside every row is the answer.  A CBF-QP agent that no pair row
+    links to another is this problem: its speed polygon, workspace rows and
+    extra rows around ``u_nom``.
+
+    Parameters
+    ----------
+    dirs : (S, K, 2) float
+    bounds : (S, K) float
+        +inf: no row.
+    points : (S, 2) float
+    tol : float
+        Violation still counted as inside (rounding of the candidates).
+
+    Returns
+    -------
+    x : (S, 2) float
+    inside : (S,) bool
+        False where the polygon is empty (x is then the input point).
+    """
+    x = np.array(points, dtype=float).reshape(-1, 2)
+    s, k = np.shape(bounds)
+    inside = np.ones(s, dtype=bool)
+    if s == 0 or k == 0:
+        return x, inside
+    rows = np.isfinite(bounds)
+    a = np.where(rows[..., None], dirs, 0.0)
+    b = np.where(rows, bounds, 1.0)                      # no row: 0 . x <= 1
+    out = np.flatnonzero((np.einsum("skd,sd->sk", a, x) - b).max(axis=1) > tol)
+    if len(out) == 0:
+        return x, inside
+    a, b, x0 = a[out], b[out], x[out]
+    # onto the line of each row x0 violates: with the multiplier t > 0 of that row alone, such a point is
+    # optimal (KKT) as soon as it meets every row, which is the common case (u_nom beyond one side)
+    norm2 = (a * a).sum(axis=2)                          # (S', K)
+    t = (np.einsum("skd,sd->sk", a, x0) - b) / np.where(norm2 > 0, norm2, np.inf)
+    edge = x0[:, None, :] - t[..., None] * a             # (S', K, 2)
+    d2 = np.where((t > 0) & (_worst(edge, a, b) <= tol), (t * t) * norm2, np.inf)
+    best = np.argmin(d2, axis=1)
+    found = np.isfinite(d2[np.arange(len(out)), best])
+    x[out[found]] = edge[np.flatnonzero(found), best[found]]
+    rest = np.flatnonzero(~found)
+    if len(rest):
+        # otherwise the nearest point is a vertex, where two rows' lines meet, with x0 - v in the cone of
+        # their directions (both multipliers >= 0): those few candidates first, then, for an agent none of
+        # them serves (rounding at a multiplier of 0), every vertex
+        xr, got = _nearest_vertex(a[rest], b[rest], x0[rest], tol, cone=True)
+        if not got.all():
+            again = np.flatnonzero(~got)
+            xr[again], got[again] = _nearest_vertex(a[rest[again]], b[rest[again]], x0[rest[again]], tol, cone=False)
+        x[out[rest]] = np.where(got[:, None], xr, x[out[rest]])
+        inside[out[rest[~got]]] = False
+    return x, inside
+
+
+def _nearest_vertex(a: np.ndarray, b: np.ndarray, x0: np.ndarray, tol: float,
+                    *, cone: bool) -> tuple[np.ndarray, np.ndarray]:
+    """The nearest vertex ``a_k . v = b_k, a_l . v = b_l`` meeting every row, per polygon: (S, 2), found (S,).
+
+    With ``cone``, only vertices where ``x0 - v`` is a non-negative combination of ``a_k`` and ``a_l`` (the
+    KKT condition of the projection) are checked against every row.
+    """
+    s, k = b.shape
+    ki, li = np.triu_indices(k, 1)
+    a1, a2, b1, b2 = a[:, ki], a[:, li], b[:, ki], b[:, li]
+    det = a1[..., 0] * a2[..., 1] - a1[..., 1] * a2[..., 0]
+    meet = np.abs(det) > 1e-12
+    det = np.where(meet, det, 1.0)
+    vertex = np.stack([(b1 * a2[..., 1] - b2 * a1[..., 1]) / det, (a1[..., 0] * b2 - a2[..., 0] * b1) / det],
+                      axis=2)                            # (S, K(K-1)/2, 2)
+    r = x0[:, None, :] - vertex
+    if cone:
+        lk = (r[..., 0] * a2[..., 1] - r[..., 1] * a2[..., 0]) / det
+        ll = (a1[..., 0] * r[..., 1] - a1[..., 1] * r[..., 0]) / det
+        meet &= (lk >= 0) & (ll >= 0)
+    si, pi = np.nonzero(meet)
+    cand = vertex[si, pi]
+    worst = (np.einsum("qkd,qd->qk", a[si], cand) - b[si]).max(axis=1)
+    d2 = np.full(meet.shape, np.inf)
+    ok = worst <= tol
+    d2[si[ok], pi[ok]] = (r[si[ok], pi[ok]] ** 2).sum(axis=1)
+    best = np.argmin(d2, axis=1)
+    found = np.isfinite(d2[np.arange(s), best])
+    return vertex[np.arange(s), best], found
+
+
+def _worst(c: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Largest row violation ``max_k a_k . c - b_k`` of candidates ``c`` (S, C, 2) for rows (S, K, 2), (S, K)."""
+    return (c[:, :, None, 0] * a[:, None, :, 0] + c[:, :, None, 1] * a[:, None, :, 1] - b[:, None, :]).max(axis=2)
+
+
 class CBFFilter:
-    """Reusable CBF-QP for ``n_agents`` single integrators in a convex workspace.
+    """The CBF-QP for ``n_agents`` single integrators in a convex workspace.
 
     Parameters
     ----------
@@ -184,15 +285,9 @@ class CBFFilter:
         normals /= np.linalg.norm(normals, axis=1, keepdims=True)
         self._edge_n = normals if settings.boundary else np.zeros((0, 2))
         self._edge_b = np.einsum("ij,ij->i", normals, ws) if settings.boundary else np.zeros(0)
-        self._solver: osqp.OSQP | None = None
-        self._fresh = True
-        self._pairs = np.zeros((0, 2), dtype=np.intp)
-        self._keys = np.zeros(0, dtype=np.intp)
-        self._perm = np.zeros(0, dtype=np.intp)
-        self._A: sp.csc_matrix | None = None
-        self._x: np.ndarray | None = None
-        self._y: np.ndarray | None = None
-        self._static = self._static_rows()
+        self.decompose = bool(settings.decompose)
+        self._solver: osqp.OSQP | None = None        # the last OSQP problem solved (a new one every step)
+        self._u: np.ndarray | None = None            # last step's accepted command, for warm_start
 
     # ------------------------------------------------------------------ assembly
 
@@ -213,22 +308,6 @@ class CBFFilter:
         a = 2.0 * self.vmax / self.gamma
         return a + math.sqrt(a * a + self.d * self.d) + 1e-9
 
-    def _static_rows(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Row, column, value triplets of each agent's own rows: speed polygon, boundary, extra rows.
-
-        The speed and boundary values are the same every step; the values of
-        the ``extra_rows`` (e.g. a unicycle's turn-rate limit, which depends
-        on its heading) are filled in by :meth:`filter`.
-        """
-        n, dirs, nrm = self.n, self._speed_dirs, self._edge_n
-        per_agent = np.vstack([dirs, nrm, np.zeros((self.extra_rows, 2))])   # (M + E + R, 2)
-        k = len(per_agent)
-        rows = np.repeat(np.arange(n * k), 2)
-        agent = np.repeat(np.arange(n), k)
-        cols = np.stack([2 * agent, 2 * agent + 1], axis=1).ravel()
-        vals = np.tile(per_agent, (n, 1)).ravel()
-        return rows, cols, vals
-
     @staticmethod
     def _keep(pairs: np.ndarray, fix: np.ndarray, gone: np.ndarray) -> np.ndarray:
         """Drop pairs of two fixed agents (both still) and pairs with an absent agent."""
@@ -237,38 +316,48 @@ class CBFFilter:
         i, j = pairs[:, 0], pairs[:, 1]
         return pairs[~(fix[i] & fix[j]) & ~gone[i] & ~gone[j]]
 
-    def _covers(self, needed: np.ndarray) -> bool:
-        """Whether the current pattern holds every pair in ``needed``."""
-        if len(needed) == 0:
-            return True
-        if len(self._keys) == 0:
-            return False
-        keys = needed[:, 0] * self.n + needed[:, 1]
-        pos = np.searchsorted(self._keys, keys)
-        return bool(np.all((pos < len(self._keys)) & (self._keys[np.minimum(pos, len(self._keys) - 1)] == keys)))
+    def _agent_rows(self, pos: np.ndarray, fix: np.ndarray, extra_dirs: np.ndarray | None,
+                    extra_bounds: np.ndarray | None, tol: float) -> tuple[np.ndarray, np.ndarray]:
+        """Each agent's own rows ``a . u_i <= b`` (speed polygon, workspace edges, extra rows), tightened by
+        ``tol``: directions (N, K, 2) and bounds (N, K); a bound of +inf is no row."""
+        n, m = self.n, len(self._speed_dirs)
+        speed_u = np.full((n, m), self.v_in - tol)
+        speed_u[fix] = 0.0                                                # the polygon shrinks to u = 0
+        parts_a = [np.broadcast_to(self._speed_dirs, (n, m, 2))]
+        parts_b = [speed_u]
+        if len(self._edge_n):
+            slack = self._edge_b[None, :] - pos @ self._edge_n.T          # (N, E) distance inside each edge
+            edge_u = np.maximum(self.gamma * slack, -0.5 * self.v_in) - tol  # outside: move back in
+            edge_u[fix] = np.inf
+            parts_a.append(np.broadcast_to(self._edge_n, (n, len(self._edge_n), 2)))
+            parts_b.append(edge_u)
+        if self.extra_rows:
+            parts_a.append(extra_dirs)
+            parts_b.append(np.where(fix[:, None], np.inf, extra_bounds - tol))
+        return np.concatenate(parts_a, axis=1), np.concatenate(parts_b, axis=1)
 
-    def _new_pattern(self, pairs: np.ndarray) -> None:
-        """Fix the sparsity pattern for ``pairs`` (sorted) and the order of its CSC data."""
+    def _assemble(self, pairs: np.ndarray, nrm: np.ndarray, agents: np.ndarray,
+                  dirs: np.ndarray) -> sp.csc_matrix:
+        """The constraint matrix over ``agents`` (sorted): pair rows, then each agent's own rows."""
+        m = len(agents)
+        col = np.full(self.n, -1, dtype=np.intp)
+        col[agents] = np.arange(m)
         p = len(pairs)
-        i, j = pairs[:, 0], pairs[:, 1]
+        i, j = col[pairs[:, 0]], col[pairs[:, 1]]
         if self.split:       # row 2k: agent i's half, row 2k+1: agent j's half
             prow = (2 * np.arange(p)[:, None] + np.array([0, 0, 1, 1])[None, :]).ravel()
         else:                # row k: the paper's joint row
             prow = np.repeat(np.arange(p), 4)
         pcol = np.stack([2 * i, 2 * i + 1, 2 * j, 2 * j + 1], axis=1).ravel()
-        srow, scol, _ = self._static
+        pval = np.stack([nrm[:, 0], nrm[:, 1], -nrm[:, 0], -nrm[:, 1]], axis=1).ravel()
         n_pair_rows = p * (2 if self.split else 1)
-        rows = np.concatenate([prow, srow + n_pair_rows])
+        k = dirs.shape[1]
+        srow = n_pair_rows + np.repeat(np.arange(m * k), 2)
+        scol = np.tile(np.arange(2 * m).reshape(m, 1, 2), (1, k, 1)).ravel()
+        rows = np.concatenate([prow, srow])
         cols = np.concatenate([pcol, scol])
-        m_rows = n_pair_rows + self.n * (len(self._speed_dirs) + len(self._edge_n) + self.extra_rows)
-        order = sp.csc_matrix((np.arange(1, len(rows) + 1, dtype=float), (rows, cols)), shape=(m_rows, 2 * self.n))
-        order.sort_indices()
-        self._perm = order.data.astype(np.intp) - 1
-        self._A = order.copy()
-        self._pairs = pairs
-        self._keys = pairs[:, 0] * self.n + pairs[:, 1]
-        self._fresh = True
-        self._y = None                   # the rows changed: last step's duals no longer match them
+        vals = np.concatenate([pval, dirs[agents].ravel()])
+        return sp.csc_matrix((vals, (rows, cols)), shape=(n_pair_rows + m * k, 2 * m))
 
     def _pair_rows(self, pos: np.ndarray, pairs: np.ndarray, extra: np.ndarray,
                    fix: np.ndarray | None = None, *, clip: bool = False) -> tuple[np.ndarray, np.ndarray]:
@@ -345,6 +434,7 @@ class CBFFilter:
             extra = extra.copy()
             extra[gone] = 0.0
             fix = fix | gone
+        extra_dirs = extra_bounds = None
         if self.extra_rows:
             if agent_rows is None:
                 raise ValueError(f"this filter has {self.extra_rows} extra rows per agent: give agent_rows")
@@ -357,84 +447,73 @@ class CBFFilter:
             return CBFResult(None, False, "rejected:non_finite_input", 0, time.perf_counter() - t0, 0, math.inf)
         un[fix] = 0.0
         radius = self.prune_radius + 2.0 * float(extra.max(initial=0.0))
-        needed = self._keep(pairs_within(pos, radius), fix, gone)
-        if not (self._solver is not None and self._covers(needed)):
-            # a new sparsity pattern: every pair within radius + band, so that it lasts many steps
-            self._new_pattern(self._keep(pairs_within(pos, radius + self.settings.pattern_band), fix, gone))
-        pairs = self._pairs
+        pairs = self._keep(pairs_within(pos, radius), fix, gone)
         p = len(pairs)
-        nrm, lower_pairs = self._pair_rows(pos, pairs, extra, fix)
-        if p:
-            dist = np.linalg.norm(pos[pairs[:, 0]] - pos[pairs[:, 1]], axis=1)
-            live = (dist <= radius) & ~(fix[pairs[:, 0]] & fix[pairs[:, 1]]) & ~gone[pairs[:, 0]] & ~gone[pairs[:, 1]]
-            rows_live = np.repeat(live, 2) if self.split else live
-            lower_pairs = np.where(rows_live, lower_pairs, -np.inf)   # rows of pairs out of range are inactive
-        else:
-            live = rows_live = np.zeros(0, dtype=bool)
-        pval = np.stack([nrm[:, 0], nrm[:, 1], -nrm[:, 0], -nrm[:, 1]], axis=1).ravel()
-        A = self._A
-        svals = self._static[2]
-        if self.extra_rows:
-            svals = svals.copy()
-            svals.reshape(self.n, -1, 2)[:, -self.extra_rows:, :] = extra_dirs
-        A.data[:] = np.concatenate([pval, svals])[self._perm]
-
-        # every row is tightened by the accepted violation, so an accepted point meets the true rows
-        tol = self.settings.max_violation
-        lower_pairs = lower_pairs + tol
-        speed_u = np.full((self.n, len(self._speed_dirs)), self.v_in - tol)
-        speed_u[fix] = 0.0                                                # the polygon shrinks to u = 0
-        if len(self._edge_n):
-            slack = self._edge_b[None, :] - pos @ self._edge_n.T          # (N, E) distance inside each edge
-            edge_u = np.maximum(self.gamma * slack, -0.5 * self.v_in) - tol  # outside: move back in
-            edge_u[fix] = np.inf
-        else:
-            edge_u = np.zeros((self.n, 0))
-        if self.extra_rows:
-            extra_u = np.where(fix[:, None], np.inf, extra_bounds - tol)
-            upper_static = np.hstack([speed_u, edge_u, extra_u]).ravel()
-        else:
-            upper_static = np.hstack([speed_u, edge_u]).ravel()
-        lower = np.concatenate([lower_pairs, np.full(len(upper_static), -np.inf)])
-        upper = np.concatenate([np.full(len(lower_pairs), np.inf), upper_static])
-        q = -un.ravel()
-
-        s = self.settings
-        if self._fresh:
-            solver = osqp.OSQP()
-            time_limit = s.time_limit_fraction * self.period if s.time_limit_fraction > 0 else 1e10
-            solver.setup(sp.identity(2 * self.n, format="csc"), q, A, lower, upper,
-                         verbose=False, eps_abs=s.eps_abs, eps_rel=s.eps_rel, max_iter=s.max_iter,
-                         polishing=s.polishing == "always", warm_starting=s.warm_start, time_limit=time_limit,
-                         scaled_termination=False, adaptive_rho_interval=s.adaptive_rho_interval)
-            self._solver, self._fresh = solver, False
-        else:
-            # the values go to OSQP even when unchanged: the refactorisation that comes with them also resets
-            # ADMM's adapted step size (skipping it took 325 iterations per step at N = 200 instead of 125)
-            self._solver.update(q=q, l=lower, u=upper, Ax=A.data)
-        p = int(live.sum())
-        if s.warm_start and self._x is not None:
-            self._solver.warm_start(x=self._x, y=self._y)      # both: warm-starting x alone clears y
-        res, x, status, viol, iters = self._solve(A, lower, upper)
-        if status in _INFEASIBLE and s.clip_widening and p and np.any(extra > 0):
-            # the widened rows have no solution (crowded agents whose pose ages jittered): once more with each
-            # free pair's widening cut to the room it has, before everyone is stopped
-            _, clipped = self._pair_rows(pos, pairs, extra, fix, clip=True)
-            lower[: len(lower_pairs)] = np.where(rows_live, clipped, -np.inf) + tol
-            self._solver.update(l=lower)
-            res, x, status, viol, more = self._solve(A, lower, upper)
-            iters += more
-            status = f"{status}+clipped"
+        tol = self.settings.max_violation           # every row is tightened by it, so an accepted point meets
+        dirs, bounds = self._agent_rows(pos, fix, extra_dirs, extra_bounds, tol)   # the true rows
+        # the QP is block-diagonal over the agents no pair row links: those are solved in closed form, the
+        # others (the agents of some pair) by OSQP
+        coupled = np.unique(pairs) if self.decompose else np.arange(self.n)
+        alone = np.ones(self.n, dtype=bool)
+        alone[coupled] = False
+        u = np.zeros((self.n, 2))
+        u[alone], inside = project_polygons(dirs[alone], bounds[alone], un[alone])
+        viol = float(np.max(np.einsum("skd,sd->sk", dirs[alone], u[alone]) - bounds[alone], initial=0.0))
+        status, iters = "solved", 0
+        if not inside.all():
+            status, viol = "primal_infeasible", math.inf
+        elif len(coupled):
+            x, status, qp_viol, iters = self._solve_coupled(pos, un, fix, extra, pairs, coupled, dirs, bounds)
+            u[coupled] = x.reshape(-1, 2)
+            viol = max(viol, qp_viol)
         elapsed = time.perf_counter() - t0
+        s = self.settings
         if not (status.split("+")[0] in _ACCEPTABLE and viol <= s.max_violation):
-            self._x = self._y = None
+            self._u = None
             if status.split("+")[0] in _ACCEPTABLE:
                 status = f"rejected:violation_{viol:.2e}"
             return CBFResult(None, False, status, iters, elapsed, p, viol)
-        self._x = x
-        y = np.asarray(res.y, dtype=float) if res.y is not None else None
-        self._y = y if y is not None and y.shape == lower.shape and np.all(np.isfinite(y)) else None
-        return CBFResult(x.reshape(self.n, 2), True, status, iters, elapsed, p, viol)
+        self._u = u.copy()
+        return CBFResult(u, True, status, iters, elapsed, p, viol)
+
+    @property
+    def time_limit(self) -> float | None:
+        """OSQP's time limit per solve (s), or None when there is none."""
+        s = self.settings
+        return s.time_limit_fraction * self.period if s.time_limit_fraction > 0 else None
+
+    def _solve_coupled(self, pos: np.ndarray, un: np.ndarray, fix: np.ndarray, extra: np.ndarray,
+                       pairs: np.ndarray, agents: np.ndarray, dirs: np.ndarray,
+                       bounds: np.ndarray) -> tuple[np.ndarray, str, float, int]:
+        """OSQP on the agents of some pair: (point, status, violation, iterations)."""
+        s = self.settings
+        tol = s.max_violation
+        nrm, lower_pairs = self._pair_rows(pos, pairs, extra, fix)
+        A = self._assemble(pairs, nrm, agents, dirs)
+        own = bounds[agents].ravel()
+        lower = np.concatenate([lower_pairs + tol, np.full(len(own), -np.inf)])
+        upper = np.concatenate([np.full(len(lower_pairs), np.inf), own])
+        solver = osqp.OSQP()
+        limit = self.time_limit
+        solver.setup(sp.identity(A.shape[1], format="csc"), -un[agents].ravel(), A, lower, upper,
+                     verbose=False, eps_abs=s.eps_abs, eps_rel=s.eps_rel, max_iter=s.max_iter,
+                     polishing=s.polishing == "always", warm_starting=s.warm_start,
+                     time_limit=1e10 if limit is None else limit, scaled_termination=False,
+                     adaptive_rho_interval=s.adaptive_rho_interval)
+        self._solver = solver
+        if s.warm_start and self._u is not None:
+            solver.warm_start(x=self._u[agents].ravel())
+        res, x, status, viol, iters = self._solve(A, lower, upper)
+        if status in _INFEASIBLE and s.clip_widening and len(pairs) and np.any(extra > 0):
+            # the widened rows have no solution (crowded agents whose pose ages jittered): once more with each
+            # free pair's widening cut to the room it has, before everyone is stopped
+            _, clipped = self._pair_rows(pos, pairs, extra, fix, clip=True)
+            lower[: len(lower_pairs)] = clipped + tol
+            solver.update(l=lower)
+            res, x, status, viol, more = self._solve(A, lower, upper)
+            iters += more
+            status = f"{status}+clipped"
+        return x, status, viol, iters
 
     def _solve(self, A: sp.csc_matrix, lower: np.ndarray,
                upper: np.ndarray) -> tuple[Any, np.ndarray, str, float, int]:

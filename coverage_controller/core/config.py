@@ -156,15 +156,21 @@ class CBFConfig:
         of its data.  25 took 125 iterations per step at N = 200 (as the
         automatic one), and fewer with many pairs.
     warm_start : bool
-        Start ADMM from last step's solution.  Off by default: at N = 200 the
+        Start ADMM from last step's commands of the same agents (the primal
+        point only: the rows differ from step to step).  Off by default:
+        measured when one OSQP problem was kept across steps, at N = 200 the
         warm-started ADMM took 430 iterations per step (the previous active
         set is a poor start once the agents have moved) and hit the time
-        limit at 2 of 20 steps, against 125 iterations from cold.
-    pattern_band : float
-        The QP's sparsity pattern holds every pair within the pruning radius
-        plus this band (m); rows beyond the radius are inactive.  The pattern
-        (and the OSQP set-up) is rebuilt only when a pair enters it, so
-        warm-started updates serve most steps.  No effect on the solution.
+        limit at 2 of 20 steps, against 125 iterations from cold; and it
+        changes the paper runs' trajectories.
+    decompose : bool
+        Solve the agents that no pair row links to another (none within the
+        pruning radius) in closed form, and only the others with OSQP.  The
+        QP is block-diagonal over them, so the solution is the same (an
+        agent alone is the exact projection of its ``u_nom`` onto its speed
+        polygon and workspace rows, :func:`~.cbf.project_polygons`); ADMM
+        then works on the pairs that matter only.  False: every agent in
+        one OSQP problem.
     clip_widening : bool
         When the QP with every pair's safety distance grown by both agents'
         ``extra_radius`` (pose age and actuation delay times the speed
@@ -189,7 +195,7 @@ class CBFConfig:
     max_iter: int = 20000
     time_limit_fraction: float = 0.5
     max_violation: float = 1e-5
-    pattern_band: float = 0.5
+    decompose: bool = True
     polishing: str = "on_demand"
     adaptive_rho_interval: int = 25
     warm_start: bool = False
@@ -374,7 +380,6 @@ def validate_controller(cfg: ControllerConfig) -> None:
     c = cfg.cbf
     _finite_positive(c.margin, "cbf.margin", allow_zero=True)
     _check(isinstance(c.speed_sides, int) and c.speed_sides >= 4, "cbf.speed_sides", "must be an integer >= 4")
-    _finite_positive(c.pattern_band, "cbf.pattern_band", allow_zero=True)
     _check(c.sharing in ("split", "joint"), "cbf.sharing", f"must be 'split' or 'joint', got {c.sharing!r}")
     _check(isinstance(c.adaptive_rho_interval, int) and c.adaptive_rho_interval >= 1, "cbf.adaptive_rho_interval",
            f"must be an integer >= 1, got {c.adaptive_rho_interval!r}")

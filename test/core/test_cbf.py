@@ -8,7 +8,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from coverage_controller.core.cbf import CBFFilter, pairs_within, status_name
+from coverage_controller.core.cbf import CBFFilter, pairs_within, project_polygons, status_name
 from coverage_controller.core.config import CBFConfig
 
 WS = ((0.0, 0.0), (10.0, 0.0), (10.0, 10.0), (0.0, 10.0))
@@ -264,3 +264,106 @@ def test_a_fixed_partner_keeps_its_full_growth_when_the_rows_are_cut():
     assert np.all(cut[:2] + f.settings.max_violation <= 0)    # cut: u = 0 meets the tightened rows
     np.testing.assert_array_equal(cut[2], full[2])            # the stale agent's pair: the full growth
     assert cut[2, 0] > 0                                      # agent 2 is still pushed out of its disk
+
+
+# ---------------------------------------------------------------- the closed form of a lone agent's QP
+
+def _square(s):
+    """Rows of the square |x| <= 1, |y| <= 1, for each of s agents."""
+    a = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
+    return np.broadcast_to(a, (s, 4, 2)), np.ones((s, 4))
+
+
+def test_projection_onto_a_square_known_answers():
+    a, b = _square(5)
+    pts = np.array([[0.3, -0.2], [2.0, 0.5], [2.0, 3.0], [-5.0, -1.0], [0.0, -1.5]])
+    x, inside = project_polygons(a, b, pts)
+    np.testing.assert_allclose(x, [[0.3, -0.2], [1.0, 0.5], [1.0, 1.0], [-1.0, -1.0], [0.0, -1.0]], atol=1e-15)
+    assert inside.all()
+
+
+def test_projection_reports_an_empty_polygon_and_ignores_rows_with_no_bound():
+    a = np.array([[[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0]]] * 2)
+    b = np.array([[-1.0, -1.0, np.inf],            # x <= -1 and x >= 1: empty
+                  [1.0, 1.0, np.inf]])             # |x| <= 1, no bound on y
+    x, inside = project_polygons(a, b, np.array([[0.0, 0.0], [3.0, 7.0]]))
+    assert not inside[0] and inside[1]
+    np.testing.assert_allclose(x[1], [1.0, 7.0])
+
+
+def test_projection_equals_osqp_on_random_polygons():
+    """Against OSQP at tight tolerances: speed polygons cut by random half-planes, points inside and out."""
+    rng = np.random.default_rng(3)
+    import scipy.sparse as sp
+    m = 8
+    ang = (2 * np.arange(m) + 1) * math.pi / m
+    speed = np.column_stack([np.cos(ang), np.sin(ang)])
+    checked = vertices = 0
+    for _ in range(300):
+        cut = rng.normal(size=(3, 2))
+        cut /= np.linalg.norm(cut, axis=1, keepdims=True)
+        a = np.vstack([speed, cut])
+        b = np.concatenate([np.full(m, 0.46), rng.uniform(-0.3, 0.5, 3)])
+        pt = rng.normal(0, 0.8, 2)
+        x, inside = project_polygons(a[None], b[None], pt[None])
+        solver = osqp.OSQP()
+        solver.setup(sp.identity(2, format="csc"), -pt, sp.csc_matrix(a), np.full(len(b), -np.inf), b,
+                     verbose=False, eps_abs=1e-10, eps_rel=1e-10, max_iter=200000, polishing=True)
+        res = solver.solve(raise_error=False)
+        if status_name(res.info.status_val).startswith("primal_infeasible"):
+            assert not inside[0]
+            continue
+        assert inside[0]
+        np.testing.assert_allclose(x[0], res.x, atol=1e-7)
+        checked += 1
+        vertices += int(np.sum(np.abs(a @ x[0] - b) < 1e-9) >= 2)
+    assert checked > 200 and vertices > 10          # both the edge and the vertex cases were met
+
+
+def test_decomposed_and_single_qp_solutions_agree():
+    """Agents no pair links are solved in closed form; the result equals one OSQP problem over everyone,
+    with fixed agents, grown radii and agents out of every pair's range among them."""
+    from dataclasses import replace
+    rng = np.random.default_rng(19)
+    whole = replace(CBFConfig(time_limit_fraction=0.0), decompose=False)
+    alone_seen = coupled_seen = 0
+    for _ in range(25):
+        n = int(rng.integers(4, 25))
+        p = _layout(rng, n, 0.5)
+        u_nom = rng.normal(0, 1.0, (n, 2))
+        fixed = rng.random(n) < 0.15
+        extra = np.where(rng.random(n) < 0.2, rng.uniform(0, 0.2, n), 0.0)
+        a = make(n)
+        ra = a.filter(p, u_nom, fixed=fixed, extra_radius=extra)
+        rb = CBFFilter(n_agents=n, d_min=0.5, gamma=1.0, max_speed=0.5, period=T, workspace=WS,
+                       settings=whole).filter(p, u_nom, fixed=fixed, extra_radius=extra)
+        assert ra.ok == rb.ok
+        if ra.ok:
+            np.testing.assert_allclose(ra.u, rb.u, atol=1e-5)
+        radius = a.prune_radius + 2 * extra.max()
+        in_pair = np.zeros(n, bool)
+        in_pair[pairs_within(p, radius).ravel()] = True
+        alone_seen += int((~in_pair).sum())
+        coupled_seen += int(in_pair.sum())
+    assert alone_seen > 20 and coupled_seen > 20
+
+
+def test_with_every_agent_alone_no_osqp_problem_is_set_up():
+    f = make(3)
+    res = f.filter(np.array([[1.0, 1.0], [5.0, 5.0], [9.0, 9.0]]), np.array([[3.0, 0.0], [0.1, 0.1], [0.0, 0.0]]))
+    assert res.ok and res.status == "solved" and res.iterations == 0 and res.n_pairs == 0
+    assert f._solver is None
+    # the 8-gon has a vertex on the x axis, on the speed circle (less the rows' tightening)
+    np.testing.assert_allclose(res.u[0], [f.vmax - f.settings.max_violation / math.cos(math.pi / 8), 0.0],
+                               atol=1e-12)
+    np.testing.assert_allclose(res.u[1], [0.1, 0.1])
+
+
+def test_the_osqp_problem_of_the_linked_agents_has_the_time_limit():
+    f = CBFFilter(n_agents=3, d_min=0.5, gamma=1.0, max_speed=0.5, period=T, workspace=WS,
+                  settings=CBFConfig(time_limit_fraction=0.5))
+    res = f.filter(np.array([[4.0, 5.0], [4.8, 5.0], [9.0, 9.0]]), np.array([[0.5, 0.0], [-0.5, 0.0], [0.0, 0.0]]))
+    assert res.ok and res.n_pairs == 1 and res.iterations > 0
+    assert f.time_limit == pytest.approx(0.5 * T)
+    assert f._solver.settings.time_limit == pytest.approx(f.time_limit)
+    assert f._solver.settings.time_limit > 0
