@@ -383,7 +383,8 @@ class CBFFilter:
             room = dist - self.d - 4.0 * self.settings.max_violation / self.gamma
             widen = np.where(fix[i] | fix[j], widen, np.minimum(widen, np.maximum(room, 0.0)))
         d = self.d + widen
-        h = dist**2 - d**2
+        with np.errstate(over="ignore"):     # agents ~1e154 m apart: h = inf, a row that never binds
+            h = dist**2 - d**2
         full = np.where(safe, -self.gamma * h / (2.0 * np.maximum(dist, 1e-9)), self.v_in)
         if not self.split:
             # agents already closer than d: ask for separation, but no faster than feasible
