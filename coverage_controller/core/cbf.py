@@ -464,7 +464,8 @@ class CBFFilter:
         if not inside.all():
             status, viol = "primal_infeasible", math.inf
         elif len(coupled):
-            x, status, qp_viol, iters = self._solve_coupled(pos, un, fix, extra, pairs, coupled, dirs, bounds)
+            x, status, qp_viol, iters = self._solve_coupled(pos, un, fix, extra, pairs, coupled, dirs, bounds,
+                                                            t0=t0)
             u[coupled] = x.reshape(-1, 2)
             viol = max(viol, qp_viol)
         elapsed = time.perf_counter() - t0
@@ -484,9 +485,13 @@ class CBFFilter:
         return s.time_limit_fraction * self.period if s.time_limit_fraction > 0 else None
 
     def _solve_coupled(self, pos: np.ndarray, un: np.ndarray, fix: np.ndarray, extra: np.ndarray,
-                       pairs: np.ndarray, agents: np.ndarray, dirs: np.ndarray,
-                       bounds: np.ndarray) -> tuple[np.ndarray, str, float, int]:
-        """OSQP on the agents of some pair: (point, status, violation, iterations)."""
+                       pairs: np.ndarray, agents: np.ndarray, dirs: np.ndarray, bounds: np.ndarray,
+                       *, t0: float) -> tuple[np.ndarray, str, float, int]:
+        """OSQP on the agents of some pair: (point, status, violation, iterations).
+
+        ``t0`` (``time.perf_counter()``) is when the step's filter started: a restart after an ADMM stall
+        only gets what is left of the time limit.
+        """
         s = self.settings
         tol = s.max_violation
         nrm, lower_pairs = self._pair_rows(pos, pairs, extra, fix)
@@ -494,27 +499,43 @@ class CBFFilter:
         own = bounds[agents].ravel()
         lower = np.concatenate([lower_pairs + tol, np.full(len(own), -np.inf)])
         upper = np.concatenate([np.full(len(lower_pairs), np.inf), own])
-        solver = osqp.OSQP()
+        q = -un[agents].ravel()
         limit = self.time_limit
-        solver.setup(sp.identity(A.shape[1], format="csc"), -un[agents].ravel(), A, lower, upper,
-                     verbose=False, eps_abs=s.eps_abs, eps_rel=s.eps_rel, max_iter=s.max_iter,
-                     polishing=s.polishing == "always", warm_starting=s.warm_start,
-                     time_limit=1e10 if limit is None else limit, scaled_termination=False,
-                     adaptive_rho_interval=s.adaptive_rho_interval)
-        self._solver = solver
+        self._setup(A, q, lower, upper, interval=s.adaptive_rho_interval, time_limit=limit)
         if s.warm_start and self._u is not None:
-            solver.warm_start(x=self._u[agents].ravel())
+            self._solver.warm_start(x=self._u[agents].ravel())
         res, x, status, viol, iters = self._solve(A, lower, upper)
         if status in _INFEASIBLE and s.clip_widening and len(pairs) and np.any(extra > 0):
             # the widened rows have no solution (crowded agents whose pose ages jittered): once more with each
             # free pair's widening cut to the room it has, before everyone is stopped
             _, clipped = self._pair_rows(pos, pairs, extra, fix, clip=True)
             lower[: len(lower_pairs)] = clipped + tol
-            solver.update(l=lower)
+            self._solver.update(l=lower)
             res, x, status, viol, more = self._solve(A, lower, upper)
             iters += more
             status = f"{status}+clipped"
+        left = None if limit is None else limit - (time.perf_counter() - t0)
+        if status.startswith("max_iter_reached") and s.restart_rho_interval > 0 and (left is None or left > 0):
+            # ADMM stalled (its step size cycling: a crowd of 32 agents on swarm_200 kept a dual residual of
+            # 0.02 for 50000 iterations, and converged in 3475 at an interval of 50): once more from a fresh
+            # set-up with another adaptation interval, before everyone is stopped
+            self._setup(A, q, lower, upper, interval=s.restart_rho_interval, time_limit=left)
+            res, x, status, viol, more = self._solve(A, lower, upper)
+            iters += more
+            status = f"{status}+restarted"
         return x, status, viol, iters
+
+    def _setup(self, A: sp.csc_matrix, q: np.ndarray, lower: np.ndarray, upper: np.ndarray, *, interval: int,
+               time_limit: float | None) -> None:
+        """A fresh OSQP problem (``self._solver``) with the settings and this step-size adaptation interval."""
+        s = self.settings
+        solver = osqp.OSQP()
+        solver.setup(sp.identity(A.shape[1], format="csc"), q, A, lower, upper,
+                     verbose=False, eps_abs=s.eps_abs, eps_rel=s.eps_rel, max_iter=s.max_iter,
+                     polishing=s.polishing == "always", warm_starting=s.warm_start,
+                     time_limit=1e10 if time_limit is None else time_limit, scaled_termination=False,
+                     adaptive_rho_interval=interval)
+        self._solver = solver
 
     def _solve(self, A: sp.csc_matrix, lower: np.ndarray,
                upper: np.ndarray) -> tuple[Any, np.ndarray, str, float, int]:

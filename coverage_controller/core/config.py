@@ -155,6 +155,15 @@ class CBFConfig:
         check`` on a live bag); a fixed interval makes the solver a function
         of its data.  25 took 125 iterations per step at N = 200 (as the
         automatic one), and fewer with many pairs.
+    restart_rho_interval : int
+        When ADMM stops at ``max_iter`` (a stall: its step size cycling),
+        solve once more from a fresh set-up with this adaptation interval,
+        in what is left of the time limit, before everyone is stopped (0: no
+        restart).  On ``swarm_200`` a crowd of 32 agents with radii grown by
+        0.175 m kept a dual residual of 0.02 for 50000 iterations at the
+        interval of 25 and converged in 3475 at 50; an interval of 50 for
+        every solve made 123 of 300 such steps fail instead of 0, so it is
+        only the second try.
     warm_start : bool
         Start ADMM from last step's commands of the same agents (the primal
         point only: the rows differ from step to step).  Off by default:
@@ -198,6 +207,7 @@ class CBFConfig:
     decompose: bool = True
     polishing: str = "on_demand"
     adaptive_rho_interval: int = 25
+    restart_rho_interval: int = 50
     warm_start: bool = False
     sharing: str = "split"
     clip_widening: bool = True
@@ -383,6 +393,8 @@ def validate_controller(cfg: ControllerConfig) -> None:
     _check(c.sharing in ("split", "joint"), "cbf.sharing", f"must be 'split' or 'joint', got {c.sharing!r}")
     _check(isinstance(c.adaptive_rho_interval, int) and c.adaptive_rho_interval >= 1, "cbf.adaptive_rho_interval",
            f"must be an integer >= 1, got {c.adaptive_rho_interval!r}")
+    _check(isinstance(c.restart_rho_interval, int) and c.restart_rho_interval >= 0, "cbf.restart_rho_interval",
+           f"must be an integer >= 0, got {c.restart_rho_interval!r}")
     _check(c.polishing in ("always", "on_demand", "never"), "cbf.polishing",
            f"must be 'always', 'on_demand' or 'never', got {c.polishing!r}")
     for name in ("eps_abs", "eps_rel", "max_violation"):

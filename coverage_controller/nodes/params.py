@@ -85,6 +85,9 @@ _DESCRIPTIONS: dict[str, str] = {
     "cbf.polishing": "OSQP polishing (an exact solve on the active set): always, on_demand or never",
     "cbf.adaptive_rho_interval": "ADMM iterations between OSQP's step-size adaptations (fixed, so that a solve "
                                  "depends on its data only)",
+    "cbf.restart_rho_interval": "after an ADMM stall (the iteration cap reached), solve once more from a fresh "
+                                "set-up with this step-size adaptation interval before stopping every agent (0: no "
+                                "restart)",
     "cbf.clip_widening": "when the QP with distances grown by pose age and delay is infeasible, retry with each "
                          "free pair's growth cut to the room it has, before stopping every agent",
     "cbf.decompose": "solve agents that no pair row links in closed form and only the others with OSQP (the same "
@@ -104,6 +107,7 @@ _RANGES: dict[str, tuple[float, float]] = {
     "cbf.speed_sides": (4, 1024),
     "cbf.max_iter": (1, 10_000_000),
     "cbf.adaptive_rho_interval": (1, 100_000),
+    "cbf.restart_rho_interval": (0, 100_000),
     "partition_block": (1, 256),
 }
 

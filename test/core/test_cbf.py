@@ -367,3 +367,31 @@ def test_the_osqp_problem_of_the_linked_agents_has_the_time_limit():
     assert f.time_limit == pytest.approx(0.5 * T)
     assert f._solver.settings.time_limit == pytest.approx(f.time_limit)
     assert f._solver.settings.time_limit > 0
+
+
+def test_an_admm_stall_is_restarted_with_another_step_size_interval():
+    """A crowd from swarm_200 on which ADMM stalls at the adaptation interval of 25 (iteration cap reached):
+    the restart solves it, and the point meets every row; with the restart off the step falls back."""
+    import json
+    from dataclasses import replace
+    from pathlib import Path
+
+    data = json.loads((Path(__file__).parent / "data" / "stalled_crowd_32.json").read_text())
+    p, u_nom = np.array(data["positions"]), np.array(data["u_nom"])
+    extra = np.full(len(p), data["extra_radius"])
+    ws = ((0.0, 0.0), (40.0, 0.0), (40.0, 40.0), (0.0, 40.0))
+
+    def solve(**kw):
+        f = CBFFilter(n_agents=len(p), d_min=0.5, gamma=5.0, max_speed=0.5, period=0.05, workspace=ws,
+                      settings=replace(CBFConfig(time_limit_fraction=0.0), **kw))
+        return f, f.filter(p, u_nom, extra_radius=extra)
+
+    _, off = solve(restart_rho_interval=0)
+    assert not off.ok and off.status == "max_iter_reached" and off.iterations == 20000
+    f, res = solve()
+    assert res.ok and res.status == "solved+restarted" and res.max_violation <= 1e-5
+    assert 20000 < res.iterations < 40000
+    # the same point as ADMM converging at the other interval from the start
+    _, ref = solve(adaptive_rho_interval=50)
+    assert ref.ok
+    np.testing.assert_allclose(res.u, ref.u, atol=1e-5)
