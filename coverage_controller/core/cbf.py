@@ -458,8 +458,9 @@ class CBFFilter:
         alone = np.ones(self.n, dtype=bool)
         alone[coupled] = False
         u = np.zeros((self.n, 2))
-        u[alone], inside = project_polygons(dirs[alone], bounds[alone], un[alone])
-        viol = float(np.max(np.einsum("skd,sd->sk", dirs[alone], u[alone]) - bounds[alone], initial=0.0))
+        lone_dirs, lone_bounds = dirs[alone], bounds[alone]
+        u[alone], inside = project_polygons(lone_dirs, lone_bounds, un[alone])
+        viol = float(np.max(np.einsum("skd,sd->sk", lone_dirs, u[alone]) - lone_bounds, initial=0.0))
         status, iters = "solved", 0
         if not inside.all():
             status, viol = "primal_infeasible", math.inf
