@@ -118,8 +118,8 @@ def _cell_totals(mass_ac: np.ndarray, mx_ac: np.ndarray, my_ac: np.ndarray, pts:
     centroid[ok, 1] = my[ok] / mass[ok]
     if len(pts) == 0:
         return CellMoments(mass=mass, centroid=centroid, cost=np.zeros(len(pos)))
-    mid = 0.5 * (pts[0] + pts[-1])              # points are row-major sorted: first and last rows bound y
-    mid[0] = 0.5 * (pts[:, 0].min() + pts[:, 0].max())
+    # the middle of the points' box (row-major sorted: the first and the last point bound y)
+    mid = (0.5 * (pts[:, 0].min() + pts[:, 0].max()), 0.5 * (pts[0, 1] + pts[-1, 1]))
     qx, qy = pts[:, 0] - mid[0], pts[:, 1] - mid[1]
     s2 = np.bincount(owner, weights=phi * (qx * qx + qy * qy), minlength=len(pos))[: len(pos)] * cell_area
     px, py = pos[:, 0] - mid[0], pos[:, 1] - mid[1]
