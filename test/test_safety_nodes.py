@@ -229,9 +229,12 @@ def test_nan_inf_zero_quaternion_and_garbage_polygons_are_dropped_and_counted(ri
         seen = node.counts["dropped_messages"]
         pub.publish(m)
         assert _run(node, ex, peer, lambda: node.counts["dropped_messages"] > seen, limit_s=5.0)
-    # a report with one good and one garbage polygon is kept; the garbage polygon is counted
+    # a report with one good and one garbage polygon is kept; the garbage polygon is counted (waited for: the
+    # status below can already count every dropped message before this report is read)
+    polygons = node.counts["dropped_polygons"]
     peer.det["agent_1"].publish(_detection("agent_1", regions=[[(5, 4), (5.5, 4), (5.5, 4.5)], [(1, 1), (1, 1)]],
                                            origin=(5.0, 4.5)))
+    assert _run(node, ex, peer, lambda: node.counts["dropped_polygons"] > polygons, limit_s=5.0)
     want = before + len(bad_poses) + len(bad_dets)
     ok = _run(node, ex, peer, lambda: bool(peer.status) and peer.status[-1].dropped_messages >= want,
               between=peer.tick, limit_s=5.0)
