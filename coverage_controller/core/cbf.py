@@ -232,6 +232,12 @@ def _nearest_vertex(a: np.ndarray, b: np.ndarray, x0: np.ndarray, tol: float,
     return vertex[np.arange(s), best], found
 
 
+def _violation(dirs: np.ndarray, bounds: np.ndarray, x: np.ndarray) -> float:
+    """Largest violation ``max a . x - b`` (0 when none) of points ``x`` (S, 2) for rows (S, K, 2), (S, K)."""
+    with np.errstate(invalid="ignore"):                      # a padded row: 0 . x - inf
+        return float(np.max(np.einsum("skd,sd->sk", dirs, x) - bounds, initial=0.0))
+
+
 def _worst(c: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Largest row violation ``max_k a_k . c - b_k`` of candidates ``c`` (S, C, 2) for rows (S, K, 2), (S, K)."""
     return (c[:, :, None, 0] * a[:, None, :, 0] + c[:, :, None, 1] * a[:, None, :, 1] - b[:, None, :]).max(axis=2)
@@ -359,6 +365,37 @@ class CBFFilter:
         vals = np.concatenate([pval, dirs[agents].ravel()])
         return sp.csc_matrix((vals, (rows, cols)), shape=(n_pair_rows + m * k, 2 * m))
 
+    def _with_halves(self, dirs: np.ndarray, bounds: np.ndarray, pos: np.ndarray, pairs: np.ndarray,
+                     extra: np.ndarray, fix: np.ndarray, tol: float, *, clip: bool = False,
+                     agents: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Own rows ``dirs`` (S, K, 2), ``bounds`` (S, K) of ``agents`` (default: all) with each agent's
+        halves of its pairs appended as rows ``a . u_i <= b``, tightened by ``tol`` and padded with +inf.
+
+        A half whose bound is at least the speed limit is left out: every point of the speed polygon meets
+        it (``a`` is a unit vector and the polygon lies inside the speed disk).
+        """
+        nrm, low = self._pair_rows(pos, pairs, extra, fix, clip=clip)
+        who = pairs.ravel()                                  # rows 2k, 2k+1: agent i's half, agent j's half
+        a = np.repeat(nrm, 2, axis=0) * np.tile([-1.0, 1.0], len(pairs))[:, None]
+        b = -low - tol
+        sel = b < self.vmax                                  # also drops a fixed agent's half (lower -inf)
+        if agents is not None:
+            slot = np.full(self.n, -1, dtype=np.intp)
+            slot[agents] = np.arange(len(agents))
+            who = slot[who]
+            sel &= who >= 0
+        who, a, b = who[sel], a[sel], b[sel]
+        order = np.argsort(who, kind="stable")
+        who, a, b = who[order], a[order], b[order]
+        count = np.bincount(who, minlength=len(bounds))
+        r = int(count.max(initial=0))
+        rank = np.arange(len(who)) - (np.cumsum(count) - count)[who]
+        half_a = np.zeros((len(bounds), r, 2))
+        half_b = np.full((len(bounds), r), np.inf)
+        half_a[who, rank] = a
+        half_b[who, rank] = b
+        return np.concatenate([dirs, half_a], axis=1), np.concatenate([bounds, half_b], axis=1)
+
     def _pair_rows(self, pos: np.ndarray, pairs: np.ndarray, extra: np.ndarray,
                    fix: np.ndarray | None = None, *, clip: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """Unit directions and lower bounds of the pair rows (two per pair when split).
@@ -447,30 +484,49 @@ class CBFFilter:
                 and np.all(extra >= 0)):
             return CBFResult(None, False, "rejected:non_finite_input", 0, time.perf_counter() - t0, 0, math.inf)
         un[fix] = 0.0
+        s = self.settings
         radius = self.prune_radius + 2.0 * float(extra.max(initial=0.0))
         pairs = self._keep(pairs_within(pos, radius), fix, gone)
         p = len(pairs)
         tol = self.settings.max_violation           # every row is tightened by it, so an accepted point meets
         dirs, bounds = self._agent_rows(pos, fix, extra_dirs, extra_bounds, tol)   # the true rows
-        # the QP is block-diagonal over the agents no pair row links: those are solved in closed form, the
-        # others (the agents of some pair) by OSQP
-        coupled = np.unique(pairs) if self.decompose else np.arange(self.n)
+        # the QP is block-diagonal over the agents no row links: those are solved in closed form, the others
+        # by OSQP.  Split, no row has two agents (each half is one agent's row): every agent is alone, with
+        # its halves of its pairs among its own rows.  Joint, the agents of some pair are linked.
+        separable = self.decompose and self.split
+        if not self.decompose:
+            coupled = np.arange(self.n)
+        else:
+            coupled = np.zeros(0, dtype=np.intp) if separable else np.unique(pairs)
         alone = np.ones(self.n, dtype=bool)
         alone[coupled] = False
         u = np.zeros((self.n, 2))
+        own_dirs, own_bounds = dirs, bounds
+        if separable and p:
+            dirs, bounds = self._with_halves(dirs, bounds, pos, pairs, extra, fix, tol)
         lone_dirs, lone_bounds = dirs[alone], bounds[alone]
         u[alone], inside = project_polygons(lone_dirs, lone_bounds, un[alone])
-        viol = float(np.max(np.einsum("skd,sd->sk", lone_dirs, u[alone]) - lone_bounds, initial=0.0))
         status, iters = "solved", 0
+        if separable and not inside.all() and s.clip_widening and p and np.any(extra > 0):
+            # an agent's rows with both partners' growth have no common point (a crowd whose pose ages
+            # jittered): that agent's halves once more with each free pair's growth cut to the room it has
+            redo = np.flatnonzero(~inside)
+            cut_dirs, cut_bounds = self._with_halves(own_dirs[redo], own_bounds[redo], pos, pairs, extra, fix,
+                                                     tol, clip=True, agents=redo)
+            u[redo], inside[redo] = project_polygons(cut_dirs, cut_bounds, un[redo])
+            kept = np.flatnonzero(~np.isin(np.arange(self.n), redo))
+            viol = max(_violation(dirs[kept], bounds[kept], u[kept]), _violation(cut_dirs, cut_bounds, u[redo]))
+            status = "solved+clipped"
+        else:
+            viol = _violation(lone_dirs, lone_bounds, u[alone])
         if not inside.all():
-            status, viol = "primal_infeasible", math.inf
+            status, viol = "primal_infeasible" + ("+clipped" if status.endswith("+clipped") else ""), math.inf
         elif len(coupled):
             x, status, qp_viol, iters = self._solve_coupled(pos, un, fix, extra, pairs, coupled, dirs, bounds,
                                                             t0=t0)
             u[coupled] = x.reshape(-1, 2)
             viol = max(viol, qp_viol)
         elapsed = time.perf_counter() - t0
-        s = self.settings
         if not (status.split("+")[0] in _ACCEPTABLE and viol <= s.max_violation):
             self._u = None
             if status.split("+")[0] in _ACCEPTABLE:

@@ -246,6 +246,12 @@ def test_widened_rows_with_no_solution_are_retried_with_the_growth_cut_to_the_ro
     gaps = np.linalg.norm(np.diff(nxt, axis=0), axis=1)
     assert np.all(gaps >= 0.7 - 1e-6), gaps
     assert np.all(np.linalg.norm(res.u, axis=1) <= 0.5 + 1e-9)
+    # split, each agent's rows are its own problem: only the inner agents, whose rows had no common point,
+    # were cut; the ends still move away at the pace the full growth asks of them
+    nrm, full = f._pair_rows(pos, np.array([[0, 1], [1, 2], [2, 3]]), extra, np.zeros(4, dtype=bool))
+    full = full.reshape(3, 2)
+    assert full[0, 0] > 0 and full[2, 1] > 0
+    assert nrm[0] @ res.u[0] >= full[0, 0] and -nrm[2] @ res.u[3] >= full[2, 1]
     # feasible without the growth: no retry, no cut
     res = f.filter(pos, np.zeros((4, 2)), extra_radius=np.zeros(4))
     assert res.ok and "clipped" not in res.status
@@ -320,32 +326,38 @@ def test_projection_equals_osqp_on_random_polygons():
     assert checked > 200 and vertices > 10          # both the edge and the vertex cases were met
 
 
-def test_decomposed_and_single_qp_solutions_agree():
-    """Agents no pair links are solved in closed form; the result equals one OSQP problem over everyone,
-    with fixed agents, grown radii and agents out of every pair's range among them."""
+@pytest.mark.parametrize("sharing", ["split", "joint"])
+def test_decomposed_and_single_qp_solutions_agree(sharing):
+    """Agents no row links are solved in closed form (split: every agent, its halves among its own rows;
+    joint: the agents of no pair); the result equals one OSQP problem over everyone, with fixed agents,
+    grown radii and agents out of every pair's range among them."""
     from dataclasses import replace
     rng = np.random.default_rng(19)
-    whole = replace(CBFConfig(time_limit_fraction=0.0), decompose=False)
-    alone_seen = coupled_seen = 0
+    base = replace(CBFConfig(time_limit_fraction=0.0), sharing=sharing)
+    whole = replace(base, decompose=False)
+    alone_seen = coupled_seen = solved = 0
     for _ in range(25):
         n = int(rng.integers(4, 25))
         p = _layout(rng, n, 0.5)
         u_nom = rng.normal(0, 1.0, (n, 2))
         fixed = rng.random(n) < 0.15
         extra = np.where(rng.random(n) < 0.2, rng.uniform(0, 0.2, n), 0.0)
-        a = make(n)
+        a = CBFFilter(n_agents=n, d_min=0.5, gamma=1.0, max_speed=0.5, period=T, workspace=WS, settings=base)
         ra = a.filter(p, u_nom, fixed=fixed, extra_radius=extra)
         rb = CBFFilter(n_agents=n, d_min=0.5, gamma=1.0, max_speed=0.5, period=T, workspace=WS,
                        settings=whole).filter(p, u_nom, fixed=fixed, extra_radius=extra)
         assert ra.ok == rb.ok
         if ra.ok:
             np.testing.assert_allclose(ra.u, rb.u, atol=1e-5)
+            solved += 1
+        if sharing == "split":
+            assert a._solver is None and ra.iterations == 0      # no OSQP problem at all
         radius = a.prune_radius + 2 * extra.max()
         in_pair = np.zeros(n, bool)
         in_pair[pairs_within(p, radius).ravel()] = True
         alone_seen += int((~in_pair).sum())
         coupled_seen += int(in_pair.sum())
-    assert alone_seen > 20 and coupled_seen > 20
+    assert alone_seen > 20 and coupled_seen > 20 and solved > 15
 
 
 def test_with_every_agent_alone_no_osqp_problem_is_set_up():
@@ -361,7 +373,7 @@ def test_with_every_agent_alone_no_osqp_problem_is_set_up():
 
 def test_the_osqp_problem_of_the_linked_agents_has_the_time_limit():
     f = CBFFilter(n_agents=3, d_min=0.5, gamma=1.0, max_speed=0.5, period=T, workspace=WS,
-                  settings=CBFConfig(time_limit_fraction=0.5))
+                  settings=CBFConfig(time_limit_fraction=0.5, sharing="joint"))   # split: no OSQP problem
     res = f.filter(np.array([[4.0, 5.0], [4.8, 5.0], [9.0, 9.0]]), np.array([[0.5, 0.0], [-0.5, 0.0], [0.0, 0.0]]))
     assert res.ok and res.n_pairs == 1 and res.iterations > 0
     assert f.time_limit == pytest.approx(0.5 * T)
@@ -381,9 +393,9 @@ def test_an_admm_stall_is_restarted_with_another_step_size_interval():
     extra = np.full(len(p), data["extra_radius"])
     ws = ((0.0, 0.0), (40.0, 0.0), (40.0, 40.0), (0.0, 40.0))
 
-    def solve(**kw):
+    def solve(**kw):     # the recorded problem: every agent in one OSQP problem (split is separable)
         f = CBFFilter(n_agents=len(p), d_min=0.5, gamma=5.0, max_speed=0.5, period=0.05, workspace=ws,
-                      settings=replace(CBFConfig(time_limit_fraction=0.0), **kw))
+                      settings=replace(CBFConfig(time_limit_fraction=0.0, decompose=False), **kw))
         return f, f.filter(p, u_nom, extra_radius=extra)
 
     _, off = solve(restart_rho_interval=0)
@@ -395,3 +407,8 @@ def test_an_admm_stall_is_restarted_with_another_step_size_interval():
     _, ref = solve(adaptive_rho_interval=50)
     assert ref.ok
     np.testing.assert_allclose(res.u, ref.u, atol=1e-5)
+    # split sharing separates per agent: decomposed, the crowd is 32 exact projections, and no ADMM
+    f, exact = solve(decompose=True)
+    assert exact.ok and exact.status == "solved" and exact.iterations == 0 and f._solver is None
+    assert exact.n_pairs == res.n_pairs > 0
+    np.testing.assert_allclose(exact.u, ref.u, atol=1e-5)
