@@ -1,4 +1,4 @@
-"""The centralized CBF-QP safety filter (eq. 11), solved with OSQP.
+"""The centralized CBF-QP safety filter (eq. 11): OSQP, and the exact projection where it separates.
 
 For all agents at once::
 
@@ -28,11 +28,13 @@ agent was killed).  ``sharing = "joint"`` is the paper's QP as written.
 
 Pairs far enough apart that their row is implied by the speed limits are
 left out (see :attr:`CBFFilter.prune_radius`): the solution is the same as
-with every pair.  What is left is block-diagonal: an agent in no remaining
-pair has only its own rows, and its part of the QP is the projection of
+with every pair.  What is left is block-diagonal over the agents no row
+links, and each such agent's part of the QP is the projection of
 ``u_nom_i`` onto a convex polygon, solved exactly in closed form
-(:func:`project_polygons`); OSQP gets a problem over the agents of some
-pair only, set up afresh every step (``CBFConfig.decompose``).
+(:func:`project_polygons`) (``CBFConfig.decompose``).  Split, no row has
+two agents, so every agent is such a block, its halves among its own rows,
+and the whole QP is solved so; joint, an agent in no remaining pair is, and
+OSQP gets a problem over the agents of some pair, set up afresh every step.
 
 The filter returns a :class:`CBFResult` with the solver status; it never
 substitutes a command of its own: the controller decides the fallback.

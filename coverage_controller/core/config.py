@@ -173,13 +173,17 @@ class CBFConfig:
         limit at 2 of 20 steps, against 125 iterations from cold; and it
         changes the paper runs' trajectories.
     decompose : bool
-        Solve the agents that no pair row links to another (none within the
-        pruning radius) in closed form, and only the others with OSQP.  The
-        QP is block-diagonal over them, so the solution is the same (an
-        agent alone is the exact projection of its ``u_nom`` onto its speed
-        polygon and workspace rows, :func:`~.cbf.project_polygons`); ADMM
-        then works on the pairs that matter only.  False: every agent in
-        one OSQP problem.
+        Solve the agents that no row links to another in closed form, and
+        only the others with OSQP.  The QP is block-diagonal over them, so
+        the solution is the same (such an agent's part is the exact
+        projection of its ``u_nom`` onto its own rows' polygon,
+        :func:`~.cbf.project_polygons`).  With ``sharing: split`` no row has
+        two agents, so every agent is solved so, its halves of its pairs
+        among its rows, and no OSQP problem is set up; with ``joint`` the
+        agents of some pair go to OSQP.  False: every agent in one OSQP
+        problem.  Measured on 15 QPs saved from free-running ``swarm_200``
+        fallbacks: OSQP needed 2000-13000 iterations (47-184 ms, past the
+        50 ms limit) where the projections took 3-5 ms.
     clip_widening : bool
         When the QP with every pair's safety distance grown by both agents'
         ``extra_radius`` (pose age and actuation delay times the speed
@@ -190,7 +194,10 @@ class CBFConfig:
         unseen for as long as its pose is old) keeps the full growth.  The
         full growth made crowded clusters infeasible whenever the pose ages
         jittered: free-running at 10 Hz, 20 of 400 steps of 15 agents fell
-        back to stopping everyone.  Cutting it on every step instead (not
+        back to stopping everyone.  Split and decomposed, only the agents
+        whose own rows have no common point are retried with the cut (each
+        agent's rows are its own problem), the others keep the full growth.
+        Cutting it on every step instead (not
         only on an infeasible one) broke d_min by 3 mm in the safety
         campaign (an agent gone silent, not yet stale, drifted into a
         partner that was no longer pushed away).  False: stop everyone.

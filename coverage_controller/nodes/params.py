@@ -90,8 +90,8 @@ _DESCRIPTIONS: dict[str, str] = {
                                 "restart)",
     "cbf.clip_widening": "when the QP with distances grown by pose age and delay is infeasible, retry with each "
                          "free pair's growth cut to the room it has, before stopping every agent",
-    "cbf.decompose": "solve agents that no pair row links in closed form and only the others with OSQP (the same "
-                     "solution: the QP is block-diagonal over them)",
+    "cbf.decompose": "solve agents that no row links in closed form and only the others with OSQP (the same "
+                     "solution: the QP is block-diagonal over them; split sharing links none, so no OSQP)",
     "cbf.warm_start": "start OSQP from last step's solution (off: measured slower, see the README)",
     "cbf.time_limit_fraction": "OSQP time limit as a fraction of the control period (0: none; wall clock only, "
                                "not applied under use_sim_time)",
