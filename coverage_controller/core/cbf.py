@@ -102,7 +102,9 @@ class CBFResult:
     Attributes
     ----------
     u : (N, 2) float or None
-        The filtered command when ``ok``; ``None`` otherwise.
+        The filtered command when ``ok``; with ``held``, every other
+        agent's verified command (and 0 for the held ones); ``None``
+        otherwise.
     ok : bool
         Solved (or solved inaccurately) *and* every constraint verified to
         within ``max_violation``, with a finite result.
@@ -115,6 +117,10 @@ class CBFResult:
         Pair constraints in the QP after pruning.
     max_violation : float
         Largest constraint violation of the returned point (m/s).
+    held : (N,) bool or None
+        When the QP separates per agent (split sharing, decomposed) and
+        only some agents' own rows have no common point: those agents (not
+        ``ok``, but the others' commands are in ``u``).  None otherwise.
     """
 
     u: np.ndarray | None
@@ -124,6 +130,7 @@ class CBFResult:
     solve_time_s: float
     n_pairs: int
     max_violation: float
+    held: np.ndarray | None = None
 
 
 def pairs_within(positions: np.ndarray, radius: float) -> np.ndarray:
@@ -234,10 +241,10 @@ def _nearest_vertex(a: np.ndarray, b: np.ndarray, x0: np.ndarray, tol: float,
     return vertex[np.arange(s), best], found
 
 
-def _violation(dirs: np.ndarray, bounds: np.ndarray, x: np.ndarray) -> float:
-    """Largest violation ``max a . x - b`` (0 when none) of points ``x`` (S, 2) for rows (S, K, 2), (S, K)."""
-    with np.errstate(invalid="ignore"):                      # a padded row: 0 . x - inf
-        return float(np.max(np.einsum("skd,sd->sk", dirs, x) - bounds, initial=0.0))
+def _violations(dirs: np.ndarray, bounds: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """(S,) largest violation ``max_k a_k . x - b_k`` (0 when none) of points ``x`` (S, 2) for rows (S, K, 2),
+    (S, K)."""
+    return np.max(np.einsum("skd,sd->sk", dirs, x) - bounds, axis=1, initial=0.0)
 
 
 def _worst(c: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -508,6 +515,8 @@ class CBFFilter:
             dirs, bounds = self._with_halves(dirs, bounds, pos, pairs, extra, fix, tol)
         lone_dirs, lone_bounds = dirs[alone], bounds[alone]
         u[alone], inside = project_polygons(lone_dirs, lone_bounds, un[alone])
+        agent_viol = np.zeros(self.n)
+        agent_viol[alone] = _violations(lone_dirs, lone_bounds, u[alone])
         status, iters = "solved", 0
         if separable and not inside.all() and s.clip_widening and p and np.any(extra > 0):
             # an agent's rows with both partners' growth have no common point (a crowd whose pose ages
@@ -516,23 +525,32 @@ class CBFFilter:
             cut_dirs, cut_bounds = self._with_halves(own_dirs[redo], own_bounds[redo], pos, pairs, extra, fix,
                                                      tol, clip=True, agents=redo)
             u[redo], inside[redo] = project_polygons(cut_dirs, cut_bounds, un[redo])
-            kept = np.flatnonzero(~np.isin(np.arange(self.n), redo))
-            viol = max(_violation(dirs[kept], bounds[kept], u[kept]), _violation(cut_dirs, cut_bounds, u[redo]))
+            agent_viol[redo] = _violations(cut_dirs, cut_bounds, u[redo])
             status = "solved+clipped"
-        else:
-            viol = _violation(lone_dirs, lone_bounds, u[alone])
+        held = None
         if not inside.all():
-            status, viol = "primal_infeasible" + ("+clipped" if status.endswith("+clipped") else ""), math.inf
+            status = "primal_infeasible" + ("+clipped" if status.endswith("+clipped") else "")
+            if separable:
+                # split, an agent's part is its own: the others' points stand; these have none (held at u = 0,
+                # what an agent that stops without warning does, which every partner's half already allows for)
+                held = ~inside
+                u[held] = 0.0
+                agent_viol[held] = 0.0
+            else:
+                agent_viol[:] = math.inf
         elif len(coupled):
             x, status, qp_viol, iters = self._solve_coupled(pos, un, fix, extra, pairs, coupled, dirs, bounds,
                                                             t0=t0)
             u[coupled] = x.reshape(-1, 2)
-            viol = max(viol, qp_viol)
+            agent_viol[coupled] = qp_viol
+        viol = float(agent_viol.max(initial=0.0))
         elapsed = time.perf_counter() - t0
         if not (status.split("+")[0] in _ACCEPTABLE and viol <= s.max_violation):
             self._u = None
             if status.split("+")[0] in _ACCEPTABLE:
                 status = f"rejected:violation_{viol:.2e}"
+            if held is not None and viol <= s.max_violation:
+                return CBFResult(u, False, status, iters, elapsed, p, viol, held)
             return CBFResult(None, False, status, iters, elapsed, p, viol)
         self._u = u.copy()
         return CBFResult(u, True, status, iters, elapsed, p, viol)

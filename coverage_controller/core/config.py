@@ -201,6 +201,16 @@ class CBFConfig:
         only on an infeasible one) broke d_min by 3 mm in the safety
         campaign (an agent gone silent, not yet stale, drifted into a
         partner that was no longer pushed away).  False: stop everyone.
+    fallback : str
+        What the controller does when the QP has no solution.  ``agents``:
+        when it separates per agent (split sharing, decomposed) and only
+        some agents' own rows have no common point, hold those agents still
+        and give the others their solved commands (safe as an agent that
+        stops without warning is: every partner's half guards against it);
+        any other failure stops everyone.  ``all``: every failure stops
+        everyone.  In the safety campaign (200 runs, seed 7) a killed agent
+        whose growing obstacle disk squeezed a neighbour stopped all 23
+        agents of one run for 311 of its 381 steps.
     """
 
     margin: float = 1e-3
@@ -218,6 +228,7 @@ class CBFConfig:
     warm_start: bool = False
     sharing: str = "split"
     clip_widening: bool = True
+    fallback: str = "agents"
 
 
 @dataclass(frozen=True)
@@ -398,6 +409,7 @@ def validate_controller(cfg: ControllerConfig) -> None:
     _finite_positive(c.margin, "cbf.margin", allow_zero=True)
     _check(isinstance(c.speed_sides, int) and c.speed_sides >= 4, "cbf.speed_sides", "must be an integer >= 4")
     _check(c.sharing in ("split", "joint"), "cbf.sharing", f"must be 'split' or 'joint', got {c.sharing!r}")
+    _check(c.fallback in ("agents", "all"), "cbf.fallback", f"must be 'agents' or 'all', got {c.fallback!r}")
     _check(isinstance(c.adaptive_rho_interval, int) and c.adaptive_rho_interval >= 1, "cbf.adaptive_rho_interval",
            f"must be an integer >= 1, got {c.adaptive_rho_interval!r}")
     _check(isinstance(c.restart_rho_interval, int) and c.restart_rho_interval >= 0, "cbf.restart_rho_interval",

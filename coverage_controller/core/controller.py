@@ -72,11 +72,19 @@ class StepDiagnostics:
     quotas : (K,) int
     unexplored_area : float
     qp_status : str
+        The filter's status; ``fallback:<status>`` when every agent was
+        stopped, ``held:<status>`` when only the ``held`` agents were.
     qp_ok : bool
+        The commands are the QP's: every agent's part solved, or every
+        part but those of the ``held`` agents (held still).  False: the
+        fallback, every agent stopped.
     qp_solve_time_s : float
     qp_iterations, n_pairs : int
     min_distance : float
     step_time_s : float
+    held : (N,) bool
+        Agents held still because their own part of the QP had no solution
+        (``cbf.fallback: agents``, split sharing).
     """
 
     t: float
@@ -98,6 +106,7 @@ class StepDiagnostics:
     n_pairs: int
     min_distance: float
     step_time_s: float
+    held: np.ndarray | None = None
 
 
 def _cell_totals(mass_ac: np.ndarray, mx_ac: np.ndarray, my_ac: np.ndarray, pts: np.ndarray, phi: np.ndarray,
@@ -397,9 +406,15 @@ class CoverageController:
         res = self.cbf.filter(np.where(present[:, None], pos_all, 0.0), u_nom, fixed=~act, extra_radius=extra,
                               absent=~present, agent_rows=agent_rows)
         self.timings["cbf"] = time.perf_counter() - tq
+        held = np.zeros(self.n, dtype=bool)
         if res.ok:
             u = res.u.copy()
             status = res.status
+        elif res.held is not None and cfg.cbf.fallback == "agents":
+            # only these agents' own rows have no common point: they stop, the others keep their commands
+            u = res.u.copy()
+            held = res.held.copy()
+            status = f"held:{res.status}"
         else:
             u = np.zeros((self.n, 2))
             status = f"fallback:{res.status}"
@@ -408,9 +423,9 @@ class CoverageController:
         diag = StepDiagnostics(
             t=float(t), cost=cost, mass=mass, centroid=centroid, goal=goal, mode=mode, assignment=assign,
             sensing=self.rho.copy(), n_clusters=k, explorers=explorers, quotas=quotas,
-            unexplored_area=self.map.unexplored_area(), qp_status=status, qp_ok=res.ok,
+            unexplored_area=self.map.unexplored_area(), qp_status=status, qp_ok=res.ok or bool(held.any()),
             qp_solve_time_s=res.solve_time_s, qp_iterations=res.iterations, n_pairs=res.n_pairs,
-            min_distance=_min_pairwise(pos_all[present]), step_time_s=time.perf_counter() - t0,
+            min_distance=_min_pairwise(pos_all[present]), step_time_s=time.perf_counter() - t0, held=held,
         )
         return u, diag
 

@@ -412,3 +412,35 @@ def test_an_admm_stall_is_restarted_with_another_step_size_interval():
     assert exact.ok and exact.status == "solved" and exact.iterations == 0 and f._solver is None
     assert exact.n_pairs == res.n_pairs > 0
     np.testing.assert_allclose(exact.u, ref.u, atol=1e-5)
+
+
+def _squeezed():
+    """Agent 0 stale (fixed) with a 0.4 m growth, agent 1 inside that disk and 0.6 m from agent 2: pushed
+    away from 0 at 0.375 m/s and kept from closing on 2 at more than 0.046 m/s, its own rows have no common
+    point; agent 3 is far from everyone."""
+    pos = np.array([[5.0, 5.0], [5.6, 5.0], [6.2, 5.0], [1.0, 1.0]])
+    u_nom = np.array([[0.0, 0.0], [0.0, 0.2], [-0.3, 0.1], [0.2, -0.1]])    # agent 2 closes on agent 1
+    fixed = np.array([True, False, False, False])
+    extra = np.array([0.4, 0.0, 0.0, 0.0])
+    return pos, u_nom, fixed, extra
+
+
+def test_an_agent_whose_own_rows_have_no_common_point_is_held_and_the_others_keep_their_commands():
+    pos, u_nom, fixed, extra = _squeezed()
+    f = make(4)
+    res = f.filter(pos, u_nom, fixed=fixed, extra_radius=extra)
+    assert not res.ok and res.status.startswith("primal_infeasible")
+    np.testing.assert_array_equal(res.held, [False, True, False, False])
+    np.testing.assert_array_equal(res.u[:2], 0.0)                  # the fixed agent and the held one
+    np.testing.assert_allclose(res.u[3], u_nom[3])                  # alone and inside its polygon
+    assert res.max_violation <= f.settings.max_violation
+    # agent 2 still guarantees its half of the pair (1, 2), which binds: it closes no faster than that half
+    # allows, whether agent 1 moves or (held) not
+    nrm, low = f._pair_rows(pos, np.array([[1, 2]]), extra, fixed)
+    assert -nrm[0] @ res.u[2] == pytest.approx(low[1] + f.settings.max_violation, abs=1e-12)
+    np.testing.assert_allclose(res.u[2, 1], u_nom[2, 1])
+    # the paper's joint rows link the agents: there agent 2 makes room for agent 1, and nobody is held
+    joint = CBFFilter(n_agents=4, d_min=0.5, gamma=1.0, max_speed=0.5, period=T, workspace=WS,
+                      settings=CBFConfig(time_limit_fraction=0.0, sharing="joint"))
+    rj = joint.filter(pos, u_nom, fixed=fixed, extra_radius=extra)
+    assert rj.ok and rj.held is None and rj.u[1, 0] > 0.3 and rj.u[2, 0] > 0.2

@@ -174,3 +174,31 @@ def test_cluster_distances_equal_a_search_over_every_cell_while_the_map_grows():
                                        rtol=0, atol=1e-12)
             assert np.all(flat[ctl.fine.index_of(near[:, c])] == c + 1)
     assert reused > 0 and nk == 3
+
+
+@pytest.mark.parametrize("fallback", ["agents", "all"])
+def test_an_agent_squeezed_by_a_stale_obstacle_is_held_alone_or_everyone_stops(fallback):
+    """Agent 0 is stale (inactive) with a 0.4 m growth and agent 1 sits inside that disk, 0.6 m from agent 2:
+    agent 1's own rows have no common point.  ``agents``: only agent 1 is held, the others move and the
+    step counts as the QP's; ``all``: everyone stops."""
+    data = {**BASE, "agents": {**BASE["agents"], "positions": [[5, 5], [5.6, 5], [6.2, 5], [2, 8]]},
+            "controller": {"d_min": 0.5, "gamma": 1.0, "cbf": {"fallback": fallback}}}
+    ctl = CoverageController(scenario_from_mapping(data).controller)
+    pos = np.array(data["agents"]["positions"], dtype=float)
+    active = np.array([False, True, True, True])
+    u, diag = ctl.step(pos, [], 0.0, active=active, extra_radius=np.array([0.4, 0.0, 0.0, 0.0]))
+    np.testing.assert_array_equal(u[:2], 0.0)
+    if fallback == "agents":
+        assert diag.qp_ok and diag.qp_status.startswith("held:primal_infeasible")
+        np.testing.assert_array_equal(diag.held, [False, True, False, False])
+        assert np.linalg.norm(u[3]) > 0.1                       # the far agent explores on
+    else:
+        assert not diag.qp_ok and diag.qp_status.startswith("fallback:primal_infeasible")
+        assert not diag.held.any()
+        np.testing.assert_array_equal(u, 0.0)
+
+
+def test_fallback_setting_is_checked():
+    from coverage_controller.core.errors import ConfigError
+    with pytest.raises(ConfigError, match="cbf.fallback"):
+        scenario_from_mapping({**BASE, "controller": {"d_min": 0.5, "cbf": {"fallback": "some"}}})
