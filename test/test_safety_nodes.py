@@ -177,6 +177,21 @@ def test_stale_agent_stops_is_an_obstacle_says_so_and_rejoins_without_a_spike(ri
     assert "stale (no pose for 0.3 s): agent_2" in err and "fresh again: agent_2" in err
 
 
+def test_an_agent_squeezed_by_a_stale_obstacle_is_held_alone_counted_and_logged(rig, capfd) -> None:
+    node, ex, peer = rig(stale_timeout=0.3)
+    peer.positions = np.array([[5.0, 5.0], [5.75, 5.0], [6.5, 5.0]])    # 0.75 m apart, d_min 0.64
+    assert _run(node, ex, peer, lambda: bool(peer.status) and not peer.status[-1].missing_agents,
+                between=peer.tick)
+    # agent_0 goes silent: its obstacle disk grows past agent_1, which agent_2 keeps from moving away
+    assert _run(node, ex, peer, lambda: bool(peer.status) and peer.status[-1].qp_status.startswith("held:")
+                and node.counts["qp_held_steps"] >= 3, between=lambda: peer.tick(only=AGENTS[1:]))
+    st = peer.status[-1]
+    assert st.stale_agents == ["agent_0"] and node.counts["qp_fallbacks"] == 0
+    assert np.all(peer.cmds["agent_1"][-1] == 0.0)
+    assert any(np.linalg.norm(c) > 0 for c in peer.cmds["agent_2"][-3:])   # agent_2 is still controlled
+    assert "no command meets the rows of agent_1" in capfd.readouterr().err
+
+
 def test_agent_that_never_publishes_is_missing_and_the_others_run_at_rate(rig) -> None:
     node, ex, peer = rig()
     assert _run(node, ex, peer, lambda: len(peer.status) >= 10, between=lambda: peer.tick(only=AGENTS[:2]))

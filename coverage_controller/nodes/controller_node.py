@@ -143,7 +143,11 @@ POLLS_PER_PERIOD = 8
 MIN_INTERVAL = 0.8
 #: the counters published on /diagnostics
 _COUNTERS = ("dropped_messages", "dropped_polygons", "bad_stamps", "late_poses", "clock_jumps", "qp_fallbacks",
-             "step_errors", "too_close_steps", "outside_steps", "non_finite_outputs", "clamped_outputs")
+             "qp_held_steps", "step_errors", "too_close_steps", "outside_steps", "non_finite_outputs", "clamped_outputs")
+
+
+def _any(mask: np.ndarray | None) -> bool:
+    return mask is not None and bool(np.any(mask))
 
 
 def parameter_specs() -> dict[str, ParamSpec]:
@@ -202,7 +206,7 @@ class ControllerNode(Node):
     ----------
     counts : collections.Counter
         Cumulative event counts: ``dropped_messages``, ``dropped_polygons``, ``bad_stamps``,
-        ``late_poses``, ``clock_jumps``, ``qp_fallbacks``, ``step_errors``, ``too_close_steps``,
+        ``late_poses``, ``clock_jumps``, ``qp_fallbacks``, ``qp_held_steps``, ``step_errors``, ``too_close_steps``,
         ``outside_steps``, ``non_finite_outputs``, ``clamped_outputs``.
     drops : collections.Counter
         Refused messages by one-line reason (``"pose of agent_1: position is not finite"``).
@@ -577,7 +581,7 @@ class ControllerNode(Node):
             bad_stamps=self.counts["bad_stamps"], pose_times=pose_times, detection_stamps_ns=folded,
             actuation_delay_s=delay))
         self.diag_pub.publish(cv.diagnostics_message(
-            name="coverage_controller", stamp=stamp, ok=bool(diag.qp_ok and state.active.all()),
+            name="coverage_controller", stamp=stamp, ok=bool(diag.qp_ok and state.active.all() and not _any(diag.held)),
             message=diag.qp_status,
             values={"step": self.steps, "step_time_ms": diag.step_time_s * 1e3,
                     "node_step_time_ms": (wall_pub - wall0) * 1e3,
@@ -597,6 +601,11 @@ class ControllerNode(Node):
             self.counts["qp_fallbacks"] += 1
             log.error(f"CBF-QP not solved ({diag.qp_status}): every agent stopped "
                       f"({self.counts['qp_fallbacks']} fallbacks so far)", throttle_duration_sec=1.0)
+        elif _any(diag.held):
+            self.counts["qp_held_steps"] += 1
+            names = ", ".join(self.agents[i] for i in np.flatnonzero(diag.held))
+            log.warn(f"CBF-QP: no command meets the rows of {names} ({diag.qp_status}): held still, the others "
+                     f"move ({self.counts['qp_held_steps']} such steps so far)", throttle_duration_sec=1.0)
         if state.stale != self._stale_prev:
             # one line per step on a change; an agent flapping is named at most once a second
             wall = time.monotonic()

@@ -92,6 +92,8 @@ _DESCRIPTIONS: dict[str, str] = {
                          "free pair's growth cut to the room it has, before stopping every agent",
     "cbf.decompose": "solve agents that no row links in closed form and only the others with OSQP (the same "
                      "solution: the QP is block-diagonal over them; split sharing links none, so no OSQP)",
+    "cbf.fallback": "when the QP has no solution: 'agents' holds only the agents whose own rows have none (split "
+                    "sharing) and moves the others; 'all' stops every agent",
     "cbf.warm_start": "start OSQP from last step's solution (off: measured slower, see the README)",
     "cbf.time_limit_fraction": "OSQP time limit as a fraction of the control period (0: none; wall clock only, "
                                "not applied under use_sim_time)",
