@@ -7,7 +7,9 @@ OSQP iteration cap small enough to make the QP fail) and random faults from
 garbage detections, an agent starting outside the workspace), runs it
 headless, and measures against the ground truth: the smallest distance
 margin to ``d_min`` over every step, steps below ``d_min - 1 mm``,
-non-finite commands, QP fallbacks, and live agents not sensing at the end.
+non-finite commands, QP fallbacks (every agent stopped), agent-steps held still
+(an agent whose own part of the QP had no solution, the others moving), and
+live agents not sensing at the end.
 
 ``--fuzz N`` runs N plain seeded random inputs through the message conversions and the
 controller step instead (:mod:`~coverage_controller.fuzz`): :func:`run_fuzz_campaign`.
@@ -124,6 +126,7 @@ def _one(seed: int) -> dict[str, Any]:
         "violations": int(np.count_nonzero(margin < -VIOLATION_TOL)),
         "non_finite": int(run.extra["non_finite_commands"]),
         "fallbacks": int(np.count_nonzero(~run.qp_ok)),
+        "held_agent_steps": int(run.extra.get("held_agent_steps", 0)),
         "not_sensing": int(np.count_nonzero(alive & ~run.sensing[-1])),
     }
 
@@ -132,8 +135,8 @@ def run_campaign(*, runs: int, seed: int, json_lines: bool, jobs: int | None = N
     """Run the campaign and print per-run lines and the totals; returns the totals."""
     seeds = [seed * 100_003 + i for i in range(runs)]
     jobs = max(1, min(jobs or os.cpu_count() or 1, runs))
-    totals = {"runs": 0, "violations": 0, "non_finite": 0, "fallbacks": 0, "min_margin_m": math.inf,
-              "not_sensing": 0}
+    totals = {"runs": 0, "violations": 0, "non_finite": 0, "fallbacks": 0, "held_agent_steps": 0,
+              "min_margin_m": math.inf, "not_sensing": 0}
     if jobs == 1:
         results = map(_one, seeds)
     else:
@@ -142,7 +145,7 @@ def run_campaign(*, runs: int, seed: int, json_lines: bool, jobs: int | None = N
     try:
         for i, r in enumerate(results):
             totals["runs"] += 1
-            for key in ("violations", "non_finite", "fallbacks", "not_sensing"):
+            for key in ("violations", "non_finite", "fallbacks", "held_agent_steps", "not_sensing"):
                 totals[key] += r[key]
             totals["min_margin_m"] = min(totals["min_margin_m"], r["min_margin_m"])
             if json_lines:
@@ -150,7 +153,8 @@ def run_campaign(*, runs: int, seed: int, json_lines: bool, jobs: int | None = N
             else:
                 print(f"run {i:4d} seed {r['seed']}: {r['agents']:2d} agents {r['targets']} targets  "
                       f"margin {r['min_margin_m']:+.4f} m  violations {r['violations']}  "
-                      f"non-finite {r['non_finite']}  fallbacks {r['fallbacks']}  not sensing {r['not_sensing']}  "
+                      f"non-finite {r['non_finite']}  fallbacks {r['fallbacks']}  held {r['held_agent_steps']}  "
+                      f"not sensing {r['not_sensing']}  "
                       f"faults {','.join(r['faults']) or '-'}", file=out, flush=True)
     finally:
         if jobs > 1:
@@ -159,6 +163,7 @@ def run_campaign(*, runs: int, seed: int, json_lines: bool, jobs: int | None = N
     print(json.dumps(totals) if json_lines else
           f"total: {totals['runs']} runs, {totals['violations']} violations of d_min - 1 mm, "
           f"{totals['non_finite']} non-finite outputs, {totals['fallbacks']} QP fallbacks, "
+          f"{totals['held_agent_steps']} agent-steps held, "
           f"smallest margin {totals['min_margin_m']:+.4f} m, {totals['not_sensing']} agents not sensing",
           file=out, flush=True)
     return totals

@@ -98,7 +98,8 @@ def run_headless(scenario: ScenarioConfig, *, scenario_text: str = "",
     Returns
     -------
     RunData
-        ``extra`` holds ``non_finite_commands``, ``dropped_poses`` and ``killed``.
+        ``extra`` holds ``non_finite_commands``, ``dropped_poses``, ``killed`` and ``held_agent_steps``
+        (agent-steps held still because the agent's own part of the QP had no solution).
     """
     from sim_agents.world import World
 
@@ -122,7 +123,7 @@ def run_headless(scenario: ScenarioConfig, *, scenario_text: str = "",
     u = np.zeros((n, 2))
     cost, ok, step_ms = float("nan"), True, float("nan")
     last_progress = -1
-    non_finite = dropped = 0
+    non_finite = dropped = held = 0
     dead = np.zeros(n, dtype=bool)
     for k in range(steps + 1):
         t = k * dt
@@ -158,6 +159,7 @@ def run_headless(scenario: ScenarioConfig, *, scenario_text: str = "",
                 non_finite += 1
                 u = np.zeros((n, 2))
             cost, ok = diag.cost, diag.qp_ok
+            held += int(np.count_nonzero(diag.held)) if diag.held is not None else 0
             if on_step is not None:
                 on_step(StepRecord(t=t, positions=measured, reports=keep, commands=u.copy(), diagnostics=diag))
         sensing = world.sensing()
@@ -188,5 +190,5 @@ def run_headless(scenario: ScenarioConfig, *, scenario_text: str = "",
         cost=np.asarray(cost_log), qp_ok=np.asarray(ok_log), step_ms=np.asarray(ms_log)[::per_control],
         snapshots=snapshots,
         extra={"non_finite_commands": non_finite, "dropped_poses": dropped,
-               "killed": np.flatnonzero(dead).tolist()},
+               "killed": np.flatnonzero(dead).tolist(), "held_agent_steps": held},
     )
