@@ -168,8 +168,10 @@ class DetectedMap:
         nby, nbx = table.shape[0] - 1, table.shape[1] - 1
         lo = np.floor((origins - radii[:, None] - self.fine.origin) / h).astype(np.int64) - 1
         hi = np.floor((origins + radii[:, None] - self.fine.origin) / h).astype(np.int64) + 2
-        c0, c1 = np.clip(lo[:, 0], 0, nbx), np.clip(hi[:, 0], 0, nbx)
-        r0, r1 = np.clip(lo[:, 1], 0, nby), np.clip(hi[:, 1], 0, nby)
+        # np.minimum(np.maximum()) rather than np.clip, whose Python wrapper costs ~5 us a call on these few values
+        lo = np.maximum(lo, 0)
+        c0, c1 = np.minimum(lo[:, 0], nbx), np.minimum(np.maximum(hi[:, 0], 0), nbx)
+        r0, r1 = np.minimum(lo[:, 1], nby), np.minimum(np.maximum(hi[:, 1], 0), nby)
         total = table[r1, c1] - table[r0, c1] - table[r1, c0] + table[r0, c0]
         return total > 0
 
@@ -259,14 +261,15 @@ class DetectedMap:
             dy = y1[e] - y0[e]
             xc = x0[e] + (yy[e, i] - y0[e]) * (x1[e] - x0[e]) / dy
             # a crossing toggles every cell centre to its right: count crossings left of each cell, keep odd
-            col = np.clip(np.ceil((xc - xs[own[e], 0]) / h - 1e-9), 0, w).astype(np.int64)
+            col = np.minimum(np.maximum(np.ceil((xc - xs[own[e], 0]) / h - 1e-9), 0), w).astype(np.int64)
             flat = (own[e] * w + i) * (w + 1) + col
             counts = np.bincount(flat, minlength=kk * w * (w + 1)).reshape(kk, w, w + 1)
             seen = (np.cumsum(counts[:, :, :-1], axis=2) & 1).astype(bool)
             seen &= foot                                              # a sensor cannot claim beyond its footprint
         ny, nx = raster.shape
         ok = ((rows >= 0) & (rows < ny))[:, :, None] & ((cols >= 0) & (cols < nx))[:, None, :]
-        flat_rc = np.clip(rows, 0, ny - 1)[:, :, None] * nx + np.clip(cols, 0, nx - 1)[:, None, :]
+        flat_rc = (np.minimum(np.maximum(rows, 0), ny - 1)[:, :, None] * nx
+                   + np.minimum(np.maximum(cols, 0), nx - 1)[:, None, :])
         inside = raster.inside.ravel()[flat_rc] & ok
         clear = flat_rc[core & ~seen & inside]
         put = flat_rc[seen & inside]

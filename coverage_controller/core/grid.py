@@ -82,6 +82,7 @@ class Raster:
     def index_of(self, points: np.ndarray) -> np.ndarray:
         """Flat index of the cell containing each point ``(K, 2)``, clipped to the raster."""
         pts = np.asarray(points, dtype=float)
-        ix = np.clip(((pts[:, 0] - self.origin[0]) / self.resolution).astype(int), 0, self.shape[1] - 1)
-        iy = np.clip(((pts[:, 1] - self.origin[1]) / self.resolution).astype(int), 0, self.shape[0] - 1)
+        # np.minimum(np.maximum()) rather than np.clip, whose Python wrapper costs ~5 us a call on a few points
+        ix = np.minimum(np.maximum(((pts[:, 0] - self.origin[0]) / self.resolution).astype(int), 0), self.shape[1] - 1)
+        iy = np.minimum(np.maximum(((pts[:, 1] - self.origin[1]) / self.resolution).astype(int), 0), self.shape[0] - 1)
         return iy * self.shape[1] + ix
