@@ -359,15 +359,15 @@ class CoverageController:
         # ---- goals
         goal = pos.copy()
         mode = np.full(n, _IDLE, dtype=int)
-        for i in np.flatnonzero(assign >= 0):
-            c = assign[i]
-            m = mass_ac[i, c]
-            if m > 0:
-                goal[i] = (mx_ac[i, c] / m, my_ac[i, c] / m)
-                mode[i] = _COVER
-            else:
-                goal[i] = near[i, c]
-                mode[i] = _RECRUIT
+        seated = np.flatnonzero(assign >= 0)
+        c = assign[seated]
+        m = mass_ac[seated, c]
+        cover_here = m > 0
+        # the centroid of the agent's part of its cluster, or (no mass there yet) the cluster's nearest point
+        with np.errstate(invalid="ignore", divide="ignore"):
+            centroid_c = np.column_stack([mx_ac[seated, c] / m, my_ac[seated, c] / m])
+        goal[seated] = np.where(cover_here[:, None], centroid_c, near[seated, c])
+        mode[seated] = np.where(cover_here, _COVER, _RECRUIT)
         explorers = np.flatnonzero(assign < 0)
         marks.append(time.perf_counter())
         if len(explorers):
