@@ -158,7 +158,10 @@ def project_polygons(dirs: np.ndarray, bounds: np.ndarray, points: np.ndarray,
     (where two rows' lines meet), so the nearest of those candidates that
     is inside every row is the answer.  A CBF-QP agent that no pair row
     links to another is this problem: its speed polygon, workspace rows and
-    extra rows around ``u_nom``.
+    extra rows around ``u_nom``.  A polygon of more than ``_DIRECT_ROWS``
+    rows (a crowd: one row per neighbour) is projected on a working set of
+    its rows grown by those the point violates, with the same answer, and
+    the vertex search runs in chunks of polygons (bounded memory).
 
     Parameters
     ----------
@@ -187,26 +190,99 @@ def project_polygons(dirs: np.ndarray, bounds: np.ndarray, points: np.ndarray,
     if len(out) == 0:
         return x, inside
     a, b, x0 = a[out], b[out], x[out]
+    solve = _project_all if k <= _DIRECT_ROWS else _project_working_set
+    x[out], inside[out] = solve(a, b, x0, tol)
+    return x, inside
+
+
+def _project_some(a: np.ndarray, b: np.ndarray, x0: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_project_all` for points that may be inside (those are their own projection)."""
+    x = x0.copy()
+    inside = np.ones(len(x0), dtype=bool)
+    out = np.flatnonzero((np.einsum("skd,sd->sk", a, x0) - b).max(axis=1) > tol)
+    if len(out):
+        x[out], inside[out] = _project_all(a[out], b[out], x0[out], tol)
+    return x, inside
+
+
+#: rows up to which a polygon is projected with all of its rows at once (its vertex search costs O(K^3));
+#: a polygon with more is projected on a working set of rows grown by those its point violates
+_DIRECT_ROWS = 24
+#: rows added to a working set per round
+_GROW = 8
+#: elements of the largest temporary array of a vertex search (32 MiB of float64): polygons in chunks
+_CHUNK_ELEMENTS = 1 << 22
+
+
+def _project_all(a: np.ndarray, b: np.ndarray, x0: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`project_polygons` on every row at once, for points ``x0`` (S, 2) outside their polygons; rows
+    (S, K, 2), (S, K) with no infinite bound (padding is ``0 . x <= 1``)."""
+    x = x0.copy()
+    inside = np.ones(len(x0), dtype=bool)
     # onto the line of each row x0 violates: with the multiplier t > 0 of that row alone, such a point is
     # optimal (KKT) as soon as it meets every row, which is the common case (u_nom beyond one side)
-    norm2 = (a * a).sum(axis=2)                          # (S', K)
+    norm2 = (a * a).sum(axis=2)                          # (S, K)
     t = (np.einsum("skd,sd->sk", a, x0) - b) / np.where(norm2 > 0, norm2, np.inf)
-    edge = x0[:, None, :] - t[..., None] * a             # (S', K, 2)
+    edge = x0[:, None, :] - t[..., None] * a             # (S, K, 2)
     d2 = np.where((t > 0) & (_worst(edge, a, b) <= tol), (t * t) * norm2, np.inf)
     best = np.argmin(d2, axis=1)
-    found = np.isfinite(d2[np.arange(len(out)), best])
-    x[out[found]] = edge[np.flatnonzero(found), best[found]]
+    found = np.isfinite(d2[np.arange(len(x0)), best])
+    x[found] = edge[np.flatnonzero(found), best[found]]
     rest = np.flatnonzero(~found)
     if len(rest):
         # otherwise the nearest point is a vertex, where two rows' lines meet, with x0 - v in the cone of
-        # their directions (both multipliers >= 0): those few candidates first, then, for an agent none of
-        # them serves (rounding at a multiplier of 0), every vertex
+        # their directions (both multipliers >= 0): those few candidates first, then, for a polygon none of
+        # them serves (rounding at a multiplier of 0, or an empty polygon), every vertex
         xr, got = _nearest_vertex(a[rest], b[rest], x0[rest], tol, cone=True)
         if not got.all():
             again = np.flatnonzero(~got)
             xr[again], got[again] = _nearest_vertex(a[rest[again]], b[rest[again]], x0[rest[again]], tol, cone=False)
-        x[out[rest]] = np.where(got[:, None], xr, x[out[rest]])
-        inside[out[rest[~got]]] = False
+        x[rest] = np.where(got[:, None], xr, x0[rest])
+        inside[rest[~got]] = False
+    return x, inside
+
+
+def _project_working_set(a: np.ndarray, b: np.ndarray, x0: np.ndarray,
+                         tol: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_project_all`'s answer for polygons of many rows, by constraint generation.
+
+    Each polygon is projected on a working set of its rows (first the
+    ``_DIRECT_ROWS`` its point violates most).  Dropping rows only enlarges
+    a polygon, so when the projection meets every row it is the projection
+    onto the whole polygon, and when the working set has no common point
+    neither has the polygon; otherwise the ``_GROW`` rows it violates most
+    join the set (none of them is in it: the set's rows are met), and again.
+    A crowd gives an agent one row per neighbour within the pruning radius
+    (170 at 0.55 m spacing and gamma 0.5 /s), nearly all far from binding.
+    """
+    s, k = b.shape
+    x = x0.copy()
+    inside = np.ones(s, dtype=bool)
+    viol = np.einsum("skd,sd->sk", a, x0) - b
+    work = np.zeros((s, k), dtype=bool)
+    np.put_along_axis(work, np.argsort(-viol, axis=1)[:, :_DIRECT_ROWS], True, axis=1)
+    todo = np.arange(s)
+    while len(todo):
+        w = work[todo]
+        r = int(w.sum(axis=1).max())
+        idx = np.argsort(~w, axis=1, kind="stable")[:, :r]   # each polygon's working rows first
+        valid = np.take_along_axis(w, idx, axis=1)
+        sa = np.where(valid[..., None], np.take_along_axis(a[todo], idx[..., None], axis=1), 0.0)
+        sb = np.where(valid, np.take_along_axis(b[todo], idx, axis=1), 1.0)
+        xs, ins = _project_some(sa, sb, x0[todo], tol)
+        v = np.einsum("skd,sd->sk", a[todo], xs) - b[todo]
+        done = ~ins | (v.max(axis=1) <= tol)
+        x[todo[done]] = xs[done]
+        inside[todo[done]] = ins[done]
+        more = np.flatnonzero(~done)
+        if len(more) == 0:
+            break
+        vm = np.where(work[todo[more]], -np.inf, v[more])
+        add = np.argsort(-vm, axis=1)[:, :_GROW]
+        grow = np.take_along_axis(vm, add, axis=1) > tol
+        rows = np.repeat(todo[more], add.shape[1]).reshape(add.shape)
+        work[rows[grow], add[grow]] = True
+        todo = todo[more]
     return x, inside
 
 
@@ -219,6 +295,11 @@ def _nearest_vertex(a: np.ndarray, b: np.ndarray, x0: np.ndarray, tol: float,
     """
     s, k = b.shape
     ki, li = np.triu_indices(k, 1)
+    chunk = max(1, _CHUNK_ELEMENTS // max(len(ki) * k, 1))
+    if s > chunk:          # bounded memory: the full search holds (S, K(K-1)/2, K) candidate checks
+        parts = [_nearest_vertex(a[i:i + chunk], b[i:i + chunk], x0[i:i + chunk], tol, cone=cone)
+                 for i in range(0, s, chunk)]
+        return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
     a1, a2, b1, b2 = a[:, ki], a[:, li], b[:, ki], b[:, li]
     det = a1[..., 0] * a2[..., 1] - a1[..., 1] * a2[..., 0]
     meet = np.abs(det) > 1e-12

@@ -327,6 +327,36 @@ def test_projection_equals_osqp_on_random_polygons():
 
 
 @pytest.mark.parametrize("sharing", ["split", "joint"])
+def _many_rows(rng, s, cuts):
+    m = 8
+    ang = (2 * np.arange(m) + 1) * math.pi / m
+    speed = np.column_stack([np.cos(ang), np.sin(ang)])
+    cut = rng.normal(size=(s, cuts, 2))
+    cut /= np.linalg.norm(cut, axis=2, keepdims=True)
+    a = np.concatenate([np.broadcast_to(speed, (s, m, 2)), cut], axis=1)
+    b = np.concatenate([np.full((s, m), 0.46), rng.uniform(-0.05, 0.6, (s, cuts))], axis=1)
+    return a, b, rng.normal(0, 0.8, (s, 2))
+
+
+def test_projection_on_a_working_set_of_rows_equals_all_rows_at_once(monkeypatch):
+    """A polygon of many rows (a crowd: one row per neighbour) is projected on a growing working set of
+    rows; the answer, and which polygons are empty, are those of the search over every row; in chunks of
+    polygons (bounded memory) too."""
+    from coverage_controller.core import cbf
+    rng = np.random.default_rng(11)
+    a, b, pts = _many_rows(rng, 300, 52)
+    assert a.shape[1] > cbf._DIRECT_ROWS
+    x, inside = project_polygons(a, b, pts)
+    ref, ref_inside = cbf._project_some(a, b, pts, 1e-12)
+    np.testing.assert_array_equal(inside, ref_inside)
+    np.testing.assert_allclose(x[inside], ref[inside], atol=1e-12)
+    assert 20 < inside.sum() < 290                      # both empty and non-empty polygons met
+    monkeypatch.setattr(cbf, "_CHUNK_ELEMENTS", 5000)
+    xc, inside_c = project_polygons(a, b, pts)
+    np.testing.assert_array_equal(inside_c, inside)
+    np.testing.assert_array_equal(xc, x)
+
+
 def test_decomposed_and_single_qp_solutions_agree(sharing):
     """Agents no row links are solved in closed form (split: every agent, its halves among its own rows;
     joint: the agents of no pair); the result equals one OSQP problem over everyone, with fixed agents,
