@@ -326,7 +326,6 @@ def test_projection_equals_osqp_on_random_polygons():
     assert checked > 200 and vertices > 10          # both the edge and the vertex cases were met
 
 
-@pytest.mark.parametrize("sharing", ["split", "joint"])
 def _many_rows(rng, s, cuts):
     m = 8
     ang = (2 * np.arange(m) + 1) * math.pi / m
@@ -357,6 +356,7 @@ def test_projection_on_a_working_set_of_rows_equals_all_rows_at_once(monkeypatch
     np.testing.assert_array_equal(xc, x)
 
 
+@pytest.mark.parametrize("sharing", ["split", "joint"])
 def test_decomposed_and_single_qp_solutions_agree(sharing):
     """Agents no row links are solved in closed form (split: every agent, its halves among its own rows;
     joint: the agents of no pair); the result equals one OSQP problem over everyone, with fixed agents,
