@@ -311,9 +311,13 @@ def run_graph(scenario_name: str, *, log_dir: Path, duration: float | None = Non
             "robot_model": robot_model, "lockstep": stepped}),
         # in lockstep a command acts from the very time of the poses it was computed from (the simulator
         # waits for it), so no actuation delay is added, as in headless runs; free-running, the automatic one
+        # with a recorder, the first step waits until the controller's own publishers see it (its readers can
+        # match first, and what is published before the writer matches is lost: a CI run's bag began at step 4)
         ProcessSpec("controller", "coverage_controller.nodes.controller_node", {
             "scenario": name_arg, "use_sim_time": True, "robot_model": robot_model,
-            "actuation_delay": 0.0 if stepped else -1.0}),
+            "actuation_delay": 0.0 if stepped else -1.0,
+            "wait_for_status_readers": 1 if bag_dir is not None else 0,
+            "wait_for_cmd_readers": 2 if bag_dir is not None else 1}),
         *extra,
     ]
     if bag_dir is not None:      # first in the list: stopped last, after the simulator

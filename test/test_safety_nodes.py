@@ -192,6 +192,22 @@ def test_an_agent_squeezed_by_a_stale_obstacle_is_held_alone_counted_and_logged(
     assert "no command meets the rows of agent_1" in capfd.readouterr().err
 
 
+def test_first_step_waits_until_the_publishers_see_the_readers_asked_for(rig, capfd) -> None:
+    node, ex, peer = rig(wait_for_status_readers=2, wait_for_cmd_readers=1)
+    # poses arrive, but /coverage/status has one reader (this peer) of the two asked for: no step, no command
+    t0 = time.monotonic()
+    assert not _run(node, ex, peer, lambda: bool(peer.status) or any(peer.cmds[a] for a in AGENTS),
+                    between=peer.tick, limit_s=2.5)
+    assert node.steps == 0 and time.monotonic() - t0 >= 2.0
+    assert "waiting for 2 subscribers of /coverage/status" in capfd.readouterr().err
+    # a second reader (a recorder): the controller steps from then on, from step 1
+    late: list = []
+    peer.node.create_subscription(CoverageStatus, "/coverage/status", late.append, 10)
+    assert _run(node, ex, peer, lambda: len(late) >= 3, between=peer.tick)
+    assert late[0].step == 1 and node.steps >= 3
+    assert node._readers_needed is None         # only before the first step: a reader lost later stops nothing
+
+
 def test_agent_that_never_publishes_is_missing_and_the_others_run_at_rate(rig) -> None:
     node, ex, peer = rig()
     assert _run(node, ex, peer, lambda: len(peer.status) >= 10, between=lambda: peer.tick(only=AGENTS[:2]))

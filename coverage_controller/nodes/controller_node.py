@@ -132,6 +132,12 @@ NODE_PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("input_grace", float, 0.25, "under use_sim_time: wall seconds a due step waits for a new pose of "
               "every fresh agent before it runs on the poses it has (a simulated clock can run ahead of the "
               "messages of its time)"),
+    ParamSpec("wait_for_status_readers", int, 0, "before its first step, wait until /coverage/status has this "
+              "many matched subscribers, seen from the publisher (a recorder: the recording has the first step)",
+              range=(0, 1000), read_only=True),
+    ParamSpec("wait_for_cmd_readers", int, 0, "before its first step, wait until every cmd_vel has this many "
+              "matched subscribers, seen from the publishers (a simulator and a recorder: 2)", range=(0, 1000),
+              read_only=True),
     EXECUTOR_PARAMETER,
 )
 
@@ -233,6 +239,8 @@ class ControllerNode(Node):
         self.actuation_delay: float = v["actuation_delay"]
         self.future_stamp_tolerance: float = v["future_stamp_tolerance"]
         self.input_grace: float = v["input_grace"]
+        counts = (v["wait_for_status_readers"], v["wait_for_cmd_readers"])
+        self._readers_needed: tuple[int, int] | None = counts if any(counts) else None
         self._inflation = 2.0 * self.lookahead if self.robot_model == cv.UNICYCLE else 0.0
         # the scenario's settings are the defaults of the parameters; overrides win
         self._base = replace(view.controller, n_agents=self.n)
@@ -488,7 +496,18 @@ class ControllerNode(Node):
 
     # ------------------------------------------------------------------ the step
 
+    def _readers_matched(self) -> bool:
+        """Whether the publishers see the readers ``wait_for_*_readers`` ask for (a subscriber's side can see a
+        match before the publisher's does, and what is published before that is not delivered to it)."""
+        status, cmd = self._readers_needed
+        return (self.status_pub.get_subscription_count() >= status
+                and all(p.get_subscription_count() >= cmd for p in self.cmd_pubs))
+
     def _check_inputs(self) -> None:
+        if self._readers_needed is not None and not self._readers_matched():
+            status, cmd = self._readers_needed
+            self.get_logger().warn(f"waiting for {status} subscribers of /coverage/status and {cmd} of every cmd_vel "
+                                   "(wait_for_status_readers, wait_for_cmd_readers): not commanding yet")
         if self.sim_time and self.get_clock().now().nanoseconds == 0:
             self.get_logger().warn("use_sim_time is true but no /clock has arrived: not commanding")
             return
@@ -538,6 +557,10 @@ class ControllerNode(Node):
         self._note_clock(t)
         if not np.isfinite(self._pose_wall).any():
             return                                   # no agent heard from yet: nothing to command (warned every 2 s)
+        if self._readers_needed is not None:
+            if not self._readers_matched():
+                return                               # a recording is not listening yet (warned every 2 s)
+            self._readers_needed = None              # only before the first step: a reader lost later stops nothing
         self.step_wall.append(wall0)
         stamp = now.to_msg()
         delay = self._actuation_delay()
