@@ -270,14 +270,16 @@ def _project_working_set(a: np.ndarray, b: np.ndarray, x0: np.ndarray,
         sa = np.where(valid[..., None], np.take_along_axis(a[todo], idx[..., None], axis=1), 0.0)
         sb = np.where(valid, np.take_along_axis(b[todo], idx, axis=1), 1.0)
         xs, ins = _project_some(sa, sb, x0[todo], tol)
-        v = np.einsum("skd,sd->sk", a[todo], xs) - b[todo]
+        # the rows outside the working set (its own rows are met: by the search's test, which rounds as it
+        # does, so they are not tested again and cannot stall the loop)
+        v = np.where(w, -np.inf, np.einsum("skd,sd->sk", a[todo], xs) - b[todo])
         done = ~ins | (v.max(axis=1) <= tol)
         x[todo[done]] = xs[done]
         inside[todo[done]] = ins[done]
         more = np.flatnonzero(~done)
         if len(more) == 0:
             break
-        vm = np.where(work[todo[more]], -np.inf, v[more])
+        vm = v[more]
         add = np.argsort(-vm, axis=1)[:, :_GROW]
         grow = np.take_along_axis(vm, add, axis=1) > tol
         rows = np.repeat(todo[more], add.shape[1]).reshape(add.shape)
