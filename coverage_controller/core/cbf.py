@@ -47,7 +47,7 @@ import math
 import os
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -186,22 +186,18 @@ def project_polygons(dirs: np.ndarray, bounds: np.ndarray, points: np.ndarray,
     rows = np.isfinite(bounds)
     a = np.where(rows[..., None], dirs, 0.0)
     b = np.where(rows, bounds, 1.0)                      # no row: 0 . x <= 1
-    out = np.flatnonzero((np.einsum("skd,sd->sk", a, x) - b).max(axis=1) > tol)
-    if len(out) == 0:
-        return x, inside
-    a, b, x0 = a[out], b[out], x[out]
-    solve = _project_all if k <= _DIRECT_ROWS else _project_working_set
-    x[out], inside[out] = solve(a, b, x0, tol)
-    return x, inside
+    return _project_some(a, b, x, tol, solve=_project_all if k <= _DIRECT_ROWS else _project_working_set)
 
 
-def _project_some(a: np.ndarray, b: np.ndarray, x0: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`_project_all` for points that may be inside (those are their own projection)."""
+def _project_some(a: np.ndarray, b: np.ndarray, x0: np.ndarray, tol: float, *,
+                  solve: Callable[..., tuple[np.ndarray, np.ndarray]] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``solve`` (default :func:`_project_all`) for the points outside their polygons; a point inside is its own
+    projection.  Rows (S, K, 2), (S, K) with no infinite bound."""
     x = x0.copy()
     inside = np.ones(len(x0), dtype=bool)
     out = np.flatnonzero((np.einsum("skd,sd->sk", a, x0) - b).max(axis=1) > tol)
     if len(out):
-        x[out], inside[out] = _project_all(a[out], b[out], x0[out], tol)
+        x[out], inside[out] = (solve or _project_all)(a[out], b[out], x0[out], tol)
     return x, inside
 
 
@@ -580,7 +576,7 @@ class CBFFilter:
         radius = self.prune_radius + 2.0 * float(extra.max(initial=0.0))
         pairs = self._keep(pairs_within(pos, radius), fix, gone)
         p = len(pairs)
-        tol = self.settings.max_violation           # every row is tightened by it, so an accepted point meets
+        tol = s.max_violation                       # every row is tightened by it, so an accepted point meets
         dirs, bounds = self._agent_rows(pos, fix, extra_dirs, extra_bounds, tol)   # the true rows
         # the QP is block-diagonal over the agents no row links: those are solved in closed form, the others
         # by OSQP.  Split, no row has two agents (each half is one agent's row): every agent is alone, with
