@@ -49,7 +49,7 @@ setup(
     tests_require=['pytest'],
     entry_points={
         'console_scripts': [
-            'coverage = coverage_controller.cli:main',
+            'covctl = coverage_controller.cli.main:main',
             'controller = coverage_controller.nodes.controller_node:main',
             'sim_agents = sim_agents.sim_node:main',
             'recorder = coverage_controller.nodes.recorder_node:main',

@@ -12,7 +12,7 @@ listens to the controller's ``/diagnostics`` and ``/coverage/status`` for
 ``window`` wall seconds after the graph is matched.  Free-running (default):
 the simulator integrates in real time at the scenario's rate and the
 controller steps at ``rate_hz`` on the poses it has.  ``--lockstep``: as
-``coverage run`` does, the simulator advances once every command of the
+``covctl run`` does, the simulator advances once every command of the
 last step has arrived, at most at real time; the rate held is the steps per
 wall second.  The rate comes from the controller's own step numbers and
 stamps; a case holds 10 Hz only with no step holding a stale agent and no
@@ -39,9 +39,10 @@ import yaml
 if __package__ in (None, ""):
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from coverage_controller.dds_env import graph_env
-from coverage_controller.graph import ProcessSpec, _Child
-from coverage_controller.nodes import conversions as cv
+from coverage_controller.interface.dds import graph_env
+from coverage_controller.interface.frames import stamp_to_seconds
+from coverage_controller.interface.status import diagnostics_values, status_values
+from coverage_controller.tools.graph import ProcessSpec, _Child
 
 
 def scenario_file(n: int, directory: Path) -> Path:
@@ -69,17 +70,16 @@ def measure(n: int, *, rate_hz: float, window_s: float, domain: int, work: Path,
 
     Free-running (default): the simulator integrates on the wall clock at the scenario's rate and the
     controller steps at ``rate_hz`` on whatever poses it has.  ``lockstep``: simulated time, the
-    simulator advances a step once every command of the last one has arrived (as ``coverage run``
+    simulator advances a step once every command of the last one has arrived (as ``covctl run``
     does), at most at real time, both at ``rate_hz``; the rate held is then the steps per wall second.
     ``executor``: the nodes' ``executor`` parameter.
     """
     import rclpy
+    from coverage_interfaces.msg import CoverageStatus
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
-
-    from coverage_interfaces.msg import CoverageStatus
 
     env = graph_env(domain)
     env["PYTHONPATH"] = os.pathsep.join([str(Path(__file__).resolve().parents[1]), env.get("PYTHONPATH", "")])
@@ -108,7 +108,7 @@ def measure(n: int, *, rate_hz: float, window_s: float, domain: int, work: Path,
     old_poses: list[bool] = []                                    # per status: a pose older than the step
 
     def on_status(msg: CoverageStatus) -> None:
-        st = cv.status_values(msg)
+        st = status_values(msg)
         qp.append((st["qp_solve_time_s"] * 1e3, st["qp_iterations"]))
         last.update(sensing=float(st["sensing"].sum()), min_distance=min(last.get("min_distance", math.inf),
                                                                          st["min_pairwise_distance"]),
@@ -120,9 +120,9 @@ def measure(n: int, *, rate_hz: float, window_s: float, domain: int, work: Path,
     status = node.create_subscription(CoverageStatus, "/coverage/status", on_status, 10)
 
     def on_diag(msg: DiagnosticArray) -> None:
-        v = cv.diagnostics_values(msg)
+        v = diagnostics_values(msg)
         if "odom_to_cmd_latency_ms" in v and v.get("missing_agents", "0") == "0":
-            stamp = cv.stamp_to_seconds(msg.header.stamp)
+            stamp = stamp_to_seconds(msg.header.stamp)
             samples.append((stamp, int(v["step"]), float(v["odom_to_cmd_latency_ms"]), float(v["step_time_ms"]),
                             time.monotonic()))
             health.append((int(v.get("stale_agents", "0")), int(v.get("qp_fallbacks", "0"))))

@@ -20,7 +20,7 @@ from pathlib import Path
 if __package__ in (None, ""):
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from coverage_controller.bag.bench import bench_write_raw
+from coverage_controller.tools.bag_bench import bench_write_raw
 
 
 def main(argv: list[str] | None = None) -> int:

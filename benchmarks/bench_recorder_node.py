@@ -1,6 +1,6 @@
 """Sustained throughput of the live ``recorder`` node (prints one JSON line per offered rate; asserts nothing).
 
-Two processes in a private local graph (:func:`coverage_controller.dds_env.graph_env`):
+Two processes in a private local graph (:func:`coverage_controller.interface.dds.graph_env`):
 a publisher floods odometry-sized messages (a serialised nav_msgs/Odometry
 with its covariances, published as raw bytes, reliable keep-last 1000) on
 ``--topics`` topics at an offered total rate, and the recorder process (the
@@ -49,14 +49,15 @@ def _publisher(domain: int, topics: int, rate: float, duration: float) -> int:
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
     from rclpy.serialization import serialize_message
 
-    from coverage_controller.nodes import conversions as cv
+    from coverage_controller.interface.frames import time_message
+    from coverage_controller.interface.pose import odometry_message
 
     rclpy.init(domain_id=domain)
     node = rclpy.create_node("bench_publisher")
     qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE)
     pubs = [node.create_publisher(Odometry, f"/b{i}/odom", qos) for i in range(topics)]
-    raw = serialize_message(cv.odometry_message(position=(1.0, 2.0), yaw=0.3, velocity=(0.1, 0.2, 0.0),
-                                                stamp=cv.time_message(1.0), frame_id="world",
+    raw = serialize_message(odometry_message(position=(1.0, 2.0), yaw=0.3, velocity=(0.1, 0.2, 0.0),
+                                                stamp=time_message(1.0), frame_id="world",
                                                 child_frame_id="b0/base_link", position_variance=1e-4))
     deadline = time.monotonic() + 60
     while any(p.get_subscription_count() == 0 for p in pubs):
@@ -88,7 +89,7 @@ def _publisher(domain: int, topics: int, rate: float, duration: float) -> int:
 
 def _one(rate: float, *, topics: int, duration: float, domain: int, workdir: Path) -> dict:
     from coverage_controller.bag import BagReader
-    from coverage_controller.dds_env import graph_env
+    from coverage_controller.interface.dds import graph_env
     from coverage_controller.nodes.recorder_node import recorder_command
 
     env = graph_env(domain)

@@ -8,7 +8,7 @@ TwistStamped with ``cmd_vel_stamped``).  It also publishes ``/sim/ground_truth``
 and, with ``publish_clock``, ``/clock``.
 
 Dynamics and sensing are :class:`~sim_agents.world.World`'s; unicycle
-kinematics are :mod:`sim_agents.kinematics`'.  With ``publish_clock`` the
+kinematics are the core's :class:`~coverage_controller.core.robot_model.RobotModel`'s.  With ``publish_clock`` the
 node owns simulated time: every ``1 / (rate_hz * real_time_factor)`` wall
 seconds it advances the world by ``1 / rate_hz`` and publishes the new time,
 then the detections and the odometry of that time.  With ``lockstep`` it
@@ -32,33 +32,36 @@ from functools import partial
 from typing import Any
 
 import numpy as np
+from coverage_interfaces.msg import Detection
 from geometry_msgs.msg import PoseArray, Twist, TwistStamped
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock as ClockMsg
 
 from coverage_controller.core.errors import ConfigError
-from coverage_controller.nodes import conversions as cv
-from coverage_controller.nodes import stream_events
-from coverage_controller.nodes.params import EXECUTOR_PARAMETER, ParamSpec, declare
+from coverage_controller.core.robot_model import HOLONOMIC, RobotModel
+from coverage_controller.interface.detection import detection_cdr
+from coverage_controller.interface.frames import base_link, clock_message, time_message
+from coverage_controller.interface.names import (
+    CLOCK_TOPIC,
+    GROUND_TRUTH_TOPIC,
+    ROBOT_QOS,
+    STATUS_QOS_DEPTH,
+    TRUTH_QOS,
+    agent_topic,
+)
+from coverage_controller.interface.params import EXECUTOR_PARAMETER, ParamSpec, declare
+from coverage_controller.interface.pose import odometry_cdr, pose_array_cdr
+from coverage_controller.interface.runtime import spin_node, stream_events
+from coverage_controller.interface.twist import velocity_from_cdr
 from coverage_controller.scenarios import load_scenario
 
-from .kinematics import saturate_unicycle, unicycle_displacement
 from .world import World
 
-__all__ = ["GROUND_TRUTH_TOPIC", "NODE_PARAMETERS", "SimAgentsNode", "main", "parameter_names", "parameter_specs"]
-
-GROUND_TRUTH_TOPIC = "/sim/ground_truth"
-
-# Reliable keep-last 10 for odom/detection/cmd_vel: a reliable writer matches every reader (the controller's
-# are best effort); the cmd_vel reader is reliable, as lockstep needs every command, and so matches reliable
-# writers only (rclpy's and rclcpp's default).  Ground truth is deeper so an observer never loses a sample.
-AGENT_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
-TRUTH_QOS = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+__all__ = ["NODE_PARAMETERS", "SimAgentsNode", "main", "parameter_names", "parameter_specs"]
 
 SCENARIO_PARAMETER = ParamSpec("scenario", str, "paper_two_areas", "built-in scenario name or YAML path "
                                "(targets, initial positions, sensor radius, speed limit, dt)", read_only=True)
@@ -71,7 +74,7 @@ NODE_PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("real_time_factor", float, 1.0, "simulated seconds per wall second (with publish_clock)"),
     ParamSpec("publish_clock", bool, True, "own simulated time: step it and publish /clock", read_only=True),
     ParamSpec("cmd_timeout", float, 0.5, "a command older than this (s) is replaced by zero"),
-    ParamSpec("robot_model", str, cv.HOLONOMIC, "holonomic (cmd linear.x/y) or unicycle (linear.x, angular.z)",
+    ParamSpec("robot_model", str, HOLONOMIC, "holonomic (cmd linear.x/y) or unicycle (linear.x, angular.z)",
               read_only=True),
     ParamSpec("max_angular_speed", float, 2.0, "unicycle turn-rate limit (rad/s)", read_only=True),
     ParamSpec("cmd_vel_stamped", bool, False, "subscribe TwistStamped instead of Twist", read_only=True),
@@ -124,9 +127,6 @@ class SimAgentsNode(Node):
         if len(agents) != scenario.agents.n or len(set(agents)) != len(agents) or not all(agents):
             raise ConfigError("agents", f"must be {scenario.agents.n} distinct namespaces (one per agent of "
                                         f"{scenario.name}), got {list(v['agents'])!r}")
-        if v["robot_model"] not in cv.ROBOT_MODELS:
-            raise ConfigError("robot_model", f"must be one of {', '.join(cv.ROBOT_MODELS)}, "
-                                             f"got {v['robot_model']!r}")
         for key in ("rate_hz", "real_time_factor", "cmd_timeout", "max_angular_speed", "lockstep_timeout"):
             if not (math.isfinite(v[key]) and v[key] > 0):
                 raise ConfigError(key, f"must be a positive finite number, got {v[key]!r}")
@@ -136,8 +136,7 @@ class SimAgentsNode(Node):
         self.real_time_factor: float = v["real_time_factor"]
         self.publish_clock: bool = v["publish_clock"]
         self.cmd_timeout: float = v["cmd_timeout"]
-        self.robot_model: str = v["robot_model"]
-        self.max_angular_speed: float = v["max_angular_speed"]
+        self.robot = RobotModel(kind=v["robot_model"], max_angular_speed=v["max_angular_speed"])
         self.world_frame: str = v["world_frame"]
         self.position_noise: float = v["position_noise"]
         self.wait_for_observers: int = v["wait_for_observers"]
@@ -149,8 +148,7 @@ class SimAgentsNode(Node):
 
         self.world = World(targets=scenario.targets, positions=np.array(scenario.agents.positions),
                            sensor_radius=scenario.agents.sensor_radius, max_speed=scenario.agents.max_speed,
-                           seed=v["seed"], position_noise=self.position_noise)
-        self.yaw = np.zeros(self.n)
+                           seed=v["seed"], position_noise=self.position_noise, robot=self.robot)
         self._cmd = np.zeros((self.n, 3))
         self._cmd_at = np.full(self.n, -np.inf)
         self._heard = np.zeros(self.n, dtype=bool)            # a command since the last state was published
@@ -163,27 +161,25 @@ class SimAgentsNode(Node):
         self.t = 0.0
 
         cmd_type = TwistStamped if v["cmd_vel_stamped"] else Twist
-        self._stamped = cmd_type is TwistStamped       # raw: read from the bytes (cv.velocity_from_cdr)
+        self._stamped = cmd_type is TwistStamped       # raw: read from the bytes (velocity_from_cdr)
         self._cmd_subs = [
-            self.create_subscription(cmd_type, f"/{ns}/cmd_vel", partial(self._on_cmd, i), AGENT_QOS,
+            self.create_subscription(cmd_type, agent_topic(ns, "cmd_vel"), partial(self._on_cmd, i), ROBOT_QOS,
                                      event_callbacks=stream_events(i, publisher=False), raw=True)
             for i, ns in enumerate(agents)]
-        self.odom_pubs = [self.create_publisher(Odometry, f"/{ns}/odom", AGENT_QOS,
+        self.odom_pubs = [self.create_publisher(Odometry, agent_topic(ns, "odom"), ROBOT_QOS,
                                                 event_callbacks=stream_events(i, publisher=True))
                           for i, ns in enumerate(agents)]
-        from coverage_interfaces.msg import Detection
-
-        self.det_pubs = [self.create_publisher(Detection, f"/{ns}/detection", AGENT_QOS,
+        self.det_pubs = [self.create_publisher(Detection, agent_topic(ns, "detection"), ROBOT_QOS,
                                                event_callbacks=stream_events(i, publisher=True))
                          for i, ns in enumerate(agents)]
         self.truth_pub = self.create_publisher(PoseArray, GROUND_TRUTH_TOPIC, TRUTH_QOS)
-        self._base_links = [cv.base_link(ns) for ns in agents]
-        self.clock_pub = self.create_publisher(ClockMsg, "/clock", 10) if self.publish_clock else None
+        self._base_links = [base_link(ns) for ns in agents]
+        self.clock_pub = self.create_publisher(ClockMsg, CLOCK_TOPIC, STATUS_QOS_DEPTH) if self.publish_clock else None
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.add_post_set_parameters_callback(self._after_set_parameters)
         self._timer = self._make_timer()
         self.get_logger().info(f"{scenario.name}: {self.n} agents, {len(scenario.targets)} targets, "
-                               f"{1 / self.dt:g} Hz, real-time factor {self.real_time_factor:g}, {self.robot_model}")
+                               f"{1 / self.dt:g} Hz, real-time factor {self.real_time_factor:g}, {self.robot.kind}")
 
     # ------------------------------------------------------------------ configuration
 
@@ -220,7 +216,7 @@ class SimAgentsNode(Node):
         return self.t if self.publish_clock else self.get_clock().now().nanoseconds * 1e-9
 
     def _on_cmd(self, i: int, data: bytes) -> None:
-        vel, _, why = cv.velocity_from_cdr(data, stamped=self._stamped)
+        vel, _, why = velocity_from_cdr(data, stamped=self._stamped)
         if vel is None:
             self.dropped += 1
             self.get_logger().warn(f"dropped cmd_vel of {self.agents[i]}: {why}", throttle_duration_sec=5.0)
@@ -265,18 +261,7 @@ class SimAgentsNode(Node):
         self._last_step_wall = time.monotonic()
         now = self._now()
         fresh = (now - self._cmd_at) <= self.cmd_timeout
-        cmd = np.where(fresh[:, None], self._cmd, 0.0)
-        if self.robot_model == cv.UNICYCLE:
-            v, w = saturate_unicycle(cmd[:, 0], cmd[:, 2], max_speed=self.world.max_speed,
-                                     max_angular_speed=self.max_angular_speed)
-            dxy, dyaw = unicycle_displacement(self.yaw, v, w, self.dt)
-            self.world.step(dxy / self.dt, self.dt)
-            self.yaw = np.angle(np.exp(1j * (self.yaw + dyaw)))
-            applied = np.column_stack([v, np.zeros(self.n), w])
-        else:
-            before = self.world.positions.copy()
-            self.world.step(cmd[:, :2], self.dt)
-            applied = np.column_stack([(self.world.positions - before) / self.dt, np.zeros(self.n)])
+        applied = self.world.drive(np.where(fresh[:, None], self._cmd, 0.0), self.dt)
         if self.publish_clock:
             self.t = self.world.t
             # the time first: the state of that time is then never ahead of a listener's clock, and a controller
@@ -285,7 +270,7 @@ class SimAgentsNode(Node):
         self._publish_state(self._now(), applied)
 
     def _publish_clock(self, t: float) -> None:
-        self.clock_pub.publish(cv.clock_message(t))
+        self.clock_pub.publish(clock_message(t))
         self._clock_wall = time.monotonic()
 
     def _due(self) -> bool:
@@ -304,21 +289,21 @@ class SimAgentsNode(Node):
         return True
 
     def _publish_state(self, t: float, velocity: np.ndarray) -> None:
-        stamp = cv.time_message(t)
+        stamp = time_message(t)
         measured = self.world.measured_positions()
         var = self.position_noise ** 2
         # detections before poses: a controller steps once it has a new pose of every agent
-        # the messages go out as their CDR bytes (cv.*_cdr, tested against rclpy's): at 200 agents rclpy's message
-        # classes, conversion and serialisation took 11 ms a step, 55 us for a detection with a 40-point region
+        # the messages go out as their CDR bytes (the interface's *_cdr writers, tested against rclpy's): at 200
+        # agents rclpy's message classes, conversion and serialisation took 11 ms a step
         for rep in self.world.sense():
             i = rep.agent
-            self.det_pubs[i].publish(cv.detection_cdr(rep, agent=self.agents[i], stamp=stamp,
+            self.det_pubs[i].publish(detection_cdr(rep, agent=self.agents[i], stamp=stamp,
                                                       frame_id=self.world_frame))
-        for i, (xy, yaw, vel) in enumerate(zip(measured.tolist(), self.yaw.tolist(), velocity.tolist())):
-            self.odom_pubs[i].publish(cv.odometry_cdr(
+        for i, (xy, yaw, vel) in enumerate(zip(measured.tolist(), self.world.yaws.tolist(), velocity.tolist())):
+            self.odom_pubs[i].publish(odometry_cdr(
                 position=xy, yaw=yaw, velocity=vel, stamp=stamp, frame_id=self.world_frame,
                 child_frame_id=self._base_links[i], position_variance=var))
-        self.truth_pub.publish(cv.pose_array_cdr(positions=self.world.positions, yaws=self.yaw, stamp=stamp,
+        self.truth_pub.publish(pose_array_cdr(positions=self.world.positions, yaws=self.world.yaws, stamp=stamp,
                                                  frame_id=self.world_frame))
         self._heard[:] = False
         self._silent = self.n
@@ -326,15 +311,7 @@ class SimAgentsNode(Node):
 
 def main(args: Sequence[str] | None = None) -> int:
     """Console script ``sim_agents``: exit 0 after a clean stop, 2 (one line on stderr) on a bad configuration."""
-    from rclpy._rclpy_pybind11 import RCLError
-
-    from coverage_controller.nodes import spin_node
-
-    try:
-        return spin_node(SimAgentsNode, prog="sim_agents", args=args)
-    except RCLError as exc:  # a command line rcl cannot parse fails in rclpy.init
-        print(f"sim_agents: error: bad ROS arguments: {str(exc).splitlines()[0].split(', at ')[0]}", file=sys.stderr)
-        return 2
+    return spin_node(SimAgentsNode, prog="sim_agents", args=args)
 
 
 if __name__ == "__main__":

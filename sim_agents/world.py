@@ -1,6 +1,6 @@
 """The simulated world: targets the controller never sees, agents, disk sensors.
 
-Pure (numpy, shapely, the core's dynamics): the ROS node and the headless
+Pure (numpy, shapely, the core's robot model): the ROS node and the headless
 runner both drive this class.
 """
 
@@ -12,7 +12,8 @@ import numpy as np
 import shapely
 
 from coverage_controller.core.detected import SensorReport
-from coverage_controller.core.dynamics import saturate, single_integrator_step
+from coverage_controller.core.geometry import footprints, sensing
+from coverage_controller.core.robot_model import RobotModel, saturate, single_integrator_step
 
 __all__ = ["World"]
 
@@ -31,10 +32,19 @@ class World:
         Seeds the odometry noise.
     position_noise : float
         Standard deviation (m) of the noise on *reported* positions.
+    robot : RobotModel
+        How body-frame commands move the agents (:meth:`drive`).
+
+    Attributes
+    ----------
+    positions : (N, 2) float
+    yaws : (N,) float
+        Headings (rad); 0 for holonomic agents.
     """
 
     def __init__(self, *, targets: Sequence[Sequence[Sequence[float]]], positions: np.ndarray,
-                 sensor_radius: float, max_speed: float, seed: int = 0, position_noise: float = 0.0) -> None:
+                 sensor_radius: float, max_speed: float, seed: int = 0, position_noise: float = 0.0,
+                 robot: RobotModel | None = None) -> None:
         self.targets = [shapely.Polygon(t) for t in targets]
         for t in self.targets:
             shapely.prepare(t)
@@ -44,6 +54,8 @@ class World:
         self.max_speed = float(max_speed)
         self.rng = np.random.default_rng(seed)
         self.position_noise = float(position_noise)
+        self.robot = robot if robot is not None else RobotModel()
+        self.yaws = np.zeros(len(self.positions))
         self.t = 0.0
 
     @property
@@ -51,9 +63,22 @@ class World:
         return len(self.positions)
 
     def step(self, u: np.ndarray, dt: float) -> None:
-        """Advance by ``dt`` under commands ``u`` (N, 2), saturated at the speed limit."""
+        """Advance by ``dt`` under world-frame point velocities ``u`` (N, 2), saturated at the speed limit."""
         self.positions = single_integrator_step(self.positions, saturate(u, self.max_speed), dt)
         self.t += dt
+
+    def drive(self, velocities: np.ndarray, dt: float) -> np.ndarray:
+        """Advance by ``dt`` under body-frame commands ``(vx, vy, wz)`` (N, 3) through :attr:`robot`.
+
+        Returns
+        -------
+        (N, 3) float
+            The body-frame velocity applied (after the limits), as odometry reports it.
+        """
+        self.positions, self.yaws, applied = self.robot.integrate(self.positions, self.yaws, velocities, dt,
+                                                                  max_speed=self.max_speed)
+        self.t += dt
+        return applied
 
     def measured_positions(self) -> np.ndarray:
         """Positions as odometry reports them (with the configured noise)."""
@@ -63,7 +88,7 @@ class World:
 
     def sense(self) -> list[SensorReport]:
         """Every agent's report: rho_i and the parts of the targets inside its disk."""
-        disks = shapely.buffer(shapely.points(self.positions), self.sensor_radius, quad_segs=16)
+        disks = footprints(self.positions, self.sensor_radius)
         hit = np.flatnonzero(shapely.intersects(disks, self._target_union))
         polygons: list[list[np.ndarray]] = [[] for _ in range(self.n)]
         if len(hit):
@@ -81,8 +106,7 @@ class World:
 
     def sensing(self) -> np.ndarray:
         """(N,) bool: which agents' disks meet a target."""
-        disks = shapely.buffer(shapely.points(self.positions), self.sensor_radius, quad_segs=16)
-        return shapely.intersects(disks, self._target_union)
+        return sensing(self.positions, self.sensor_radius, self._target_union)
 
     def agents_per_target(self) -> list[int]:
         """Agents whose disk meets each target; an agent meeting two counts once, for the nearer."""

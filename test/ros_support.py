@@ -8,7 +8,7 @@ from collections.abc import Callable
 
 from rclpy.executors import SingleThreadedExecutor
 
-from coverage_controller.dds_env import graph_env
+from coverage_controller.interface.dds import graph_env
 
 
 def use_local_discovery() -> None:

@@ -42,7 +42,7 @@ from coverage_controller.bag import (
     validate,
 )
 from coverage_controller.bag.errors import BagExistsError, BagWriteError, UnknownTypeError
-from coverage_controller.bag.types import (
+from coverage_controller.interface.types import (
     custom_type_names,
     find_msg_dir,
     message_definition,

@@ -1,6 +1,6 @@
 """The live graph over DDS, in separate processes.
 
-* ``coverage run paper_two_areas`` (sim_agents + controller processes, this
+* ``covctl run paper_two_areas`` (sim_agents + controller processes, this
   CLI process observing) reaches the headless outcome: every agent sensing, a
   5/5 split of the agents between the two areas, no pair closer than d_min.
 * A controller process stopped with SIGINT or SIGTERM leaves every agent with a
@@ -28,9 +28,11 @@ from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 
-from coverage_controller.dds_env import graph_env
-from coverage_controller.nodes import conversions as cv
-from coverage_controller.nodes.controller_node import AGENT_QOS
+from coverage_controller.interface.dds import graph_env
+from coverage_controller.interface.frames import base_link, time_message
+from coverage_controller.interface.names import COMMAND_QOS as AGENT_QOS
+from coverage_controller.interface.pose import odometry_message
+from coverage_controller.interface.twist import twist_to_velocity
 
 ROOT = Path(__file__).resolve().parents[1]
 DOMAIN = 160 + os.getpid() % 30  # domains of a test process: DOMAIN and DOMAIN + 31 to + 34
@@ -93,7 +95,7 @@ def test_controller_process_stops_agents_on_signal(sig: signal.Signals, executor
     cmds: dict[str, list[np.ndarray]] = {a: [] for a in agents}
     odom = {a: node.create_publisher(Odometry, f"/{a}/odom", AGENT_QOS) for a in agents}
     subs = [node.create_subscription(Twist, f"/{a}/cmd_vel",
-                                     lambda m, a=a: cmds[a].append(cv.twist_to_velocity(m)[0]), AGENT_QOS)
+                                     lambda m, a=a: cmds[a].append(twist_to_velocity(m)[0]), AGENT_QOS)
             for a in agents]
     start = {"agent_0": (3.0, 4.5), "agent_1": (5.0, 4.5)}
 
@@ -101,9 +103,9 @@ def test_controller_process_stops_agents_on_signal(sig: signal.Signals, executor
         end = time.monotonic() + limit_s
         while time.monotonic() < end and ctl.poll() is None:
             for a in agents:
-                odom[a].publish(cv.odometry_message(position=start[a], yaw=0.0, velocity=(0, 0, 0),
-                                                    stamp=cv.time_message(0.0), frame_id="world",
-                                                    child_frame_id=cv.base_link(a)))
+                odom[a].publish(odometry_message(position=start[a], yaw=0.0, velocity=(0, 0, 0),
+                                                    stamp=time_message(0.0), frame_id="world",
+                                                    child_frame_id=base_link(a)))
             ex.spin_once(timeout_sec=0.02)
             if cond():
                 return True

@@ -24,7 +24,7 @@ pytestmark = pytest.mark.slow
 REPO = Path(__file__).resolve().parents[1]
 VENV_PREFIX = Path(sys.prefix)
 PKG = 'coverage_controller'
-EXECUTABLES = ['controller', 'sim_agents', 'recorder', 'coverage']
+EXECUTABLES = ['controller', 'sim_agents', 'recorder', 'covctl']
 # lib/python3.X/site-packages, relative to a prefix
 SITE = Path(sysconfig.get_path('purelib', vars={'base': '.', 'platbase': '.'}))
 
@@ -144,7 +144,7 @@ print(get_package_prefix('coverage_interfaces'))
 
 def test_installed_dds_env_finds_installed_profile(install):
     proc = _run_in_install(install, '''
-from coverage_controller import dds_env
+from coverage_controller.interface import dds as dds_env
 print(dds_env.__file__)
 print(dds_env.graph_env(7, base={})['FASTRTPS_DEFAULT_PROFILES_FILE'])
 ''')

@@ -6,10 +6,10 @@ import json
 import numpy as np
 import pytest
 
-from coverage_controller.campaign import run_campaign
 from coverage_controller.results import compute_metrics
 from coverage_controller.scenarios import load_scenario
-from coverage_controller.simulate import Fault, run_headless
+from coverage_controller.tools.campaign import run_campaign
+from coverage_controller.tools.headless import Fault, run_headless
 
 
 @pytest.mark.slow
@@ -38,7 +38,7 @@ def test_silent_and_nan_pose_agents_stop_and_are_avoided():
 def test_short_campaign_has_no_violation_and_no_non_finite_output():
     out = io.StringIO()
     totals = run_campaign(runs=4, seed=3, json_lines=True, jobs=1, out=out)
-    lines = [json.loads(l) for l in out.getvalue().splitlines()]
+    lines = [json.loads(ln) for ln in out.getvalue().splitlines()]
     assert len(lines) == 5 and lines[-1] == totals
     assert totals["runs"] == 4
     assert totals["violations"] == 0 and totals["non_finite"] == 0

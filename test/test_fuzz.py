@@ -3,8 +3,8 @@
 8000 messages (Odometry 2000, PoseStamped 1000, Detection 3000, Twist/TwistStamped and the
 command mapping 2000) and 2000 controller steps on small grids.  For every input: no
 unhandled exception, nothing non-finite out, limits kept.  Derandomized (the same inputs in
-every run, so CI never fails on a new draw); ``coverage campaign --fuzz N`` explores further with
-plain seeded random inputs (:mod:`coverage_controller.fuzz`).
+every run, so CI never fails on a new draw); ``covctl campaign --fuzz N`` explores further with
+plain seeded random inputs (:mod:`coverage_controller.tools.fuzz`).
 """
 
 from __future__ import annotations
@@ -13,6 +13,7 @@ import math
 
 import numpy as np
 import pytest
+from coverage_interfaces.msg import Detection
 from geometry_msgs.msg import Point32, Polygon, PoseStamped, Quaternion, Twist, TwistStamped
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -20,10 +21,12 @@ from nav_msgs.msg import Odometry
 
 from coverage_controller.core.config import controller_from_mapping
 from coverage_controller.core.controller import CoverageController
-from coverage_controller.fuzz import fuzz_one, run_fuzz
-from coverage_controller.nodes import conversions as cv
-
-from coverage_interfaces.msg import Detection
+from coverage_controller.core.robot_model import ROBOT_MODELS, UNICYCLE, RobotModel
+from coverage_controller.interface.detection import detection_to_report
+from coverage_controller.interface.frames import COORDINATE_LIMIT, message_stamp, time_message
+from coverage_controller.interface.pose import odometry_to_pose, pose_stamped_to_pose
+from coverage_controller.interface.twist import twist_to_velocity, velocity_to_twist
+from coverage_controller.tools.fuzz import fuzz_one, run_fuzz
 
 FUZZ = dict(deadline=None, derandomize=True, database=None,
             suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large, HealthCheck.filter_too_much])
@@ -65,21 +68,21 @@ def _pose_ok(pose, why) -> None:
         assert isinstance(why, str) and why and "\n" not in why
     else:
         assert why is None and pose.shape == (3,) and np.all(np.isfinite(pose))
-        assert np.abs(pose[:2]).max() <= cv.COORDINATE_LIMIT
+        assert np.abs(pose[:2]).max() <= COORDINATE_LIMIT
 
 
 @settings(max_examples=2000, **FUZZ)
 @given(odometries(), st.sampled_from(["world", None]))
 def test_fuzz_odometry(msg: Odometry, frame) -> None:
-    _pose_ok(*cv.odometry_to_pose(msg, expected_frame=frame))
+    _pose_ok(*odometry_to_pose(msg, expected_frame=frame))
 
 
 @settings(max_examples=1000, **FUZZ)
 @given(odometries(), st.sampled_from(["world", None]))
 def test_fuzz_pose_stamped(odom: Odometry, frame) -> None:
     msg = PoseStamped(header=odom.header, pose=odom.pose.pose)
-    _pose_ok(*cv.pose_stamped_to_pose(msg, expected_frame=frame))
-    stamp = cv.message_stamp(msg)
+    _pose_ok(*pose_stamped_to_pose(msg, expected_frame=frame))
+    stamp = message_stamp(msg)
     assert stamp is None or math.isfinite(stamp)
 
 
@@ -97,7 +100,7 @@ def detections(draw) -> Detection:
 @settings(max_examples=3000, **FUZZ)
 @given(detections(), st.sampled_from([0.0, 1.0, 1.5]), st.booleans())
 def test_fuzz_detection(msg: Detection, default_radius: float, strict: bool) -> None:
-    report, why, dropped = cv.detection_to_report(msg, agent_index=0, expected_agent="agent_0" if strict else None,
+    report, why, dropped = detection_to_report(msg, agent_index=0, expected_agent="agent_0" if strict else None,
                                                   expected_frame="world" if strict else None,
                                                   default_radius=default_radius)
     assert isinstance(dropped, int) and dropped >= 0
@@ -109,7 +112,7 @@ def test_fuzz_detection(msg: Detection, default_radius: float, strict: bool) -> 
     for ring in report.polygons:
         arr = np.asarray(ring)
         assert arr.ndim == 2 and arr.shape[1] == 2 and len(arr) >= 3 and np.all(np.isfinite(arr))
-        assert np.abs(arr).max() <= cv.COORDINATE_LIMIT
+        assert np.abs(arr).max() <= COORDINATE_LIMIT
 
 
 @settings(max_examples=2000, **FUZZ)
@@ -117,19 +120,18 @@ def test_fuzz_detection(msg: Detection, default_radius: float, strict: bool) -> 
        st.lists(st.tuples(st.floats(-1e3, 1e3), st.floats(-1e3, 1e3), st.floats(-50, 50)), min_size=1, max_size=6),
        st.floats(0.01, 1.0), st.floats(0.1, 5.0))
 def test_fuzz_twist_out(vel, stamped: bool, cmds, lookahead: float, wmax: float) -> None:
-    msg = cv.velocity_to_twist(vel, stamped=stamped, stamp=cv.time_message(1.0), frame_id="agent_0/base_link")
+    msg = velocity_to_twist(vel, stamped=stamped, stamp=time_message(1.0), frame_id="agent_0/base_link")
     assert isinstance(msg, TwistStamped if stamped else Twist)
-    back, why = cv.twist_to_velocity(msg)
+    back, why = twist_to_velocity(msg)
     assert why is None and np.all(np.isfinite(back))          # never a non-finite message out
     if np.all(np.isfinite(vel)):
         np.testing.assert_array_equal(back, vel)
     arr = np.array(cmds)
-    for model in cv.ROBOT_MODELS:
-        out = cv.commands_to_velocities(arr[:, :2], yaws=arr[:, 2], robot_model=model, lookahead=lookahead,
-                                        max_angular_speed=wmax)
+    for model in ROBOT_MODELS:
+        out = RobotModel(kind=model, lookahead=lookahead, max_angular_speed=wmax).to_body(arr[:, :2], arr[:, 2])
         assert np.all(np.isfinite(out))
         assert np.all(np.abs(out[:, 0]) <= np.linalg.norm(arr[:, :2], axis=1) * (1 + 1e-12) + 1e-12)
-        if model == cv.UNICYCLE:
+        if model == UNICYCLE:
             assert np.all(np.abs(out[:, 2]) <= wmax) and np.all(out[:, 1] == 0.0)
 
 
@@ -174,7 +176,7 @@ def test_fuzz_controller_step(case) -> None:
     ctl, pos, active, extra, dets = case
     reports = []
     for k, msg in enumerate(dets):
-        rep, _, _ = cv.detection_to_report(msg, agent_index=k % ctl.n, default_radius=0.8)
+        rep, _, _ = detection_to_report(msg, agent_index=k % ctl.n, default_radius=0.8)
         if rep is not None:
             reports.append(rep)
     u, diag = ctl.step(pos, reports, float(ctl.steps) * 0.1, active=active, extra_radius=extra)

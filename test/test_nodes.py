@@ -16,20 +16,22 @@ from collections.abc import Callable
 import numpy as np
 import pytest
 import rclpy
+from coverage_interfaces.msg import CoverageStatus
 from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from ros_support import spin_until, use_local_discovery
 from rosgraph_msgs.msg import Clock
 
-from ros_support import spin_until, use_local_discovery
-from coverage_controller.nodes import conversions as cv
-from coverage_controller.nodes.controller_node import AGENT_QOS, ControllerNode
+from coverage_controller.interface.frames import base_link, clock_message, stamp_to_seconds, time_message
+from coverage_controller.interface.names import COMMAND_QOS as AGENT_QOS
+from coverage_controller.interface.pose import odometry_message, odometry_to_pose
+from coverage_controller.interface.twist import twist_to_velocity, velocity_to_twist
+from coverage_controller.nodes.controller_node import ControllerNode
 from sim_agents.sim_node import SimAgentsNode
-
-from coverage_interfaces.msg import CoverageStatus
 
 AGENTS = ["agent_0", "agent_1", "agent_2"]
 POSITIONS = np.array([[3.0, 4.5], [5.0, 4.5], [7.0, 5.5]])
@@ -63,15 +65,15 @@ class FakeAgents:
         self.executor.add_node(self.node)
 
     def _store(self, agent: str) -> Callable[[Twist], None]:
-        return lambda msg: self.cmds[agent].append(cv.twist_to_velocity(msg)[0])
+        return lambda msg: self.cmds[agent].append(twist_to_velocity(msg)[0])
 
     def publish(self, positions: np.ndarray = POSITIONS, *, only: list[str] | None = None, t: float = 0.0,
                 yaw: float = 0.0) -> None:
         for a, p in zip(self.agents, positions):
             if only is None or a in only:
-                self.odom[a].publish(cv.odometry_message(position=p, yaw=yaw, velocity=(0.0, 0.0, 0.0),
-                                                         stamp=cv.time_message(t), frame_id="world",
-                                                         child_frame_id=cv.base_link(a)))
+                self.odom[a].publish(odometry_message(position=p, yaw=yaw, velocity=(0.0, 0.0, 0.0),
+                                                         stamp=time_message(t), frame_id="world",
+                                                         child_frame_id=base_link(a)))
 
     def matched(self, node: Node) -> bool:
         return (all(p.get_subscription_count() > 0 for p in self.odom.values())
@@ -227,7 +229,7 @@ def test_sim_time_without_clock_gives_no_commands(ctx) -> None:
         def tick() -> None:
             now = next(t) * 0.05
             fake.publish(t=now)
-            fake.clock_pub.publish(cv.clock_message(now))
+            fake.clock_pub.publish(clock_message(now))
 
         assert spin_until([ex, fake.executor], lambda: all(fake.cmds[a] for a in AGENTS) and bool(fake.status),
                           between=tick)
@@ -248,7 +250,7 @@ def test_under_sim_time_a_step_waits_for_a_pose_of_every_agent_then_for_input_gr
 
         def at(t: float, only: list[str] | None = None) -> Callable[[], None]:
             def send() -> None:
-                fake.clock_pub.publish(cv.clock_message(t))
+                fake.clock_pub.publish(clock_message(t))
                 fake.publish(t=t, only=only)
             return send
 
@@ -314,22 +316,22 @@ def test_sim_node_integrates_commands_and_publishes_clock(ctx) -> None:
     clocks: list[float] = []
     for a in names:
         peer.create_subscription(Odometry, f"/{a}/odom", lambda m, a=a: odom.__setitem__(a, m), AGENT_QOS)
-    peer.create_subscription(Clock, "/clock", lambda m: clocks.append(cv.stamp_to_seconds(m.clock)), 10)
+    peer.create_subscription(Clock, "/clock", lambda m: clocks.append(stamp_to_seconds(m.clock)), 10)
     peer_ex = SingleThreadedExecutor(context=ctx)
     peer_ex.add_node(peer)
     try:
         # held at t = 0 until every cmd_vel has a publisher: poses flow, the clock does not
         assert sim.holding and spin_until([sim_ex, peer_ex], lambda: len(odom) == len(names))
-        start = {a: cv.odometry_to_pose(odom[a])[0] for a in names}
+        start = {a: odometry_to_pose(odom[a])[0] for a in names}
         np.testing.assert_allclose(start["agent_0"][:2], [3.0, 4.5])
 
         def command() -> None:
             for p in cmd_pubs:
-                p.publish(cv.velocity_to_twist((0.2, 0.0, 0.0), stamped=False))
+                p.publish(velocity_to_twist((0.2, 0.0, 0.0), stamped=False))
 
         assert spin_until([sim_ex, peer_ex], lambda: bool(clocks) and clocks[-1] >= 1.0, between=command)
         assert not sim.holding
-        pose, _ = cv.odometry_to_pose(odom["agent_0"])
+        pose, _ = odometry_to_pose(odom["agent_0"])
         assert pose[0] > start["agent_0"][0] + 0.1 and pose[1] == pytest.approx(4.5)
         assert odom["agent_0"].header.frame_id == "world"
         assert odom["agent_0"].child_frame_id == "agent_0/base_link"
@@ -341,7 +343,7 @@ def test_sim_node_integrates_commands_and_publishes_clock(ctx) -> None:
         assert spin_until([sim_ex, peer_ex], lambda: clocks[-1] >= t_stop + 1.5)
         p2 = sim.world.positions[0].copy()
         np.testing.assert_allclose(p1, p2)
-        assert spin_until([sim_ex, peer_ex], lambda: cv.odometry_to_pose(odom["agent_0"])[0][0] == pytest.approx(p2[0]))
+        assert spin_until([sim_ex, peer_ex], lambda: odometry_to_pose(odom["agent_0"])[0][0] == pytest.approx(p2[0]))
     finally:
         sim_ex.shutdown()
         peer_ex.shutdown()

@@ -2,7 +2,7 @@
 killed with SIGKILL, and with a disk that fills.
 
 Every graph here has a domain of its own and localhost-only discovery
-(:func:`coverage_controller.dds_env.graph_env`); the tests wait for matched
+(:func:`coverage_controller.interface.dds.graph_env`); the tests wait for matched
 endpoints and acknowledged messages, never for a fixed time, and assert no
 duration except the data-loss bound of a kill (at most 1 s of messages).
 """
@@ -16,7 +16,6 @@ import re
 import resource
 import signal
 import subprocess
-import threading
 import time
 from pathlib import Path
 
@@ -24,9 +23,13 @@ import numpy as np
 import pytest
 
 from coverage_controller.bag import BagReader, info, validate
-from coverage_controller.cli import main
-from coverage_controller.dds_env import graph_env
-from coverage_controller.nodes import conversions as cv
+from coverage_controller.cli.main import main
+from coverage_controller.interface.dds import graph_env
+from coverage_controller.interface.detection import report_to_detection
+from coverage_controller.interface.frames import base_link, clock_message, time_message
+from coverage_controller.interface.pose import odometry_message
+from coverage_controller.interface.status import status_message
+from coverage_controller.interface.twist import velocity_to_twist
 from coverage_controller.nodes.recorder_node import RecorderNode, recorder_command
 from coverage_controller.scenarios import scenario_text
 
@@ -89,8 +92,8 @@ def _qos(*, best_effort: bool = False, depth: int = 1000):
 
 
 def _odom(k: int, ns: str = "a0"):
-    return cv.odometry_message(position=(float(k), 0.0), yaw=0.0, velocity=(0.0, 0.0, 0.0),
-                               stamp=cv.time_message(0.05 * k), frame_id="world", child_frame_id=cv.base_link(ns))
+    return odometry_message(position=(float(k), 0.0), yaw=0.0, velocity=(0.0, 0.0, 0.0),
+                               stamp=time_message(0.05 * k), frame_id="world", child_frame_id=base_link(ns))
 
 
 def _odom_indices(bag_dir: Path, topic: str) -> list[int]:
@@ -154,13 +157,13 @@ def test_recorder_in_process_records_every_message_and_describes_the_run(tmp_pat
                 from coverage_controller.core.detected import SensorReport
 
                 ring = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]]) + k
-                return cv.report_to_detection(SensorReport(agent=0, origin=(k, k), radius=1.0, detected=True,
+                return report_to_detection(SensorReport(agent=0, origin=(k, k), radius=1.0, detected=True,
                                                            polygons=(ring,)),
-                                              agent="a0", stamp=cv.time_message(0.05 * k), frame_id="world")
+                                              agent="a0", stamp=time_message(0.05 * k), frame_id="world")
             if topic.endswith("/cmd_vel"):
-                return cv.velocity_to_twist((0.01 * k, 0.0, 0.0), stamped=True, stamp=cv.time_message(0.05 * k))
+                return velocity_to_twist((0.01 * k, 0.0, 0.0), stamped=True, stamp=time_message(0.05 * k))
             if topic == "/clock":
-                return cv.clock_message(0.05 * k)
+                return clock_message(0.05 * k)
             from coverage_controller.core.controller import StepDiagnostics
 
             z = np.zeros(1)
@@ -169,7 +172,7 @@ def test_recorder_in_process_records_every_message_and_describes_the_run(tmp_pat
                                    sensing=np.zeros(1, bool), n_clusters=0, explorers=1, quotas=np.zeros(0, int),
                                    unexplored_area=0.0, qp_status="solved", qp_ok=True, qp_solve_time_s=0.0,
                                    qp_iterations=1, n_pairs=0, min_distance=float("inf"), step_time_s=0.0)
-            return cv.status_message(diag, agents=["a0"], step=k, stamp=cv.time_message(0.05 * k), frame_id="world")
+            return status_message(diag, agents=["a0"], step=k, stamp=time_message(0.05 * k), frame_id="world")
 
         rounds, burst = 40, 5
         for k in range(rounds):
@@ -180,10 +183,7 @@ def test_recorder_in_process_records_every_message_and_describes_the_run(tmp_pat
         for k in range(rounds, rounds + burst):           # still in flight when the stop comes
             for topic, pub in pubs.items():
                 pub.publish(message(topic, k))
-        stop = threading.Event()
-        stop.set()
-        rec.spin_until(r.executor, stop)                   # the shutdown path of main(): drain, then close
-        rec.close()
+        rec.on_shutdown(r.executor)                        # the shutdown path of spin_node: drain, then close
     finally:
         r.executor.remove_node(rec)
         rec.destroy_node()
@@ -194,7 +194,7 @@ def test_recorder_in_process_records_every_message_and_describes_the_run(tmp_pat
     assert report.ok, report.summary()
     total = rounds + burst
     with BagReader(bag_dir) as bag:
-        assert {name: t.count for name, t in bag.topics.items()} == {name: total for name in pubs}
+        assert {name: t.count for name, t in bag.topics.items()} == dict.fromkeys(pubs, total)
         assert bag.topics["/a0/cmd_vel"].msgtype == "geometry_msgs/msg/TwistStamped"
         desc = bag.metadata()
         stamps = [m.message.clock.nanosec for m in bag.messages(topics=["/clock"])]

@@ -1,4 +1,4 @@
-"""Runs as bags: ``coverage simulate`` writes DIR/bag; ``bag``, ``check``, ``plot`` and ``replay`` read it.
+"""Runs as bags: ``covctl simulate`` writes DIR/bag; ``bag``, ``check``, ``plot`` and ``replay`` read it.
 
 Every test writes into ``tmp_path``.  The bags are decoded by two readers
 that are not ours (rosbags' AnyReader, mcap_ros2's decoder) and compared,
@@ -28,14 +28,19 @@ from PIL import Image
 from rosbags.highlevel import AnyReader
 
 from coverage_controller.bag import BagReader, BagWriter, validate
-from coverage_controller.bagrun import (
-    HeadlessBagWriter, agent_topic, controller_parameters, headless_controller_parameters, read_recorded, run_from_bag,
+from coverage_controller.cli.main import main
+from coverage_controller.interface.names import agent_topic
+from coverage_controller.recording import (
+    HeadlessBagWriter,
+    controller_parameters,
+    headless_controller_parameters,
+    read_recorded,
+    run_from_bag,
 )
-from coverage_controller.check import check_bag, check_recorded
-from coverage_controller.cli import main
 from coverage_controller.results import load_run
 from coverage_controller.scenarios import load_scenario, scenario_text
-from coverage_controller.simulate import run_headless
+from coverage_controller.tools.check import check_bag, check_recorded
+from coverage_controller.tools.headless import run_headless
 
 REPO = Path(__file__).resolve().parents[1]
 SCENARIO = "paper_two_areas"
@@ -105,13 +110,13 @@ def assert_one_line_error(proc: subprocess.CompletedProcess, *, code: int = 2, c
     assert proc.returncode == code, proc.stderr
     assert "Traceback" not in proc.stderr
     assert len(lines) == 1, proc.stderr
-    assert lines[0].startswith("coverage: error: ")
+    assert lines[0].startswith("covctl: error: ")
     assert contains in lines[0]
 
 
 @pytest.fixture(scope="module")
 def simulated(tmp_path_factory):
-    """``coverage simulate --out DIR`` of a short run: DIR holds run.npz, the figures and bag/."""
+    """``covctl simulate --out DIR`` of a short run: DIR holds run.npz, the figures and bag/."""
     out = tmp_path_factory.mktemp("sim") / "run"
     assert main(["simulate", SCENARIO, "--duration", str(DURATION), "--out", str(out), "--quiet"]) == 0
     return out
@@ -125,7 +130,8 @@ def test_headless_bag_decodes_to_what_was_written(tmp_path):
     text, _ = scenario_text(SCENARIO)
     bag_dir = tmp_path / "bag"
     with CapturingWriter(bag_dir, scenario=scenario, scenario_text=text) as writer:
-        run_headless(scenario, scenario_text=text, on_step=writer.on_step)
+        run_headless(scenario, scenario_text=text,
+                     on_step=lambda rec: writer.write_step(rec.step, positions=rec.positions))
     written = writer.written
     expected = {(topic, ts, i): to_plain(msg) for i, (topic, ts, msg) in enumerate(written)}
     by_key: dict[tuple[str, int], list] = {}
@@ -162,7 +168,7 @@ def test_headless_bag_decodes_to_what_was_written(tmp_path):
 
     # every topic once per control step, stamped with simulated time
     with BagReader(bag_dir) as bag:
-        assert {name: t.count for name, t in bag.topics.items()} == {name: steps for name in expected_types}
+        assert {name: t.count for name, t in bag.topics.items()} == dict.fromkeys(expected_types, steps)
         assert bag.start_ns == 0
         desc = bag.metadata()
     assert desc.attachments["scenario.yaml"].text() == text
@@ -323,8 +329,8 @@ def test_missing_damaged_and_foreign_bags_give_one_line_errors(simulated, tmp_pa
     foreign = tmp_path / "foreign"
     with BagWriter(foreign) as bag:
         bag.add_topic("/chatter", "std_msgs/msg/String")
-    assert_one_line_error(cli("check", str(foreign)), contains="not a coverage run bag")
-    assert_one_line_error(cli("plot", str(foreign), "--out", str(tmp_path / "p2")), contains="not a coverage run")
+    assert_one_line_error(cli("check", str(foreign)), contains="not a covctl run bag")
+    assert_one_line_error(cli("plot", str(foreign), "--out", str(tmp_path / "p2")), contains="not a covctl run")
     assert not (tmp_path / "p2").exists()
 
     junk = tmp_path / "junk.mcap"
@@ -364,7 +370,7 @@ def _counting_subscriber(domain: int, topics: dict[str, type]):
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain)
     node = rclpy.create_node("replay_counter", context=ctx)
-    counts = {t: 0 for t in topics}
+    counts = dict.fromkeys(topics, 0)
 
     def count(topic, _msg):
         counts[topic] += 1
@@ -376,12 +382,12 @@ def _counting_subscriber(domain: int, topics: dict[str, type]):
 
 def test_replay_publishes_every_recorded_message_with_clock(simulated, tmp_path, monkeypatch):
     import rclpy
-    from rclpy.executors import SingleThreadedExecutor
-
-    from coverage_controller.dds_env import graph_env
     from coverage_interfaces.msg import CoverageStatus, Detection
     from nav_msgs.msg import Odometry
+    from rclpy.executors import SingleThreadedExecutor
     from rosgraph_msgs.msg import Clock
+
+    from coverage_controller.interface.dds import graph_env
 
     domain = 180 + os.getpid() % 40
     env = graph_env(domain)
@@ -421,10 +427,10 @@ def test_replay_publishes_every_recorded_message_with_clock(simulated, tmp_path,
 
 def test_replay_loop_stops_cleanly_on_sigint(simulated, monkeypatch):
     import rclpy
+    from coverage_interfaces.msg import CoverageStatus
     from rclpy.executors import SingleThreadedExecutor
 
-    from coverage_controller.dds_env import graph_env
-    from coverage_interfaces.msg import CoverageStatus
+    from coverage_controller.interface.dds import graph_env
 
     domain = 140 + os.getpid() % 40
     env = graph_env(domain)

@@ -2,7 +2,7 @@
 
 In-process tests: a private rclpy Context and a domain id of their own, the controller and a
 fake peer on separate executors, bounded waits on conditions (no sleeps).  Process tests start
-the nodes with ``python -m`` in a graph of their own (:func:`~coverage_controller.dds_env.graph_env`).
+the nodes with ``python -m`` in a graph of their own (:func:`~coverage_controller.interface.dds.graph_env`).
 Times are measured and printed (``-s``), asserted only where the requirement is one (the agents'
 stop after SIGKILL, in the simulator's own time).
 """
@@ -22,21 +22,23 @@ from pathlib import Path
 import numpy as np
 import pytest
 import rclpy
-from geometry_msgs.msg import Point32, PoseArray, Polygon, Twist, TwistStamped
+from coverage_interfaces.msg import CoverageStatus, Detection
+from geometry_msgs.msg import Point32, Polygon, PoseArray, Twist, TwistStamped
 from nav_msgs.msg import Odometry
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.serialization import serialize_message
+from ros_support import spin_until, use_local_discovery
 from rosgraph_msgs.msg import Clock
 
-from coverage_controller.dds_env import graph_env
-from ros_support import spin_until, use_local_discovery
-from coverage_controller.nodes import conversions as cv
-from coverage_controller.nodes.controller_node import AGENT_QOS, ControllerNode
-
-from coverage_interfaces.msg import CoverageStatus, Detection
+from coverage_controller.interface.dds import graph_env
+from coverage_controller.interface.frames import base_link, clock_message, stamp_to_seconds, time_message
+from coverage_controller.interface.names import COMMAND_QOS as AGENT_QOS
+from coverage_controller.interface.pose import odometry_message, pose_array_to_poses
+from coverage_controller.interface.twist import twist_to_velocity
+from coverage_controller.nodes.controller_node import ControllerNode
 
 ROOT = Path(__file__).resolve().parents[1]
 AGENTS = ["agent_0", "agent_1", "agent_2"]
@@ -82,15 +84,15 @@ class Peer:
         self._last_tick = -math.inf
 
     def _store(self, agent: str) -> Callable[[object], None]:
-        return lambda msg: self.cmds[agent].append(cv.twist_to_velocity(msg)[0])
+        return lambda msg: self.cmds[agent].append(twist_to_velocity(msg)[0])
 
     def publish(self, *, only: list[str] | None = None, stamp: float | None = None, yaw: float = 0.0) -> None:
         t = self.ctl.get_clock().now().nanoseconds * 1e-9 if stamp is None else stamp
         for a, p in zip(AGENTS, self.positions):
             if only is None or a in only:
-                self.odom[a].publish(cv.odometry_message(position=p, yaw=yaw, velocity=(0.0, 0.0, 0.0),
-                                                         stamp=cv.time_message(t), frame_id="world",
-                                                         child_frame_id=cv.base_link(a)))
+                self.odom[a].publish(odometry_message(position=p, yaw=yaw, velocity=(0.0, 0.0, 0.0),
+                                                         stamp=time_message(t), frame_id="world",
+                                                         child_frame_id=base_link(a)))
 
     def tick(self, **kw) -> None:
         """:meth:`publish` at about 40 Hz at most (a loop spinning one callback per turn must not overflow the
@@ -232,18 +234,18 @@ def test_nan_inf_zero_quaternion_and_garbage_polygons_are_dropped_and_counted(ri
     node, ex, peer = rig()
     assert _run(node, ex, peer, lambda: bool(peer.status) and not peer.status[-1].missing_agents,
                 between=peer.tick)
-    stamp = cv.time_message(node._now())
+    stamp = time_message(node._now())
     bad_poses = []
     for x, y, q in ((math.nan, 4.5, None), (math.inf, 4.5, None), (3.0, -math.inf, None), (3.0, 4.5, 0.0),
                     (1e300, 4.5, None), (3.0, 4.5, math.nan)):
-        m = cv.odometry_message(position=(3.0, 4.5), yaw=0.0, velocity=(0, 0, 0), stamp=stamp, frame_id="world",
+        m = odometry_message(position=(3.0, 4.5), yaw=0.0, velocity=(0, 0, 0), stamp=stamp, frame_id="world",
                                 child_frame_id="agent_0/base_link")
         m.pose.pose.position.x, m.pose.pose.position.y = x, y
         if q is not None:
             m.pose.pose.orientation.x = m.pose.pose.orientation.y = m.pose.pose.orientation.z = 0.0
             m.pose.pose.orientation.w = q
         bad_poses.append(m)
-    # bytes that are no Odometry: the controller's subscriptions are raw, decoded in cv.RawDecoder
+    # bytes that are no Odometry: the controller's subscriptions are raw, decoded in RawDecoder
     bad_poses.append(serialize_message(bad_poses[0])[:40])
     bad_dets = [
         _detection("agent_1", regions=[[(math.nan, 1.0), (2.0, math.inf), (0.0, 0.0)]]),    # non-finite only
@@ -259,7 +261,7 @@ def test_nan_inf_zero_quaternion_and_garbage_polygons_are_dropped_and_counted(ri
     for pub, m in [(peer.odom["agent_0"], m) for m in bad_poses] + [(peer.det["agent_1"], m) for m in bad_dets]:
         seen = node.counts["dropped_messages"]
         pub.publish(m)
-        assert _run(node, ex, peer, lambda: node.counts["dropped_messages"] > seen, limit_s=5.0)
+        assert _run(node, ex, peer, lambda seen=seen: node.counts["dropped_messages"] > seen, limit_s=5.0)
     # a report with one good and one garbage polygon is kept; the garbage polygon is counted (waited for: the
     # status below can already count every dropped message before this report is read)
     polygons = node.counts["dropped_polygons"]
@@ -294,14 +296,14 @@ def test_odometry_and_detections_with_the_sensor_data_qos_are_heard(rig) -> None
     target = (3.25, 4.75)
 
     def publish() -> None:
-        stamp = cv.time_message(node._now())
-        odom.publish(cv.odometry_message(position=target, yaw=0.0, velocity=(0.0, 0.0, 0.0), stamp=stamp,
+        stamp = time_message(node._now())
+        odom.publish(odometry_message(position=target, yaw=0.0, velocity=(0.0, 0.0, 0.0), stamp=stamp,
                                          frame_id="world", child_frame_id="agent_0/base_link"))
         det.publish(_detection("agent_0", regions=[[(3, 4), (4, 4), (4, 5)]], origin=target))
 
-    assert not node.core.rho[0] and 0 not in node._reports
+    assert not node.core.rho[0] and 0 not in node.loop.pending
     assert _run(node, ex, peer, lambda: np.allclose(node.tracker.positions[0], target)
-                and (0 in node._reports or bool(node.core.rho[0])), between=publish, limit_s=5.0)
+                and (0 in node.loop.pending or bool(node.core.rho[0])), between=publish, limit_s=5.0)
 
 
 # --------------------------------------------------------------------------- 5, 6: geometry faults
@@ -393,7 +395,7 @@ def test_clock_jumping_back_makes_every_agent_stale_until_fresh_poses_then_contr
             return
         t["wall"] = time.monotonic()
         t["now"] += 0.05
-        peer.clock_pub.publish(cv.clock_message(t["now"]))
+        peer.clock_pub.publish(clock_message(t["now"]))
         if poses:
             peer.publish(stamp=t["now"])
 
@@ -405,7 +407,7 @@ def test_clock_jumping_back_makes_every_agent_stale_until_fresh_poses_then_contr
     _run(node, ex, peer, lambda: time.monotonic() - t0 > 0.3, between=lambda: tick(poses=False))
     # the simulation restarts: /clock back to 1 s; poses of the old timeline are of unknown age
     t["now"] = 1.0
-    peer.clock_pub.publish(cv.clock_message(1.0))
+    peer.clock_pub.publish(clock_message(1.0))
     assert _run(node, ex, peer, lambda: node.counts["clock_jumps"] >= 1, between=lambda: tick(poses=False))
     state = node.tracker.state(node._now())
     assert not state.active.any() and len(state.stale) == 3
@@ -438,7 +440,7 @@ def test_detection_flood_keeps_only_the_latest_report_and_the_step_period(rig) -
         if now >= sent["next_odom"]:                     # odometry at 20 Hz
             peer.publish()
             sent["next_odom"] += period
-        seen_reports.append(len(node._reports))
+        seen_reports.append(len(node.loop.pending))
 
     s0 = len(node.step_wall)
     t0 = time.perf_counter()
@@ -602,11 +604,11 @@ def test_agents_stop_within_cmd_timeout_after_the_controller_is_killed() -> None
     context = Context()
     rclpy.init(context=context, domain_id=domain)
     node = Node("observer", context=context)
-    from sim_agents.sim_node import TRUTH_QOS
+    from coverage_controller.interface.names import TRUTH_QOS
 
     samples: list[tuple[float, float, np.ndarray]] = []     # wall, sim time, positions
     node.create_subscription(PoseArray, "/sim/ground_truth", lambda m: samples.append(
-        (time.monotonic(), cv.stamp_to_seconds(m.header.stamp), cv.pose_array_to_poses(m)[0][:, :2])), TRUTH_QOS)
+        (time.monotonic(), stamp_to_seconds(m.header.stamp), pose_array_to_poses(m)[0][:, :2])), TRUTH_QOS)
     ex = SingleThreadedExecutor(context=context)
     ex.add_node(node)
     try:

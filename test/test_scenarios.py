@@ -9,15 +9,13 @@ One parameter set serves all three; a fourth scenario with other shapes
 (an L, a triangle, a disc-like polygon) checks it is not tuned to squares.
 """
 
-from pathlib import Path
 
 import numpy as np
 import pytest
-import yaml
 
 from coverage_controller.results import compute_metrics
 from coverage_controller.scenarios import load_scenario, parse_scenario
-from coverage_controller.simulate import run_headless
+from coverage_controller.tools.headless import run_headless
 
 PAPER = [
     ("paper_two_areas", 0.64, [5, 5]),

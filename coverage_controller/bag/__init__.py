@@ -9,11 +9,11 @@ bag with :func:`validate`, and summarise it like ``ros2 bag info`` with
 no rclpy needed).
 """
 
+from ..interface.types import typestore
 from .errors import BagError, BagFormatError, BagNotFoundError
 from .info import format_info, info
 from .reader import BagReader
 from .recover import recover
-from .types import typestore
 from .validate import validate
 from .writer import BagWriter, qos_profile
 

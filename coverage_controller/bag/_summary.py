@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
+from ..interface.types import type_hash, typestore
 from . import _meta
 from ._scan import (
     Attachment,
@@ -24,7 +25,6 @@ from ._scan import (
     has_clean_end,
 )
 from .errors import BagFormatError, UnknownTypeError
-from .types import type_hash, typestore
 
 if TYPE_CHECKING:
     from collections.abc import Iterable, Mapping

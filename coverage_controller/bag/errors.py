@@ -2,11 +2,15 @@
 
 Every error subclasses a built-in as well as :class:`BagError`, so a caller can
 catch what it expects (``FileNotFoundError`` for a missing bag, ``ValueError``
-for a damaged one) without importing this module.  Every message is one line
+for a damaged one) without importing this module.  :class:`UnknownTypeError` is the
+interface layer's (the typestore raises it), re-exported here.  Every message is one line
 and names the path it is about.
 """
 
 from __future__ import annotations
+
+from ..core.errors import CoverageError
+from ..interface.errors import UnknownTypeError
 
 __all__ = [
     "BagError",
@@ -18,7 +22,7 @@ __all__ = [
 ]
 
 
-class BagError(Exception):
+class BagError(CoverageError):
     """Base class of every error the bag subpackage raises on purpose."""
 
 
@@ -41,6 +45,3 @@ class BagFormatError(BagError, ValueError):
 class BagWriteError(BagError, RuntimeError):
     """The writer was used wrongly (closed, unknown topic, type mismatch)."""
 
-
-class UnknownTypeError(BagError, LookupError):
-    """A message type is not in the typestore (neither ROS 2 Jazzy nor ours)."""

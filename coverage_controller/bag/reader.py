@@ -22,10 +22,10 @@ from rosbags.highlevel import AnyReader, AnyReaderError
 from rosbags.rosbag2.errors import ReaderError
 from rosbags.serde import SerdeError
 
+from ..interface.types import typestore
 from . import _meta
 from ._scan import MAGIC, has_clean_end
 from .errors import BagFormatError, BagNotFoundError
-from .types import typestore
 
 if TYPE_CHECKING:
     from collections.abc import Iterable, Iterator
@@ -162,7 +162,7 @@ class BagReader:
         The bag.
     store : Typestore, optional
         Fallback typestore for bags without embedded schemas; defaults to
-        :func:`coverage_controller.bag.types.typestore`.
+        :func:`coverage_controller.interface.types.typestore`.
 
     Raises
     ------

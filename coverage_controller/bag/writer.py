@@ -14,7 +14,7 @@ CRCs, indexes, summary, metadata and attachment records, ``flush()``); this
 module adds the rosbag2 conventions on top of it:
 
 * the Header profile is ``ros2``; schemas are ``ros2msg`` with the full
-  concatenated dependency text (:func:`~coverage_controller.bag.types.message_definition`);
+  concatenated dependency text (:func:`~coverage_controller.interface.types.message_definition`);
   channels are ``cdr`` with ``offered_qos_profiles`` (YAML string, v9 enums)
   and ``topic_type_hash`` metadata, as rosbag2_storage_mcap writes them;
 * on close each file gets rosbag2's ``rosbag2`` Metadata record
@@ -69,9 +69,9 @@ from rosbags.interfaces import (
 )
 from rosbags.serde import SerdeError
 
+from ..interface.types import message_definition, type_hash, typestore
 from . import _meta
 from .errors import BagExistsError, BagWriteError, UnknownTypeError
-from .types import message_definition, type_hash, typestore
 
 if TYPE_CHECKING:
     from collections.abc import Mapping, Sequence
@@ -257,7 +257,7 @@ class BagWriter:
         Written as ``ros_distro`` (default ``jazzy``).
     store : Typestore, optional
         For typed writes and schema texts; defaults to
-        :func:`coverage_controller.bag.types.typestore`.
+        :func:`coverage_controller.interface.types.typestore`.
 
     Examples
     --------

@@ -5,8 +5,16 @@ Both the headless runner and the ROS nodes call this one implementation.
 
 from .cbf import CBFFilter, CBFResult
 from .config import (
-    AgentsConfig, AllocationConfig, CBFConfig, ControllerConfig, DensityConfig, ExplorationConfig,
-    ScenarioConfig, SimulationConfig, controller_from_mapping, scenario_from_mapping,
+    AgentsConfig,
+    AllocationConfig,
+    CBFConfig,
+    ControllerConfig,
+    DensityConfig,
+    ExplorationConfig,
+    ScenarioConfig,
+    SimulationConfig,
+    controller_from_mapping,
+    scenario_from_mapping,
 )
 from .controller import MODES, CoverageController, StepDiagnostics
 from .density import density

@@ -443,7 +443,8 @@ def _polygon(points: Any, key: str, err: type[ConfigError]) -> shapely.Polygon:
     _check(arr.shape[0] >= 3, key, f"a polygon needs at least 3 points, got {arr.shape[0]}", err)
     _check(bool(np.all(np.isfinite(arr))), key, "coordinates must be finite", err)
     poly = shapely.Polygon(arr)
-    _check(poly.is_valid and poly.area > 0, key, f"is not a valid simple polygon ({shapely.is_valid_reason(poly)})", err)
+    _check(poly.is_valid and poly.area > 0, key, f"is not a valid simple polygon ({shapely.is_valid_reason(poly)})",
+           err)
     return poly
 
 

@@ -20,7 +20,6 @@
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -36,6 +35,7 @@ from .config import ControllerConfig
 from .density import mixture_at_cells, mixture_on_raster
 from .detected import DetectedMap, SensorReport, clean_polygons
 from .errors import ConfigError, StateError
+from .geometry import min_pairwise_distance
 from .grid import Raster
 from .partition import labels_at, raster_labels
 
@@ -137,13 +137,6 @@ def _cell_totals(mass_ac: np.ndarray, mx_ac: np.ndarray, my_ac: np.ndarray, pts:
     return CellMoments(mass=mass, centroid=centroid, cost=cost)
 
 
-def _min_pairwise(pos: np.ndarray) -> float:
-    if len(pos) < 2:
-        return math.inf
-    d, _ = cKDTree(pos).query(pos, k=2)
-    return float(d[:, 1].min())
-
-
 class CoverageController:
     """Centralized detection-and-coverage controller (pure: no ROS).
 
@@ -152,7 +145,7 @@ class CoverageController:
     config : ControllerConfig
     extra_rows : int
         Linear rows per agent given to every :meth:`step` as ``agent_rows``
-        (a unicycle's turn-rate limit, :func:`~.dynamics.turn_rate_rows`: 2).
+        (a unicycle's turn-rate limit, :func:`~.robot_model.turn_rate_rows`: 2).
     """
 
     def __init__(self, config: ControllerConfig, *, extra_rows: int = 0) -> None:
@@ -275,7 +268,7 @@ class CoverageController:
             a stale agent's last position.
         agent_rows : ((N, R, 2), (N, R)) float, optional
             The per-agent rows ``a . u_i <= b`` (``R = extra_rows``) for this
-            step, e.g. :func:`~.dynamics.turn_rate_rows` of the headings.
+            step, e.g. :func:`~.robot_model.turn_rate_rows` of the headings.
 
         Returns
         -------
@@ -425,7 +418,7 @@ class CoverageController:
             sensing=self.rho.copy(), n_clusters=k, explorers=explorers, quotas=quotas,
             unexplored_area=self.map.unexplored_area(), qp_status=status, qp_ok=res.ok or bool(held.any()),
             qp_solve_time_s=res.solve_time_s, qp_iterations=res.iterations, n_pairs=res.n_pairs,
-            min_distance=_min_pairwise(pos_all[present]), step_time_s=time.perf_counter() - t0, held=held,
+            min_distance=min_pairwise_distance(pos_all[present]), step_time_s=time.perf_counter() - t0, held=held,
         )
         return u, diag
 

@@ -70,36 +70,43 @@ from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from visualization_msgs.msg import MarkerArray
 
-from ..core.controller import CoverageController
-from ..core.dynamics import turn_rate_rows
-from ..core.detected import SensorReport
+from ..core.controller import CoverageController, StepDiagnostics
 from ..core.errors import ConfigError
-from ..core.health import AgentTracker
-from . import conversions as cv
-from . import stream_events
-from .params import (
-    CONTROLLER_TABLE, EXECUTOR_PARAMETER, ParamSpec, config_from_values, controller_values, declare,
-    load_controller_view, validate_update,
+from ..core.geometry import closest_pair
+from ..core.health import AgentTracker, TrackState
+from ..core.loop import ControlLoop
+from ..core.robot_model import HOLONOMIC, RobotModel
+from ..interface.detection import report_from_cdr
+from ..interface.frames import base_link
+from ..interface.names import (
+    COMMAND_QOS,
+    DENSITY_TOPIC,
+    DIAGNOSTICS_TOPIC,
+    INPUT_QOS,
+    MARKERS_TOPIC,
+    STATUS_QOS_DEPTH,
+    STATUS_TOPIC,
+    agent_topic,
 )
+from ..interface.params import (
+    CONTROLLER_TABLE,
+    EXECUTOR_PARAMETER,
+    ParamSpec,
+    config_from_values,
+    controller_values,
+    declare,
+    load_controller_view,
+    validate_update,
+)
+from ..interface.pose import pose_from_cdr
+from ..interface.runtime import spin_node, stream_events
+from ..interface.status import diagnostics_message, status_message
+from ..interface.twist import twist_cdr
+from ..interface.viz import coverage_markers, density_grid
 
-__all__ = ["AGENT_QOS", "ControllerNode", "INPUT_QOS", "NODE_PARAMETERS", "SCENARIO_PARAMETER", "main",
-           "parameter_names", "parameter_specs"]
-
-# Keep-last 1 for the per-agent streams.  A step uses the latest pose and the latest detection of each agent and
-# nothing older (the tracker refuses older poses; a newer detection replaces an unfolded one), so a deeper queue
-# only makes a loaded controller work through stale samples: with depth 10, 200 agents at 20 Hz put poses 0.5 s
-# old into the steps (every agent stale in turn, QP fallbacks, nobody reached a target), and with depth 1 the
-# middleware drops what is superseded before it is read.
-# The subscriptions are best effort: a best-effort reader matches every writer, a reliable one only reliable
-# writers, and odometry often comes with the sensor-data QoS (best effort), which a reliable subscription never
-# hears.  From a reliable writer delivery is then best effort; a sample lost is superseded by the next one (a
-# footprint mostly overlaps the previous one).  Commands go out reliable, which matches every subscriber.
-INPUT_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST)
-#: the commands (and what the tests' stand-ins for robots publish)
-AGENT_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+__all__ = ["ControllerNode", "NODE_PARAMETERS", "SCENARIO_PARAMETER", "main", "parameter_names", "parameter_specs"]
 
 SCENARIO_PARAMETER = ParamSpec(
     "scenario", str, "paper_two_areas",
@@ -113,7 +120,7 @@ NODE_PARAMETERS: tuple[ParamSpec, ...] = (
               read_only=True),
     ParamSpec("cmd_vel_stamped", bool, False, "publish TwistStamped (Jazzy diff_drive_controller) instead of "
               "Twist", read_only=True),
-    ParamSpec("robot_model", str, cv.HOLONOMIC, "holonomic (linear.x/y) or unicycle (linear.x, angular.z "
+    ParamSpec("robot_model", str, HOLONOMIC, "holonomic (linear.x/y) or unicycle (linear.x, angular.z "
               "through a look-ahead point)", read_only=True),
     ParamSpec("lookahead", float, 0.1, "look-ahead distance l (m) of the unicycle mapping; d_min given to the "
               "core is d_min + 2 l", read_only=True),
@@ -149,7 +156,8 @@ POLLS_PER_PERIOD = 8
 MIN_INTERVAL = 0.8
 #: the counters published on /diagnostics
 _COUNTERS = ("dropped_messages", "dropped_polygons", "bad_stamps", "late_poses", "clock_jumps", "qp_fallbacks",
-             "qp_held_steps", "step_errors", "too_close_steps", "outside_steps", "non_finite_outputs", "clamped_outputs")
+             "qp_held_steps", "step_errors", "too_close_steps", "outside_steps", "non_finite_outputs",
+             "clamped_outputs")
 
 
 def _any(mask: np.ndarray | None) -> bool:
@@ -170,11 +178,9 @@ def _check_node_values(v: dict[str, Any]) -> None:
     agents = list(v["agents"])
     if not agents or any(not a or not isinstance(a, str) for a in agents) or len(set(agents)) != len(agents):
         raise ConfigError("agents", f"must be a non-empty list of distinct namespaces, got {agents!r}")
-    if v["robot_model"] not in cv.ROBOT_MODELS:
-        raise ConfigError("robot_model", f"must be one of {', '.join(cv.ROBOT_MODELS)}, got {v['robot_model']!r}")
     if v["pose_source"] not in ("odom", "pose"):
         raise ConfigError("pose_source", f"must be odom or pose, got {v['pose_source']!r}")
-    for key in ("lookahead", "max_angular_speed", "viz_rate_hz"):
+    for key in ("viz_rate_hz",):
         if not (math.isfinite(v[key]) and v[key] > 0):
             raise ConfigError(key, f"must be a positive finite number, got {v[key]!r}")
     for key in ("actuation_delay", "future_stamp_tolerance", "input_grace"):
@@ -230,18 +236,15 @@ class ControllerNode(Node):
         self.n = len(self.agents)
         self.world_frame: str = v["world_frame"]
         self.stamped: bool = v["cmd_vel_stamped"]
-        self.robot_model: str = v["robot_model"]
-        self.lookahead: float = v["lookahead"]
-        self.max_angular_speed: float = v["max_angular_speed"]
+        self.robot = RobotModel(kind=v["robot_model"], lookahead=v["lookahead"],
+                                max_angular_speed=v["max_angular_speed"])
         self.publish_markers: bool = v["publish_markers"]
         self.publish_density: bool = v["publish_density"]
         self.viz_period: float = 1.0 / v["viz_rate_hz"]
         self.actuation_delay: float = v["actuation_delay"]
-        self.future_stamp_tolerance: float = v["future_stamp_tolerance"]
         self.input_grace: float = v["input_grace"]
         counts = (v["wait_for_status_readers"], v["wait_for_cmd_readers"])
         self._readers_needed: tuple[int, int] | None = counts if any(counts) else None
-        self._inflation = 2.0 * self.lookahead if self.robot_model == cv.UNICYCLE else 0.0
         # the scenario's settings are the defaults of the parameters; overrides win
         self._base = replace(view.controller, n_agents=self.n)
         values = declare(self, CONTROLLER_TABLE, defaults=controller_values(self._base))
@@ -249,18 +252,14 @@ class ControllerNode(Node):
         config = self._core_config(values)
         # a unicycle's turn-rate limit is two rows per agent inside the CBF-QP (clipping it afterwards would
         # move the look-ahead point off the filtered command and break its barrier)
-        self.core = CoverageController(config, extra_rows=2 if self.robot_model == cv.UNICYCLE else 0)
-        self.tracker = AgentTracker(self.n, stale_timeout=config.stale_timeout,
-                                    dropout_timeout=config.dropout_timeout, max_speed=config.max_speed)
+        self.loop = ControlLoop(config, robot=self.robot, sim_time=self.sim_time,
+                                future_stamp_tolerance=v["future_stamp_tolerance"])
         self._workspace = shapely.Polygon(config.workspace)
         shapely.prepare(self._workspace)
 
-        # ---- state written by the callbacks (convert and store only)
-        self._yaw = np.zeros(self.n)                       # latest heading (positions live in the tracker)
+        # ---- state written by the callbacks (convert, then hand to the loop)
         self._pose_wall = np.full(self.n, np.nan)          # perf_counter() of the latest pose callback
         self._new_pose = np.zeros(self.n, dtype=bool)      # a pose arrived since the last step
-        # the latest valid report of each agent, with its stamp (ns; the receipt time if unstamped)
-        self._reports: dict[int, tuple[SensorReport, int]] = {}
         self.drops: Counter[str] = Counter()
         self.counts: Counter[str] = Counter()
         self.steps = 0
@@ -269,7 +268,6 @@ class ControllerNode(Node):
         self._compute: deque[float] = deque(maxlen=20)     # node-clock duration of recent steps (s)
         self._last_viz = -math.inf
         self._last_step_t = -math.inf                      # node clock at the last step
-        self._last_now = -math.inf                         # latest node clock reading (clock jumps)
         self._due_wall: float | None = None                # perf_counter() since a sim-time step waits for poses
         self._stale_prev: tuple[int, ...] = ()
         self._stale_logged: dict[tuple[int, bool], float] = {}   # (agent, went stale): monotonic time last logged
@@ -278,21 +276,21 @@ class ControllerNode(Node):
         self._pose_type = pose_type
         from coverage_interfaces.msg import CoverageStatus, Detection
 
-        # raw subscriptions, read from their bytes (cv.pose_from_cdr, cv.report_from_cdr): rclpy's generated classes
+        # raw subscriptions, read from their bytes (pose_from_cdr, report_from_cdr): rclpy's generated classes
         # took 37 us an Odometry, 400 messages a step at 200 agents
         for i, ns in enumerate(self.agents):
-            self.create_subscription(pose_type, f"/{ns}/{pose_topic}", partial(self._on_pose, i), INPUT_QOS,
+            self.create_subscription(pose_type, agent_topic(ns, pose_topic), partial(self._on_pose, i), INPUT_QOS,
                                      event_callbacks=stream_events(i, publisher=False), raw=True)
-            self.create_subscription(Detection, f"/{ns}/detection", partial(self._on_detection, i), INPUT_QOS,
-                                     event_callbacks=stream_events(i, publisher=False), raw=True)
-        self.cmd_pubs = [self.create_publisher(TwistStamped if self.stamped else Twist, f"/{ns}/cmd_vel", AGENT_QOS,
-                                               event_callbacks=stream_events(i, publisher=True))
+            self.create_subscription(Detection, agent_topic(ns, "detection"), partial(self._on_detection, i),
+                                     INPUT_QOS, event_callbacks=stream_events(i, publisher=False), raw=True)
+        self.cmd_pubs = [self.create_publisher(TwistStamped if self.stamped else Twist, agent_topic(ns, "cmd_vel"),
+                                               COMMAND_QOS, event_callbacks=stream_events(i, publisher=True))
                          for i, ns in enumerate(self.agents)]
-        self._base_links = [cv.base_link(ns) for ns in self.agents]
-        self.status_pub = self.create_publisher(CoverageStatus, "/coverage/status", 10)
-        self.markers_pub = self.create_publisher(MarkerArray, "/coverage/markers", 10)
-        self.density_pub = self.create_publisher(OccupancyGrid, "/coverage/density", 10)
-        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self._base_links = [base_link(ns) for ns in self.agents]
+        self.status_pub = self.create_publisher(CoverageStatus, STATUS_TOPIC, STATUS_QOS_DEPTH)
+        self.markers_pub = self.create_publisher(MarkerArray, MARKERS_TOPIC, STATUS_QOS_DEPTH)
+        self.density_pub = self.create_publisher(OccupancyGrid, DENSITY_TOPIC, STATUS_QOS_DEPTH)
+        self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, STATUS_QOS_DEPTH)
 
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.add_post_set_parameters_callback(self._after_set_parameters)
@@ -303,8 +301,18 @@ class ControllerNode(Node):
                                                   clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(
             f"{self.n} agents ({', '.join(self.agents[:4])}{', ...' if self.n > 4 else ''}), scenario "
-            f"{view.name}, {config.rate_hz:g} Hz, d_min {config.d_min:g} m, {self.robot_model}"
+            f"{view.name}, {config.rate_hz:g} Hz, d_min {config.d_min:g} m, {self.robot.kind}"
             f"{', sim time' if self.sim_time else ''}")
+
+    @property
+    def core(self) -> CoverageController:
+        """The core controller the loop steps."""
+        return self.loop.controller
+
+    @property
+    def tracker(self) -> AgentTracker:
+        """The loop's agent tracker."""
+        return self.loop.tracker
 
     # ------------------------------------------------------------------ callbacks: convert and store
 
@@ -321,63 +329,50 @@ class ControllerNode(Node):
 
     def _note_clock(self, now: float) -> None:
         """Detect a clock that went back (a restarted simulation, a reset bag): every agent stale until its next
-        pose."""
-        if now < self._last_now - 1e-6:
-            self.counts["clock_jumps"] += 1
+        pose (the loop ages the old timeline's poses past stale_timeout)."""
+        last = self.loop.last_clock
+        if self.loop.note_clock(now):
             self.get_logger().warn(
-                f"the clock jumped back from {self._last_now:.3f} s to {now:.3f} s: every agent is stale (zero "
-                f"command) until its next pose ({self.counts['clock_jumps']} jumps so far)")
-            # poses of the old timeline are of unknown age: age them past stale_timeout (not past dropout)
-            self.tracker.rebase(now - self.tracker.stale_timeout - 1e-6)
+                f"the clock jumped back from {last:.3f} s to {now:.3f} s: every agent is stale (zero "
+                f"command) until its next pose ({self.loop.counts['clock_jumps']} jumps so far)")
+            self.counts["clock_jumps"] += 1
             self._new_pose[:] = False
             self._last_step_t = -math.inf
             self._last_viz = -math.inf
-        self._last_now = now
 
-    def _pose_time(self, i: int, stamp: float | None, now: float) -> float:
-        """The time a pose of header stamp ``stamp`` (None: zero) is taken at (see the module docstring), counting
-        bad stamps."""
-        if self.sim_time and now == 0.0:
-            # no /clock yet: a stamped pose is simulated time already (a simulator publishes the state of a tick
-            # before its /clock), an unstamped one is time 0; nothing is commanded before the clock anyway
-            return stamp if stamp is not None and stamp <= self.future_stamp_tolerance else 0.0
-        if stamp is None and self.sim_time:
-            return 0.0                               # simulated time 0 is a time (a simulator's initial state)
-        if stamp is None:
+    def _log_stamp(self, i: int, note: str, stamp: float | None, now: float) -> None:
+        """Count and warn about a pose whose stamp the loop's stamp policy did not take as it is."""
+        if note in ("unstamped", "future"):
             self.counts["bad_stamps"] += 1
+        if note == "unstamped":
             self.get_logger().warn(f"pose of {self.agents[i]} has a zero (unset) stamp: using the receipt time "
                                    f"({self.counts['bad_stamps']} bad stamps so far)", throttle_duration_sec=5.0)
-            return now
-        if stamp > now + self.future_stamp_tolerance:
-            self.counts["bad_stamps"] += 1
+        elif note == "future" and stamp is not None:
             self.get_logger().warn(
                 f"pose of {self.agents[i]} is stamped {stamp - now:.3f} s in the future: clocks not "
                 f"synchronised? using the receipt time ({self.counts['bad_stamps']} bad stamps so far)",
                 throttle_duration_sec=5.0)
-            return now
-        if now - stamp > self.tracker.stale_timeout:
+        elif note == "late" and stamp is not None:
             self.counts["late_poses"] += 1
             self.get_logger().warn(
                 f"pose of {self.agents[i]} arrives {now - stamp:.3f} s old (stale_timeout "
                 f"{self.tracker.stale_timeout:g} s): the agent is stale; clock skew or use_sim_time mismatch?",
                 throttle_duration_sec=5.0)
-        return stamp
 
     def _on_pose(self, i: int, data: bytes) -> None:
-        pose, stamp, why = cv.pose_from_cdr(data, msg_type=self._pose_type, expected_frame=self.world_frame)
+        pose, stamp, why = pose_from_cdr(data, msg_type=self._pose_type, expected_frame=self.world_frame)
         if pose is None:
             self._drop(f"pose of {self.agents[i]}: {why}")
             return
         now = self._now()
         self._note_clock(now)
-        t_pose = self._pose_time(i, stamp, now)
-        # the tracker keeps the point the core controls: the body, or a unicycle's look-ahead point
-        point = cv.lookahead_points(pose, self.lookahead)[0] if self.robot_model == cv.UNICYCLE else pose[:2]
-        previous = self.tracker.stamp[i]
-        if not self.tracker.seen(i, t_pose, point):
+        # the loop keeps the point the core controls: the body, or a unicycle's look-ahead point
+        verdict = self.loop.pose(i, pose, stamp, now)
+        self._log_stamp(i, verdict.note, stamp, now)
+        if not verdict.accepted:
             self._drop(f"pose of {self.agents[i]}: stamped before its previous pose", bad_stamp=True)
             return
-        self._yaw[i] = pose[2]
+        t_pose, previous = verdict.time, verdict.previous
         self._pose_wall[i] = time.perf_counter()
         # a pose of a time already had (a repeat) completes no pose set, nor one taken before the first /clock
         # (the state a simulator holds before its time starts: the first step waits for that of its own time), nor,
@@ -390,7 +385,7 @@ class ControllerNode(Node):
             self._step()
 
     def _on_detection(self, i: int, data: bytes) -> None:
-        report, stamp_ns, why, bad = cv.report_from_cdr(data, agent_index=i, expected_agent=self.agents[i],
+        report, stamp_ns, why, bad = report_from_cdr(data, agent_index=i, expected_agent=self.agents[i],
                                                         expected_frame=self.world_frame,
                                                         default_radius=self.core.config.sensor_radius)
         if bad:
@@ -399,9 +394,8 @@ class ControllerNode(Node):
         if report is None:
             self._drop(f"detection of {self.agents[i]}: {why}")
             return
-        # only the latest report of each agent is kept until the step: a flood costs a conversion per message,
-        # never a longer step (inside a footprint the latest observation wins anyway)
-        self._reports[i] = (report, stamp_ns if stamp_ns else self.get_clock().now().nanoseconds)
+        # the loop keeps only the latest report of each agent until the step
+        self.loop.report(i, report, stamp_ns if stamp_ns else self.get_clock().now().nanoseconds)
 
     # ------------------------------------------------------------------ parameters
 
@@ -416,7 +410,7 @@ class ControllerNode(Node):
                 if reason:
                     return SetParametersResult(successful=False, reason=f"{key}: {reason}")
         _, reason = validate_update(self._current_values(), update, base=self._base,
-                                    d_min_inflation=self._inflation)
+                                    d_min_inflation=self.robot.d_min_inflation)
         return SetParametersResult(successful=not reason, reason=reason)
 
     def _core_config(self, values: dict[str, Any]) -> Any:
@@ -428,18 +422,19 @@ class ControllerNode(Node):
         only made the commands depend on the machine's load (a lockstep
         ``swarm_200`` run stopped every agent at 124 of 296 steps on it).
         """
-        config = config_from_values(values, base=self._base, d_min_inflation=self._inflation)
+        config = config_from_values(values, base=self._base, d_min_inflation=self.robot.d_min_inflation)
         if self.sim_time:
             config = replace(config, cbf=replace(config.cbf, time_limit_fraction=0.0))
         return config
 
     def _after_set_parameters(self, params: list[Parameter]) -> None:
         names = {p.name for p in params}
-        self.max_angular_speed = self.get_parameter("max_angular_speed").value
+        self.robot = replace(self.robot, max_angular_speed=self.get_parameter("max_angular_speed").value)
+        self.loop.reconfigure(robot=self.robot,
+                              future_stamp_tolerance=self.get_parameter("future_stamp_tolerance").value)
         self.publish_markers = self.get_parameter("publish_markers").value
         self.publish_density = self.get_parameter("publish_density").value
         self.actuation_delay = self.get_parameter("actuation_delay").value
-        self.future_stamp_tolerance = self.get_parameter("future_stamp_tolerance").value
         self.input_grace = self.get_parameter("input_grace").value
         if not names & {s.name for s in CONTROLLER_TABLE}:
             return
@@ -447,8 +442,7 @@ class ControllerNode(Node):
         old = self.core.config
         # Hot swap: the core keeps its maps and rebuilds its CBF filter.  Settings the core bakes in at
         # construction (rasters, detected map) are read-only parameters.
-        self.core.reconfigure(new)
-        self.tracker.stale_timeout, self.tracker.dropout_timeout = new.stale_timeout, new.dropout_timeout
+        self.loop.reconfigure(new)
         if new.rate_hz != old.rate_hz:
             self.destroy_timer(self._timer)
             self._timer = self.create_timer(new.period / POLLS_PER_PERIOD, self._poll)
@@ -517,35 +511,10 @@ class ControllerNode(Node):
                                    f"{' ...' if len(missing) > 5 else ''}")
 
     def _publish_commands(self, velocities: np.ndarray, stamp: Any) -> None:
-        # as CDR bytes (cv.twist_cdr, tested against rclpy's): rclpy's classes, conversion and serialisation cost
+        # as CDR bytes (twist_cdr, tested against rclpy's): rclpy's classes, conversion and serialisation cost
         # about as much again as the publish
         for i, (pub, vel) in enumerate(zip(self.cmd_pubs, np.asarray(velocities, dtype=float).tolist())):
-            pub.publish(cv.twist_cdr(vel, stamped=self.stamped, stamp=stamp, frame_id=self._base_links[i]))
-
-    def _guard_outputs(self, vel: np.ndarray) -> np.ndarray:
-        """Last check before the wire (the Robotarium's actuator check): finite and within the limits."""
-        vel = np.array(vel, dtype=float)
-        bad = ~np.all(np.isfinite(vel), axis=1)
-        if bad.any():
-            vel[bad] = 0.0
-            self.counts["non_finite_outputs"] += int(bad.sum())
-            self.get_logger().error(f"non-finite command for {[self.agents[i] for i in np.flatnonzero(bad)]}: "
-                                    "sent zero instead", throttle_duration_sec=1.0)
-        vmax = self.core.config.max_speed
-        if self.robot_model == cv.HOLONOMIC:
-            speed = np.hypot(vel[:, 0], vel[:, 1])
-            over = speed > vmax * (1.0 + 1e-9)
-            if over.any():
-                vel[over, :2] *= (vmax / speed[over])[:, None]
-        else:
-            over = (np.abs(vel[:, 0]) > vmax * (1.0 + 1e-9)) | (np.abs(vel[:, 2]) > self.max_angular_speed * (1 + 1e-9))
-            vel[:, 0] = np.clip(vel[:, 0], -vmax, vmax)
-            vel[:, 2] = np.clip(vel[:, 2], -self.max_angular_speed, self.max_angular_speed)
-        if over.any():
-            self.counts["clamped_outputs"] += int(over.sum())
-            self.get_logger().error(f"command beyond the speed limits for {int(over.sum())} agents: clamped "
-                                    "(a bug: the CBF-QP keeps the limits)", throttle_duration_sec=1.0)
-        return vel
+            pub.publish(twist_cdr(vel, stamped=self.stamped, stamp=stamp, frame_id=self._base_links[i]))
 
     def _step(self) -> None:
         wall0 = time.perf_counter()
@@ -564,30 +533,17 @@ class ControllerNode(Node):
         self.step_wall.append(wall0)
         stamp = now.to_msg()
         delay = self._actuation_delay()
-        state = self.tracker.state(t, actuation_delay=delay)
-        # what this step consumes, named in its status so that a recording re-runs on exactly these inputs
-        pose_times = self.tracker.stamp.copy()           # -inf (no pose yet) goes out as NaN
-        folded = np.zeros(self.n, dtype=np.int64)
-        for i, (_, stamp_ns) in self._reports.items():
-            folded[i] = stamp_ns
-        reports, self._reports = [r for r, _ in self._reports.values()], {}
         self._new_pose[:] = False
         self._last_step_t = t
-        try:
-            rows = (turn_rate_rows(self._yaw, lookahead=self.lookahead, max_angular_speed=self.max_angular_speed)
-                    if self.robot_model == cv.UNICYCLE else None)
-            u, diag = self.core.step(state.positions, reports, t, active=state.active,
-                                     extra_radius=state.extra_radius, agent_rows=rows)
-        except Exception as exc:  # noqa: BLE001 - a failed step must stop the robots, say why, and not kill the node
+        out = self.loop.step(t, actuation_delay=delay)
+        self._publish_commands(out.velocities, stamp)     # commands first, everything else after
+        if out.diagnostics is None:
             self.counts["step_errors"] += 1
-            self._publish_commands(np.zeros((self.n, 3)), stamp)
-            self.get_logger().error(f"controller step failed, every agent stopped: {type(exc).__name__}: "
-                                    f"{' '.join(str(exc).split())}", throttle_duration_sec=1.0)
+            self.get_logger().error(f"controller step failed, every agent stopped: {out.error}",
+                                    throttle_duration_sec=1.0)
             return
-        u[~state.active] = 0.0
-        vel = cv.commands_to_velocities(u, yaws=self._yaw, robot_model=self.robot_model, lookahead=self.lookahead,
-                                        max_angular_speed=self.max_angular_speed)
-        self._publish_commands(self._guard_outputs(vel), stamp)   # commands first, everything else after
+        self._report_outputs(out.non_finite, out.clamped)
+        diag, state = out.diagnostics, out.state
         wall_pub = time.perf_counter()
         heard = self._pose_wall[np.isfinite(self._pose_wall)]
         self.last_latency_ms = (wall_pub - float(heard.max())) * 1e3 if len(heard) else math.nan
@@ -596,14 +552,15 @@ class ControllerNode(Node):
         self._report_events(state, diag)
         stale = [self.agents[i] for i in state.stale]
         missing = [self.agents[i] for i in sorted(state.missing + state.dropped)]
-        self.status_pub.publish(cv.status_message(
+        # what this step consumed is named in its status, so that a recording re-runs on exactly these inputs
+        self.status_pub.publish(status_message(
             diag, agents=self.agents, step=self.steps, stamp=stamp, frame_id=self.world_frame, stale=stale,
             missing=missing, step_time_s=wall_pub - wall0, input_latency_s=self.last_latency_ms * 1e-3,
             qp_fallbacks=self.counts["qp_fallbacks"],
             dropped_messages=self.counts["dropped_messages"] + self.counts["dropped_polygons"],
-            bad_stamps=self.counts["bad_stamps"], pose_times=pose_times, detection_stamps_ns=folded,
-            actuation_delay_s=delay))
-        self.diag_pub.publish(cv.diagnostics_message(
+            bad_stamps=self.counts["bad_stamps"], pose_times=out.pose_times,
+            detection_stamps_ns=out.detection_stamps_ns, actuation_delay_s=delay))
+        self.diag_pub.publish(diagnostics_message(
             name="coverage_controller", stamp=stamp, ok=bool(diag.qp_ok and state.active.all() and not _any(diag.held)),
             message=diag.qp_status,
             values={"step": self.steps, "step_time_ms": diag.step_time_s * 1e3,
@@ -616,7 +573,18 @@ class ControllerNode(Node):
             self._last_viz = t
             self._publish_viz(state.positions, diag, stamp)
 
-    def _report_events(self, state: Any, diag: Any) -> None:
+    def _report_outputs(self, non_finite: np.ndarray, clamped: np.ndarray) -> None:
+        """Count and log what the output guard changed (a bug either way: the CBF-QP keeps the limits)."""
+        if non_finite.any():
+            self.counts["non_finite_outputs"] += int(non_finite.sum())
+            self.get_logger().error(f"non-finite command for {[self.agents[i] for i in np.flatnonzero(non_finite)]}: "
+                                    "sent zero instead", throttle_duration_sec=1.0)
+        if clamped.any():
+            self.counts["clamped_outputs"] += int(clamped.sum())
+            self.get_logger().error(f"command beyond the speed limits for {int(clamped.sum())} agents: clamped "
+                                    "(a bug: the CBF-QP keeps the limits)", throttle_duration_sec=1.0)
+
+    def _report_events(self, state: TrackState, diag: StepDiagnostics) -> None:
         """Log (throttled) and count what users must hear about: fallbacks, stale agents, near misses, escapes."""
         log = self.get_logger()
         cfg = self.core.config
@@ -648,13 +616,11 @@ class ControllerNode(Node):
             self._stale_prev = state.stale
         pos = state.positions
         known = np.all(np.isfinite(pos), axis=1)
-        if diag.min_distance < cfg.d_min - 1e-6 and known.sum() >= 2:
+        pair = closest_pair(pos) if diag.min_distance < cfg.d_min - 1e-6 else None
+        if pair is not None:
             self.counts["too_close_steps"] += 1
-            idx = np.flatnonzero(known)
-            d = np.linalg.norm(pos[idx, None, :] - pos[None, idx, :], axis=-1)
-            d[np.diag_indices(len(idx))] = np.inf
-            a, b = np.unravel_index(np.argmin(d), d.shape)
-            log.error(f"{self.agents[idx[a]]} and {self.agents[idx[b]]} are {d[a, b]:.3f} m apart, closer than "
+            a, b, d = pair
+            log.error(f"{self.agents[a]} and {self.agents[b]} are {d:.3f} m apart, closer than "
                       f"d_min {cfg.d_min:g} m: the CBF-QP is separating them", throttle_duration_sec=1.0)
         act = state.active & known
         if act.any():
@@ -665,19 +631,19 @@ class ControllerNode(Node):
                 log.warn(f"outside the workspace: {', '.join(out)} - commanded back inside",
                          throttle_duration_sec=2.0)
 
-    def _publish_viz(self, positions: np.ndarray, diag: Any, stamp: Any) -> None:
+    def _publish_viz(self, positions: np.ndarray, diag: StepDiagnostics, stamp: Any) -> None:
         fine = self.core.fine
         positions = np.where(np.isfinite(positions), positions, np.nan)
         known = np.all(np.isfinite(positions), axis=1)
         if self.publish_markers and self.markers_pub.get_subscription_count():
             cells = fine.centres(np.flatnonzero(self.core.map.detected.ravel()))
-            self.markers_pub.publish(cv.coverage_markers(
+            self.markers_pub.publish(coverage_markers(
                 positions=positions[known], workspace=self.core.config.workspace, centroids=diag.centroid,
                 goals=diag.goal,
                 sensor_radius=self.core.config.sensor_radius, detected_cells=cells, resolution=fine.resolution,
                 stamp=stamp, frame_id=self.world_frame))
         if self.publish_density and self.density_pub.get_subscription_count():
-            self.density_pub.publish(cv.density_grid(self.core.density_raster(positions), inside=fine.inside,
+            self.density_pub.publish(density_grid(self.core.density_raster(positions), inside=fine.inside,
                                                      origin=fine.origin, resolution=fine.resolution, stamp=stamp,
                                                      frame_id=self.world_frame))
 
@@ -694,26 +660,14 @@ class ControllerNode(Node):
                 self.get_logger().info(f"zero commands not yet acknowledged by every subscriber after {timeout_s:g} s")
                 return
 
-    def on_shutdown(self) -> None:
+    def on_shutdown(self, executor: Any = None) -> None:
         """Last word before the context goes: stop every agent."""
         self.stop_agents()
 
 
 def main(args: Sequence[str] | None = None) -> int:
-    """Console script ``controller``: exit 0 after a clean stop, 2 (one line on stderr) on a bad configuration.
-
-    A command line rcl cannot parse (``--ros-args -p`` without a rule) fails in ``rclpy.init``, before
-    :func:`~coverage_controller.nodes.spin_node` handles errors: it is one line and exit 2 here too.
-    """
-    from rclpy._rclpy_pybind11 import RCLError
-
-    from . import spin_node
-
-    try:
-        return spin_node(ControllerNode, prog="controller", args=args)
-    except RCLError as exc:
-        print(f"controller: error: bad ROS arguments: {str(exc).splitlines()[0].split(', at ')[0]}", file=sys.stderr)
-        return 2
+    """Console script ``controller``: exit 0 after a clean stop, 2 (one line on stderr) on a bad configuration."""
+    return spin_node(ControllerNode, prog="controller", args=args)
 
 
 if __name__ == "__main__":

@@ -39,11 +39,11 @@ Stopping
 SIGINT and SIGTERM set a flag (the handler does no I/O); the spin loop then
 takes what has already arrived (until the subscriptions are quiet for a
 moment, at most ``drain_timeout_s``), closes the bag (summary, footer,
-``metadata.yaml``) and exits 0.  After SIGKILL run ``coverage bag recover``:
+``metadata.yaml``) and exits 0.  After SIGKILL run ``covctl bag recover``:
 the writer flushes every 0.25 s, so a kill loses at most about that much.
 If the disk fills or a write fails, the node logs it and what it loses:
 the messages since the last flush, and from then on every message it
-receives (the storage file is cut at the failed write; ``coverage bag
+receives (the storage file is cut at the failed write; ``covctl bag
 recover`` keeps what comes before).  It keeps running and counting, and
 exits 0 on SIGINT/SIGTERM: it is a separate process, and the controller
 never waits for it.
@@ -53,32 +53,46 @@ from __future__ import annotations
 
 import json
 import math
-import signal
 import sys
-import threading
 import time
 from collections import Counter
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
-from types import FrameType
 from typing import Any
 
+from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
+from rclpy.exceptions import InvalidHandle
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.parameter_client import AsyncParameterClient
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 from ..bag import BagWriter, qos_profile
 from ..bag.errors import BagError
-from ..bagrun import (
-    CLOCK_TOPIC, DENSITY_TOPIC, DIAGNOSTICS_TOPIC, GROUND_TRUTH_TOPIC, MARKERS_TOPIC, MSGTYPES,
-    PARAMETERS_PREFIX, RUN_METADATA, SCENARIO_ATTACHMENT, STATUS_TOPIC, agent_topic, message_class,
+from ..core.errors import ConfigError
+from ..interface.names import (
+    CLOCK_TOPIC,
+    DENSITY_TOPIC,
+    DIAGNOSTICS_TOPIC,
+    GROUND_TRUTH_TOPIC,
+    MARKERS_TOPIC,
+    MSGTYPES,
+    PARAMETERS_PREFIX,
+    RUN_METADATA,
+    SCENARIO_ATTACHMENT,
+    STATUS_TOPIC,
+    agent_topic,
+    compatible_qos,
+    message_class,
     split_agent_topic,
 )
-from ..core.errors import ConfigError
-from .params import ParamSpec, declare
+from ..interface.params import ParamSpec, declare, parameter_names_of, parameter_values_of
+from ..interface.runtime import spin_node, stream_events
+from ..scenarios import parse_scenario
+from ..scenarios import scenario_text as read_scenario
 
 __all__ = ["NODE_PARAMETERS", "RecorderNode", "main", "parameter_names", "recorder_command",
            "recorder_parameters"]
@@ -187,7 +201,7 @@ def _ros_arg(value: Any) -> str:
 
 def recorder_command(bag_dir: str | Path, *, agents: Sequence[str], scenario: str, node_name: str = "recorder",
                      python: str | None = None, **options: Any) -> list[str]:
-    """The command line that starts the recorder as a process (for ``coverage run`` / graph.py).
+    """The command line that starts the recorder as a process (for ``covctl run`` / graph.py).
 
     Start it with :func:`coverage_controller.dds_env.graph_env` as environment
     (and the repository on ``PYTHONPATH``), before the simulator lets time
@@ -230,15 +244,10 @@ def _policy_name(value: Any) -> str:
 
 def _adapted_qos(publishers: Sequence[Any], depth: int) -> QoSProfile:
     """Subscription QoS that matches every publisher (rosbag2's rule)."""
-    rel = ReliabilityPolicy.RELIABLE
-    dur = DurabilityPolicy.VOLATILE
-    if publishers:
-        profiles = [p.qos_profile for p in publishers]
-        if any(q.reliability == ReliabilityPolicy.BEST_EFFORT for q in profiles):
-            rel = ReliabilityPolicy.BEST_EFFORT
-        if all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in profiles):
-            dur = DurabilityPolicy.TRANSIENT_LOCAL
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=rel, durability=dur)
+    profiles = [p.qos_profile for p in publishers]
+    return compatible_qos(best_effort=[q.reliability == ReliabilityPolicy.BEST_EFFORT for q in profiles],
+                          transient_local=[q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in profiles],
+                          depth=depth)
 
 
 def _offered(publishers: Sequence[Any]) -> list[Any]:
@@ -284,12 +293,14 @@ class RecorderNode(Node):
         The bag directory cannot be created (exists and is not empty, ...).
     """
 
+    #: rclpy.experimental.EventsExecutor (7.1.6) fails on raw subscriptions whose callback takes the message
+    #: info (SystemError: null argument to internal routine)
+    DEFAULT_EXECUTOR = "single"
+
     def __init__(self, node_name: str = "recorder", **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
         v = declare(self, NODE_PARAMETERS)
         for name, text in _STRING_ARRAYS.items():
-            from rcl_interfaces.msg import ParameterDescriptor
-
             p = self.declare_parameter(name, Parameter.Type.STRING_ARRAY,
                                        ParameterDescriptor(name=name, description=text, read_only=True))
             v[name] = list(p.value) if p.value is not None else None
@@ -311,8 +322,6 @@ class RecorderNode(Node):
 
         scenario_text, scenario_name, names = "", "", []
         if v["scenario"]:
-            from ..scenarios import parse_scenario, scenario_text as read_scenario
-
             scenario_text, source = read_scenario(v["scenario"])
             sc = parse_scenario(scenario_text, source=source, default_name=Path(v["scenario"]).stem)
             scenario_name, names = sc.name, list(sc.agents.names)
@@ -391,13 +400,11 @@ class RecorderNode(Node):
     def _event_callbacks(self, topic: str) -> Any:
         """rclpy's default QoS event handlers on every topic but the agent topics of agents other than the first.
 
-        :func:`~coverage_controller.nodes.stream_events`' policy, as in the nodes: the single-threaded
+        :func:`~coverage_controller.interface.runtime.stream_events`' policy, as in the nodes: the single-threaded
         executor re-enters every handler in Python at each wait (600 agent subscriptions at 200 agents),
         and a QoS or type mismatch of a kind of agent topic shows on the first agent's.  A topic that is
         not an agent's counts as the first agent's; one of a namespace not in ``agents`` as another's.
         """
-        from . import stream_events
-
         split = split_agent_topic(topic)
         if split is None or not self.agents:
             index = 0
@@ -419,8 +426,6 @@ class RecorderNode(Node):
         except LookupError as exc:
             self._log_once(f"class:{topic}", f"not recording {topic}: {exc}")
             return
-        from rclpy.exceptions import InvalidHandle
-
         if old is not None and old.msgtype != msgtype:
             # one participant may not subscribe one topic with two types: the old one goes first
             self.destroy_subscription(old.handle)
@@ -481,15 +486,11 @@ class RecorderNode(Node):
         for node in pending:
             if node not in present:
                 continue
-            from rclpy.parameter_client import AsyncParameterClient
-
             client = AsyncParameterClient(self, node)
             self._capturing[node] = client
             client.list_parameters(callback=partial(self._on_parameter_names, node))
 
     def _on_parameter_names(self, node: str, future: Any) -> None:
-        from .conversions import parameter_names_of
-
         client = self._capturing.get(node)
         if client is None or future.result() is None:
             self._capturing.pop(node, None)
@@ -498,8 +499,6 @@ class RecorderNode(Node):
         client.get_parameters(names, callback=partial(self._on_parameter_values, node, names))
 
     def _on_parameter_values(self, node: str, names: list[str], future: Any) -> None:
-        from .conversions import parameter_values_of
-
         self._capturing.pop(node, None)
         if future.result() is None:
             return
@@ -568,7 +567,7 @@ class RecorderNode(Node):
             self.lost[topic] += 1
         self.get_logger().error(
             f"write failed ({self.failed}): {sum(self.lost.values())} messages lost so far; the bag keeps the "
-            f"{self.written} before; recording no more, counting what is lost (run: coverage bag recover "
+            f"{self.written} before; recording no more, counting what is lost (run: covctl bag recover "
             f"{self.bag_dir})")
 
     def _lose(self, topic: str) -> None:
@@ -589,15 +588,11 @@ class RecorderNode(Node):
 
     # ------------------------------------------------------------------ stopping
 
-    def spin_until(self, executor: Any, stop: threading.Event) -> None:
-        """Spin until ``stop`` is set, then take what has already arrived (:meth:`drain`).
-
-        The loop wakes at least every 0.1 s, so a stop request set by a
-        signal handler is noticed within that time.
-        """
-        while not stop.is_set():
-            executor.spin_once(timeout_sec=0.1)
+    def on_shutdown(self, executor: Any) -> None:
+        """On SIGINT/SIGTERM (:func:`~coverage_controller.interface.runtime.spin_node`): take what has already
+        arrived (:meth:`drain`), then finish the bag (:meth:`close`)."""
         self.drain(executor)
+        self.close()
 
     def drain(self, executor: Any, *, quiet_s: float = 0.2) -> None:
         """Take the messages that have already arrived: spin until quiet for ``quiet_s`` (bounded)."""
@@ -626,7 +621,7 @@ class RecorderNode(Node):
                 self._fail(exc, None)
             self.get_logger().error(f"the bag {self.bag_dir} was not finished ({self.failed}): "
                                     f"{self.written} messages written, {sum(self.lost.values())} messages lost; "
-                                    f"run: coverage bag recover {self.bag_dir}")
+                                    f"run: covctl bag recover {self.bag_dir}")
             return
         lost = sum(self.lost.values())
         self.get_logger().info(f"closed {self.bag_dir}: {self.written} messages"
@@ -640,45 +635,9 @@ def main(args: Sequence[str] | None = None) -> int:
     """Console script ``recorder``: record until SIGINT/SIGTERM, then close the bag; exit status 0.
 
     The signal handlers only set a flag, so a write is never interrupted half
-    way; the loop notices within 0.1 s, drains what has arrived and closes.
+    way; the spin loop notices, drains what has arrived and closes the bag.
     """
-    import rclpy
-    from rclpy.exceptions import ParameterException
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-    from rclpy.signals import SignalHandlerOptions
-
-    from ..core.errors import CoverageError
-
-    stop = threading.Event()
-
-    def request_stop(signum: int, frame: FrameType | None) -> None:
-        stop.set()
-
-    rclpy.init(args=list(args) if args is not None else None, signal_handler_options=SignalHandlerOptions.NO)
-    previous = {s: signal.signal(s, request_stop) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        try:
-            node = RecorderNode()
-        except (CoverageError, BagError, ParameterException, ValueError, OSError) as exc:
-            print(f"recorder: error: {' '.join(str(exc).split())}", file=sys.stderr)
-            return 2
-        # SingleThreadedExecutor: rclpy.experimental.EventsExecutor (7.1.6) fails on raw subscriptions
-        # whose callback takes the message info (SystemError: null argument to internal routine)
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        try:
-            node.spin_until(executor, stop)
-        except (KeyboardInterrupt, ExternalShutdownException):
-            pass
-        finally:
-            node.close()
-            executor.remove_node(node)
-            node.destroy_node()
-        return 0
-    finally:
-        rclpy.try_shutdown()
-        for s, h in previous.items():
-            signal.signal(s, h)
+    return spin_node(RecorderNode, prog="recorder", args=args)
 
 
 if __name__ == "__main__":

@@ -209,7 +209,7 @@ def test_split_sharing_never_hits_a_partner_that_stops_without_warning():
 
 
 def test_unicycle_turn_rate_limit_is_inside_the_qp():
-    from coverage_controller.core.dynamics import turn_rate_rows
+    from coverage_controller.core.robot_model import turn_rate_rows
 
     f = CBFFilter(n_agents=2, d_min=0.5, gamma=5.0, max_speed=0.5, period=T, workspace=WS,
                   settings=CBFConfig(time_limit_fraction=0.0), extra_rows=2)

@@ -107,7 +107,7 @@ def test_skipping_reports_with_nothing_to_clear_changes_nothing(monkeypatch):
     maps = [fresh(), fresh()]
     monkeypatch.setattr(maps[1], "_any_detected_near", lambda origins, radii: np.ones(len(origins), dtype=bool))
     before, cleared = [None], False
-    for step in range(30):
+    for _ in range(30):
         reps = []
         for agent in range(12):
             o = rng.uniform(0, 10, 2)

@@ -1,0 +1,57 @@
+"""``covctl run SCENARIO``: the live ROS 2 graph (simulated agents, controller, recorder) measured from outside."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from ..results import compute_metrics
+from ..scenarios import load_scenario, scenario_text
+from ..tools.graph import run_graph
+from .common import Staging, default_out, domain_id, positive_float, print_summary, progress_printer
+from .outputs import report_figures, write_results
+
+__all__ = ["add_arguments", "run"]
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scenario", help="built-in scenario name or path to a scenario YAML")
+    p.add_argument("--out", metavar="DIR", help="output directory (default: bags/run_<name>_<time>)")
+    p.add_argument("--duration", type=positive_float, metavar="S", help="simulated seconds (default: scenario's)")
+    p.add_argument("--real-time-factor", type=positive_float, default=1.0, metavar="F",
+                   help="simulated seconds per wall second (default 1)")
+    p.add_argument("--robot-model", choices=("holonomic", "unicycle"), default="holonomic",
+                   help="agent kinematics (default holonomic)")
+    p.add_argument("--free-running", action="store_true",
+                   help="the simulator does not wait for the controller's commands (default: lockstep)")
+    p.add_argument("--domain-id", type=domain_id, metavar="ID", help="ROS domain id (default: from the pid)")
+    p.add_argument("--no-bag", action="store_true", help="do not record DIR/bag with the recorder node")
+    p.add_argument("--quiet", action="store_true", help="no progress line")
+
+
+def run(args: argparse.Namespace) -> int:
+    scenario = load_scenario(args.scenario).with_overrides(duration=args.duration)
+    _, source = scenario_text(args.scenario)
+    out = Path(args.out) if args.out else default_out("run", scenario.name)
+    staging = Staging(out)
+    try:
+        show = None if args.quiet else progress_printer(f"{scenario.name} (live, x{args.real_time_factor:g})")
+        data, info = run_graph(args.scenario, log_dir=staging.tmp / "logs", duration=args.duration,
+                               real_time_factor=args.real_time_factor, domain_id=args.domain_id,
+                               robot_model=args.robot_model, lockstep=not args.free_running, progress=show,
+                               bag_dir=None if args.no_bag else staging.tmp / "bag")
+        if show is not None:
+            print(file=sys.stderr)
+        metrics = compute_metrics(data, seed=scenario.simulation.seed, scenario_source=source, mode="graph", **info)
+        failed = write_results(staging, data, metrics)
+    except BaseException:
+        # a node that died, a stalled graph, Ctrl-C: the logs, the bag and whatever else exists stay
+        kept = staging.keep()
+        if kept is not None:
+            print(f"kept what the run left (logs/, bag/) in {kept}/", file=sys.stderr)
+        raise
+    staging.close()
+    print_summary(metrics, "odom_to_cmd_latency_ms_p50")
+    return report_figures(out, f"metrics.json, run.npz, logs/{'' if args.no_bag else ', bag/'}, figures; "
+                          f"{info['wall_time_s']:.1f} s", failed)

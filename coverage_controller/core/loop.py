@@ -1,0 +1,320 @@
+"""The control loop: poses and reports in, guarded robot commands out, one step at a time.
+
+:class:`ControlLoop` owns everything between the wire and the core's
+:class:`~.controller.CoverageController`: the stamp policy (which time a pose
+is taken at), the :class:`~.health.AgentTracker` (fresh, stale, dropped,
+missing agents), the latest report of each agent, the robot model (the point
+the core controls, the QP rows, the body-frame mapping) and the output guard.
+The controller node drives it from a timer, the headless runner from a
+for-loop and ``covctl check`` from a bag, so a live run, a headless run and a
+re-run of a recording compute their commands with the same code.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from .config import ControllerConfig
+from .controller import CoverageController, StepDiagnostics
+from .detected import SensorReport
+from .errors import ConfigError, StateError
+from .health import AgentTracker, TrackState
+from .robot_model import RobotModel
+
+__all__ = ["ControlLoop", "LoopStep", "PoseVerdict", "StampPolicy"]
+
+#: a clock reading this far (s) below the previous one is a jump back
+CLOCK_JUMP_S = 1e-6
+
+
+@dataclass(frozen=True)
+class StampPolicy:
+    """Which time a pose is taken at, from its header stamp and the controller's clock.
+
+    A zero stamp means "unstamped": on the wall clock the receipt time is used
+    (as diff_drive_controller does); under simulated time it is simulated time
+    0 (a simulator's initial state).  A stamp ahead of the clock by at most
+    ``future_tolerance`` is taken as it is (clocks agree to within that);
+    further ahead, the receipt time is used.  Before the first ``/clock``
+    (simulated time reads 0) a stamped pose is taken at its stamp if it is
+    within the tolerance of 0, else at 0.
+
+    Attributes
+    ----------
+    sim_time : bool
+    future_tolerance : float
+        Seconds.
+    stale_timeout : float
+        A pose older than this on arrival is taken at its stamp and noted ``late``.
+    """
+
+    sim_time: bool = True
+    future_tolerance: float = 0.1
+    stale_timeout: float = math.inf
+
+    def take(self, stamp: float | None, now: float) -> tuple[float, str]:
+        """``(time, note)``: the time a pose stamped ``stamp`` (None: zero) and received at ``now`` is taken at.
+
+        ``note`` is ``""``, ``"unstamped"`` (receipt time used), ``"future"`` (stamped more than
+        ``future_tolerance`` ahead: receipt time used) or ``"late"`` (older than ``stale_timeout``).
+        """
+        if self.sim_time and now == 0.0:
+            return (stamp if stamp is not None and stamp <= self.future_tolerance else 0.0), ""
+        if stamp is None:
+            return (0.0, "") if self.sim_time else (now, "unstamped")
+        if stamp > now + self.future_tolerance:
+            return now, "future"
+        if now - stamp > self.stale_timeout:
+            return stamp, "late"
+        return stamp, ""
+
+
+@dataclass(frozen=True)
+class PoseVerdict:
+    """What :meth:`ControlLoop.pose` made of a pose.
+
+    Attributes
+    ----------
+    accepted : bool
+        False: stamped before the agent's previous pose (refused).
+    time : float
+        The time it was taken at.
+    previous : float
+        The agent's previous pose time (-inf: none).
+    note : str
+        :meth:`StampPolicy.take`'s note.
+    """
+
+    accepted: bool
+    time: float
+    previous: float
+    note: str
+
+
+@dataclass(frozen=True)
+class LoopStep:
+    """One step of the loop: what it consumed and what goes on the wire.
+
+    Attributes
+    ----------
+    t : float
+        The step's time (s, the controller's clock).
+    velocities : (N, 3) float
+        Body-frame ``(vx, vy, wz)`` per agent, guarded: what to publish.
+    commands : (N, 2) float
+        The core's world-frame commands (zero for inactive agents).
+    diagnostics : StepDiagnostics or None
+        None when the step failed (``error``): every agent is then sent zero.
+    state : TrackState
+        The agents' standing the step ran on.
+    reports : tuple of SensorReport
+        The reports folded in, in the order the agents first reported.
+    pose_times : (N,) float
+        The time of each agent's pose the step used (-inf: none).
+    detection_stamps_ns : (N,) int
+        Header stamp of each agent's report folded in (0: none).
+    actuation_delay : float
+    non_finite, clamped : (N,) bool
+        Rows the output guard zeroed or clamped.
+    error : str
+        ``""``, or why the step failed (one line).
+    """
+
+    t: float
+    velocities: np.ndarray
+    commands: np.ndarray
+    diagnostics: StepDiagnostics | None
+    state: TrackState
+    reports: tuple[SensorReport, ...]
+    pose_times: np.ndarray
+    detection_stamps_ns: np.ndarray
+    actuation_delay: float
+    non_finite: np.ndarray
+    clamped: np.ndarray
+    error: str = ""
+
+
+class ControlLoop:
+    """Tracker, stamp policy, controller, robot model and output guard: the one control loop.
+
+    Parameters
+    ----------
+    config : ControllerConfig
+        The core's settings; ``d_min`` is that of the controlled points (the
+        robot model's inflation already added, :attr:`RobotModel.d_min_inflation`).
+    robot : RobotModel, optional
+        Default holonomic.
+    sim_time : bool
+        The clock is simulated time (stamp policy).
+    future_stamp_tolerance : float
+        Seconds (stamp policy).
+
+    Attributes
+    ----------
+    controller : CoverageController
+    tracker : AgentTracker
+    yaws : (N,) float
+        Heading of each agent's latest accepted pose.
+    counts : collections.Counter
+        ``refused_poses`` (stamped before the previous one), ``unstamped``, ``future_stamps``,
+        ``late_poses``, ``clock_jumps``, ``step_errors``, ``non_finite_outputs``, ``clamped_outputs``.
+    """
+
+    def __init__(self, config: ControllerConfig, *, robot: RobotModel | None = None, sim_time: bool = True,
+                 future_stamp_tolerance: float = 0.1) -> None:
+        self.robot = robot if robot is not None else RobotModel()
+        self.controller = CoverageController(config, extra_rows=self.robot.extra_rows)
+        self.n = config.n_agents
+        self.tracker = AgentTracker(self.n, stale_timeout=config.stale_timeout,
+                                    dropout_timeout=config.dropout_timeout, max_speed=config.max_speed)
+        self.stamps = StampPolicy(sim_time=sim_time, future_tolerance=float(future_stamp_tolerance),
+                                  stale_timeout=config.stale_timeout)
+        self.yaws = np.zeros(self.n)
+        self.counts: Counter[str] = Counter()
+        self._reports: dict[int, tuple[SensorReport, int]] = {}
+        self._last_now = -math.inf
+
+    @property
+    def config(self) -> ControllerConfig:
+        return self.controller.config
+
+    @property
+    def last_clock(self) -> float:
+        """The latest clock reading (s; -inf before the first)."""
+        return self._last_now
+
+    def reconfigure(self, config: ControllerConfig | None = None, *, robot: RobotModel | None = None,
+                    future_stamp_tolerance: float | None = None) -> None:
+        """Take new settings at run time, keeping the maps and the agents' state.
+
+        Raises
+        ------
+        ConfigError
+            A setting fixed at construction differs (the rasters, the number of
+            agents, the robot model's kind).
+        """
+        if robot is not None:
+            if robot.kind != self.robot.kind:
+                raise ConfigError("robot_model", "cannot change while the controller runs")
+            self.robot = robot
+        if config is not None:
+            self.controller.reconfigure(config)
+            self.tracker.stale_timeout, self.tracker.dropout_timeout = config.stale_timeout, config.dropout_timeout
+            self.stamps = replace(self.stamps, stale_timeout=config.stale_timeout)
+        if future_stamp_tolerance is not None:
+            self.stamps = replace(self.stamps, future_tolerance=float(future_stamp_tolerance))
+
+    # ------------------------------------------------------------------ inputs
+
+    def note_clock(self, now: float) -> bool:
+        """Read the clock; True when it jumped back (a restarted simulation, a reset bag).
+
+        After a jump every agent is stale until its next pose: poses of the
+        old timeline are of unknown age, so their times are moved just past
+        ``stale_timeout`` (not past the dropout).
+        """
+        jumped = now < self._last_now - CLOCK_JUMP_S
+        if jumped:
+            self.counts["clock_jumps"] += 1
+            self.tracker.rebase(now - self.tracker.stale_timeout - CLOCK_JUMP_S)
+        self._last_now = now
+        return jumped
+
+    def pose(self, agent: int, pose: Sequence[float] | np.ndarray, stamp: float | None, now: float) -> PoseVerdict:
+        """Take a pose ``(x, y, yaw)`` of ``agent`` stamped ``stamp`` (None: unstamped), received at ``now``."""
+        t, note = self.stamps.take(stamp, now)
+        if note == "unstamped":
+            self.counts["unstamped"] += 1
+        elif note == "future":
+            self.counts["future_stamps"] += 1
+        elif note == "late":
+            self.counts["late_poses"] += 1
+        previous = float(self.tracker.stamp[agent])
+        return PoseVerdict(accepted=self.pose_at(agent, pose, t), time=t, previous=previous, note=note)
+
+    def pose_at(self, agent: int, pose: Sequence[float] | np.ndarray, t: float) -> bool:
+        """Take a pose ``(x, y, yaw)`` at time ``t`` (already decided); False if older than the agent's last."""
+        xyyaw = np.asarray(pose, dtype=float).reshape(3)
+        if not self.tracker.seen(agent, t, self.robot.core_points(xyyaw)[0]):
+            self.counts["refused_poses"] += 1
+            return False
+        self.yaws[agent] = xyyaw[2]
+        return True
+
+    def report(self, agent: int, report: SensorReport, stamp_ns: int) -> None:
+        """Keep ``report`` (header stamp ``stamp_ns``) for the next step; it replaces an unfolded one of the agent.
+
+        Only the latest report of each agent is folded in: a flood costs a
+        dictionary update per message, never a longer step (inside a
+        footprint the latest observation wins anyway).
+        """
+        if not 0 <= agent < self.n:
+            raise StateError(f"report for agent {agent}, but there are {self.n} agents")
+        self._reports[agent] = (report, int(stamp_ns))
+
+    @property
+    def pending(self) -> tuple[int, ...]:
+        """The agents whose report waits for the next step."""
+        return tuple(self._reports)
+
+    # ------------------------------------------------------------------ the step
+
+    def step(self, now: float, *, actuation_delay: float = 0.0) -> LoopStep:
+        """One control step at time ``now``.
+
+        Parameters
+        ----------
+        now : float
+            The controller's clock (s).
+        actuation_delay : float
+            Seconds until a command computed now acts at the robots (every
+            known agent's safety radius grows by ``max_speed`` times this);
+            0 when a command acts at once (headless, lockstep).
+
+        Returns
+        -------
+        LoopStep
+            A failed step (a bug, or malformed state) stops every agent and
+            says why in ``error``; it never raises.
+        """
+        self.note_clock(now)
+        state = self.tracker.state(now, actuation_delay=actuation_delay)
+        pose_times = self.tracker.stamp.copy()
+        folded = np.zeros(self.n, dtype=np.int64)
+        for i, (_, stamp_ns) in self._reports.items():
+            folded[i] = stamp_ns
+        reports = tuple(r for r, _ in self._reports.values())
+        self._reports = {}
+        zero = np.zeros((self.n, 3))
+        try:
+            u, diag = self.controller.step(state.positions, reports, now, active=state.active,
+                                           extra_radius=state.extra_radius,
+                                           agent_rows=self.robot.qp_rows(self.yaws))
+        except StateError as exc:
+            # raised while checking the positions, before the reports were folded: keep what they saw
+            self.controller.observe(reports)
+            return self._failed(now, state, reports, pose_times, folded, actuation_delay, zero, exc)
+        except Exception as exc:  # noqa: BLE001 - the last line before the robots: a failed step stops them, says why
+            return self._failed(now, state, reports, pose_times, folded, actuation_delay, zero, exc)
+        u[~state.active] = 0.0
+        guarded = self.robot.guard(self.robot.to_body(u, self.yaws), max_speed=self.config.max_speed)
+        self.counts["non_finite_outputs"] += int(guarded.non_finite.sum())
+        self.counts["clamped_outputs"] += int(guarded.clamped.sum())
+        return LoopStep(t=float(now), velocities=guarded.velocities, commands=u, diagnostics=diag, state=state,
+                        reports=reports, pose_times=pose_times, detection_stamps_ns=folded,
+                        actuation_delay=float(actuation_delay), non_finite=guarded.non_finite,
+                        clamped=guarded.clamped)
+
+    def _failed(self, now: float, state: TrackState, reports: tuple[SensorReport, ...], pose_times: np.ndarray,
+                folded: np.ndarray, delay: float, zero: np.ndarray, exc: BaseException) -> LoopStep:
+        self.counts["step_errors"] += 1
+        none = np.zeros(self.n, dtype=bool)
+        return LoopStep(t=float(now), velocities=zero, commands=np.zeros((self.n, 2)), diagnostics=None,
+                        state=state, reports=reports, pose_times=pose_times, detection_stamps_ns=folded,
+                        actuation_delay=float(delay), non_finite=none, clamped=none.copy(),
+                        error=f"{type(exc).__name__}: {' '.join(str(exc).split())}")

@@ -1,0 +1,368 @@
+"""ROS parameters <-> the core's :class:`~coverage_controller.core.config.ControllerConfig`.
+
+The controller settings are flattened into dotted ROS parameter names
+(``d_min``, ``density.phi0``, ``cbf.max_iter``, ...).  The table is *built
+from* the core's dataclasses: names, types and defaults come from their
+fields, so there is no second copy of a default here.  This module adds what
+ROS needs on top: a description per parameter, a range where the valid
+values form a closed interval, and which parameters are read-only (those the
+controller cannot change without being rebuilt and losing what it has
+detected).  Validation lives in one place, the core: a parameter set is
+turned back into a mapping and handed to
+:func:`~coverage_controller.core.config.controller_from_mapping`, whose
+one-line error is the refusal reason of a bad update.
+
+The same :class:`ParamSpec` rows describe each node's own parameters
+(:func:`declare`), so the launch-file test can check names without a node.
+"""
+
+from __future__ import annotations
+
+import inspect
+import re
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import MISSING, dataclass, fields, replace
+from pathlib import Path
+from typing import Any
+
+import yaml
+from rclpy.parameter import parameter_value_to_python
+
+from ..core.config import (
+    AllocationConfig,
+    CBFConfig,
+    ControllerConfig,
+    DensityConfig,
+    ExplorationConfig,
+    ScenarioConfig,
+    controller_from_mapping,
+    scenario_from_mapping,
+)
+from ..core.errors import ConfigError, ScenarioError
+from ..scenarios import scenario_text
+
+__all__ = [
+    "CONTROLLER_TABLE", "EXECUTORS", "EXECUTOR_PARAMETER", "ParamSpec", "config_from_values", "controller_values",
+    "declare", "load_controller_view", "parameter_names_of", "parameter_values_of", "validate_update",
+]
+
+# Scenario geometry and the agents' physical limits: given by the scenario and the agents list, not tunable.
+_NOT_PARAMETERS = ("workspace", "n_agents", "sensor_radius", "max_speed")
+_SECTIONS: tuple[tuple[str, type], ...] = (
+    ("density", DensityConfig), ("exploration", ExplorationConfig),
+    ("allocation", AllocationConfig), ("cbf", CBFConfig),
+)
+
+_DESCRIPTIONS: dict[str, str] = {
+    "d_min": "minimum pairwise distance the CBF guarantees (m)",
+    "gain": "k of the nominal command u = -k (p - goal)",
+    "gamma": "CBF class-K gain; gamma / rate_hz must be <= 1",
+    "rate_hz": "control rate (Hz); a command is held for 1 / rate_hz s",
+    "grid_resolution": "cell side (m) of the raster of the detected region, density and partition",
+    "partition_block": "cells per side of the blocks the exact Voronoi labels are computed by (time only, never "
+                       "the labels)",
+    "report_min_shift": "a report from an agent that moved less than this (m), with the same rho, is not folded "
+                        "in again",
+    "stale_timeout": "an agent whose pose is older than this (s) is stale: zero command, out of the partition, "
+                     "a growing fixed obstacle in the CBF-QP",
+    "dropout_timeout": "an agent whose pose is older than this (s) is dropped: its obstacle radius stops growing",
+    "density.phi0": "base density of eq. (4) on the detected region (> 0)",
+    "density.weight": "weight w_i of each sensing agent's Gaussian in eq. (4)",
+    "density.sigma": "standard deviations [sigma_x, sigma_y] (m) of the Gaussians of eq. (4)",
+    "density.cutoff": "a Gaussian is evaluated only where it exceeds cutoff times its peak",
+    "density.center": "where each Gaussian is centred: 'agent' (eq. 4) or 'detection'",
+    "exploration.phi_unexplored": "density of space never inside a sensor footprint",
+    "exploration.phi_explored": "residual density of space seen and found empty",
+    "exploration.resolution": "cell side (m) of the exploration raster (>= grid_resolution)",
+    "exploration.min_frontier_area": "unexplored area (m^2) of a cell below which an explorer heads for a frontier",
+    "allocation.explore_weight": "weight of the unexplored area against detected areas when apportioning agents",
+    "allocation.merge_distance": "detected regions closer than this (m) are one cluster",
+    "allocation.switch_penalty": "assignment cost of leaving the cluster an agent holds",
+    "allocation.stick_bonus": "assignment bonus of staying on the cluster an agent holds",
+    "allocation.keep_seats": "an agent sensing the cluster it holds keeps it while the cluster has a seat for every "
+                             "holder; only the others are re-assigned",
+    "allocation.hysteresis": "relative change of a quota needed before agents are re-apportioned (< 1)",
+    "allocation.settled_band": "once every agent senses its seat's cluster, seats move only when a cluster is "
+                               "short of its share by more than this many seats (0: never settled)",
+    "cbf.margin": "metres added to d_min inside the QP (solver tolerance guard)",
+    "cbf.speed_sides": "sides of the polygon that linearises the speed limit in the QP",
+    "cbf.boundary": "keep agents inside the workspace with one barrier per edge",
+    "cbf.eps_abs": "OSQP absolute tolerance",
+    "cbf.eps_rel": "OSQP relative tolerance",
+    "cbf.max_iter": "OSQP iteration cap",
+    "cbf.polishing": "OSQP polishing (an exact solve on the active set): always, on_demand or never",
+    "cbf.adaptive_rho_interval": "ADMM iterations between OSQP's step-size adaptations (fixed, so that a solve "
+                                 "depends on its data only)",
+    "cbf.restart_rho_interval": "after an ADMM stall (the iteration cap reached), solve once more from a fresh "
+                                "set-up with this step-size adaptation interval before stopping every agent (0: no "
+                                "restart)",
+    "cbf.clip_widening": "when the QP with distances grown by pose age and delay is infeasible, retry with each "
+                         "free pair's growth cut to the room it has, before stopping every agent",
+    "cbf.decompose": "solve agents that no row links in closed form and only the others with OSQP (the same "
+                     "solution: the QP is block-diagonal over them; split sharing links none, so no OSQP)",
+    "cbf.fallback": "when the QP has no solution: 'agents' holds only the agents whose own rows have none (split "
+                    "sharing) and moves the others; 'all' stops every agent",
+    "cbf.warm_start": "start OSQP from last step's solution (off: measured slower, see the README)",
+    "cbf.time_limit_fraction": "OSQP time limit as a fraction of the control period (0: none; wall clock only, "
+                               "not applied under use_sim_time)",
+    "cbf.max_violation": "a QP solution violating a constraint by more than this (m/s) is rejected",
+}
+
+# Closed intervals only: rclpy checks ranges before any callback, so an open bound (> 0) is left to the core,
+# whose reason names the problem; a range here also gives tools (rqt) their slider limits.
+_RANGES: dict[str, tuple[float, float]] = {
+    "density.cutoff": (0.0, 1.0),
+    "allocation.hysteresis": (0.0, 1.0),
+    "cbf.time_limit_fraction": (0.0, 1.0),
+    "cbf.speed_sides": (4, 1024),
+    "cbf.max_iter": (1, 10_000_000),
+    "cbf.adaptive_rho_interval": (1, 100_000),
+    "cbf.restart_rho_interval": (0, 100_000),
+    "partition_block": (1, 256),
+}
+
+# The rasters and the detected map are built once (CoverageController.__init__); changing these would rebuild
+# the controller and forget the detected region.
+_READ_ONLY = frozenset({"grid_resolution", "exploration.resolution", "report_min_shift"})
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One declared ROS parameter.
+
+    Attributes
+    ----------
+    name : str
+        Dotted ROS parameter name.
+    type : type
+        Python type of the value: float, int, bool, str, tuple (of floats) or list (of str).
+    default : object
+    description : str
+    range : (lo, hi) or None
+        Closed interval (FloatingPointRange / IntegerRange).
+    read_only : bool
+    """
+
+    name: str
+    type: type
+    default: Any
+    description: str
+    range: tuple[float, float] | None = None
+    read_only: bool = False
+
+    def descriptor(self) -> Any:
+        """The ``rcl_interfaces/ParameterDescriptor`` of this parameter."""
+        from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+
+        d = ParameterDescriptor(name=self.name, description=self.description, read_only=self.read_only)
+        if self.range is not None:
+            lo, hi = self.range
+            if self.type is int:
+                d.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=1)]
+            else:
+                d.floating_point_range = [FloatingPointRange(from_value=float(lo), to_value=float(hi), step=0.0)]
+        return d
+
+    def ros_value(self, value: Any) -> Any:
+        """``value`` as rclpy declares it (tuples of floats as lists)."""
+        if self.type is tuple:
+            return [float(v) for v in value]
+        if self.type is list:
+            return [str(v) for v in value]
+        return self.type(value)
+
+
+def _field_default(f: Any) -> Any:
+    if f.default is not MISSING:
+        return f.default
+    if f.default_factory is not MISSING:
+        return f.default_factory()
+    raise TypeError(f"field {f.name} has no default")
+
+
+def _docstring_attributes(cls: type) -> dict[str, str]:
+    """``{name: first sentence}`` of the numpydoc Attributes section of a dataclass docstring."""
+    out: dict[str, str] = {}
+    lines = inspect.cleandoc(cls.__doc__ or "").splitlines()
+    for i, line in enumerate(lines):
+        m = re.match(r"^(\w+(?:, \w+)*) : ", line)
+        if m is None:
+            continue
+        body = []
+        for nxt in lines[i + 1:]:
+            if not nxt.startswith("    "):
+                break
+            body.append(nxt.strip())
+        for name in m.group(1).split(", "):
+            out[name] = " ".join(body).split(". ")[0].rstrip(".")
+    return out
+
+
+def _table() -> tuple[ParamSpec, ...]:
+    rows: list[ParamSpec] = []
+    documented = {f"{p}{k}": v for p, cls in (("", ControllerConfig), *((f"{n}.", c) for n, c in _SECTIONS))
+                  for k, v in _docstring_attributes(cls).items() if v}
+
+    def add(name: str, default: Any) -> None:
+        kind = tuple if isinstance(default, tuple) else type(default)
+        text = _DESCRIPTIONS.get(name) or documented.get(name) or f"core setting {name} (see ControllerConfig)"
+        rows.append(ParamSpec(name=name, type=kind, default=default, description=text,
+                              range=_RANGES.get(name), read_only=name in _READ_ONLY))
+
+    sections = dict(_SECTIONS)
+    for f in fields(ControllerConfig):
+        if f.name in _NOT_PARAMETERS or f.name in sections:
+            continue
+        add(f.name, _field_default(f))
+    for section, cls in _SECTIONS:
+        for f in fields(cls):
+            add(f"{section}.{f.name}", _field_default(f))
+    return tuple(rows)
+
+
+CONTROLLER_TABLE: tuple[ParamSpec, ...] = _table()
+"""The controller settings as ROS parameters, in declaration order."""
+
+
+def controller_values(config: ControllerConfig) -> dict[str, Any]:
+    """The table's parameter values of ``config`` (dotted name -> value)."""
+    out: dict[str, Any] = {}
+    for spec in CONTROLLER_TABLE:
+        obj: Any = config
+        for part in spec.name.split("."):
+            obj = getattr(obj, part)
+        out[spec.name] = obj
+    return out
+
+
+def _nested(values: Mapping[str, Any]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for name, value in values.items():
+        head, _, tail = name.partition(".")
+        if tail:
+            out.setdefault(head, {})[tail] = value
+        else:
+            out[head] = value
+    return out
+
+
+def _plain(value: Any) -> Any:
+    # rclpy hands arrays back as array.array / list; the core's coercion wants lists of numbers
+    if isinstance(value, (str, bytes, bool, int, float)) or value is None:
+        return value
+    if isinstance(value, Iterable):
+        return list(value)
+    return value
+
+
+def config_from_values(values: Mapping[str, Any], *, base: ControllerConfig, d_min_inflation: float = 0.0
+                       ) -> ControllerConfig:
+    """A validated ControllerConfig from parameter values (dotted names) over ``base``'s geometry.
+
+    Parameters
+    ----------
+    values : mapping of dotted name -> value
+        Any subset of the table; missing names keep ``base``'s values.
+    base : ControllerConfig
+        Supplies the workspace, agent count, sensor radius and speed limit.
+    d_min_inflation : float
+        Added to ``d_min`` after validation (a unicycle's look-ahead point
+        keeps ``d_min + 2 l`` so the bodies keep ``d_min``).
+
+    Raises
+    ------
+    ConfigError
+        The core's one-line reason, naming the parameter.
+    """
+    merged = controller_values(base)
+    unknown = sorted(set(values) - set(merged))
+    if unknown:
+        raise ConfigError(unknown[0], "is not a controller parameter")
+    merged.update({k: _plain(v) for k, v in values.items()})
+    try:
+        cfg = controller_from_mapping(_nested(merged), workspace=base.workspace, n_agents=base.n_agents,
+                                      sensor_radius=base.sensor_radius, max_speed=base.max_speed)
+    except ConfigError as exc:
+        key = exc.key.removeprefix("controller.").removeprefix("controller")
+        raise ConfigError(key, exc.problem) from exc
+    if d_min_inflation:
+        cfg = replace(cfg, d_min=cfg.d_min + float(d_min_inflation))
+    return cfg
+
+
+def validate_update(current: Mapping[str, Any], update: Mapping[str, Any], *, base: ControllerConfig,
+                    d_min_inflation: float = 0.0) -> tuple[ControllerConfig | None, str]:
+    """Check a parameter update against the current values: ``(config, "")`` or ``(None, reason)``.
+
+    Only the table's names are considered; others in ``update`` are ignored.
+    """
+    names = {s.name for s in CONTROLLER_TABLE}
+    merged = {k: v for k, v in current.items() if k in names}
+    merged.update({k: v for k, v in update.items() if k in names})
+    try:
+        return config_from_values(merged, base=base, d_min_inflation=d_min_inflation), ""
+    except ConfigError as exc:
+        return None, str(exc)
+
+
+#: the rclpy executors a node can spin in (:func:`~coverage_controller.interface.runtime.spin_node`)
+EXECUTORS = ("events", "single")
+
+#: the ``executor`` parameter of every node of the project, read by :func:`~.runtime.spin_node`
+EXECUTOR_PARAMETER = ParamSpec(
+    "executor", str, "events",
+    "rclpy executor the process spins: events (rclpy.experimental.EventsExecutor, dispatch in C++) or "
+    "single (SingleThreadedExecutor, whose wait set is rebuilt in Python at every wait)", read_only=True)
+
+
+def declare(node: Any, specs: Sequence[ParamSpec], *, defaults: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """Declare ``specs`` on an rclpy node; return the values (overrides applied) by name.
+
+    Parameters
+    ----------
+    node : rclpy.node.Node
+    specs : sequence of ParamSpec
+    defaults : mapping, optional
+        Replaces a spec's default (e.g. the scenario's value of a setting).
+    """
+    defaults = defaults or {}
+    declared = node.declare_parameters("", [
+        (s.name, s.ros_value(defaults.get(s.name, s.default)), s.descriptor()) for s in specs
+    ])
+    return {p.name: p.value for p in declared}
+
+
+def load_controller_view(name_or_path: str | Path) -> ScenarioConfig:
+    """A scenario as the controller may see it: geometry, agents and settings, with the targets removed.
+
+    The targets are deleted from the parsed YAML before validation, so the
+    controller process never holds them.
+
+    Raises
+    ------
+    ScenarioError
+        Unknown scenario or invalid file (one line).
+    """
+    text, source = scenario_text(name_or_path)
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ScenarioError("", f"{source} is not valid YAML ({getattr(exc, 'problem', exc)})") from exc
+    if isinstance(data, dict):
+        data = dict(data)
+        data["targets"] = []
+    return scenario_from_mapping(data, default_name=Path(str(name_or_path)).stem)
+
+
+def parameter_names_of(response: Any) -> list[str]:
+    """Names in an ``rcl_interfaces/srv/ListParameters`` response."""
+    return list(response.result.names)
+
+
+def parameter_values_of(names: Sequence[str], response: Any) -> dict[str, Any]:
+    """``{name: python value}`` of an ``rcl_interfaces/srv/GetParameters`` response to a request for ``names``."""
+    out: dict[str, Any] = {}
+    for name, value in zip(names, response.values):
+        v = parameter_value_to_python(value)
+        out[name] = list(v) if isinstance(v, (list, tuple)) or hasattr(v, "tolist") else v
+    return out
