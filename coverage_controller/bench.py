@@ -2,8 +2,15 @@
 
 Prints, and asserts nothing.  Each case builds a square workspace with the
 requested number of raster cells, N agents on a jittered grid and targets
-covering about 15 % of it, runs the simulated world and the controller for
-a warm-up so the detected map is realistic, then times ``repeat`` steps.
+covering about 15 % of it, and runs the simulated world and the controller
+for a whole run (or ``steps``), timing every step and reporting medians per
+phase: *discovery* (someone explores, or the detected map changed),
+*covering* (everyone covers, someone still moves) and *settled*.
+The *steady* cases keep one detected area while the workspace grows, to
+show what a step costs once nothing is discovered.  With an anchor venv
+(one with ``coverage-control``), CoverageControl's C++ ``CentralizedCVT``
+is timed on the same map size and robot count in the same run, in a
+subprocess of that venv (``benchmarks/anchor_cvt.py``).
 
 The baseline, kept here on purpose, is what one writes first: Gaussians of
 eq. (4) evaluated densely on every cell, nearest-agent search for every
@@ -16,10 +23,13 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import subprocess
 import sys
 import time
 import tracemalloc
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import osqp
@@ -31,7 +41,7 @@ from .core.cbf import status_name
 from .core.config import scenario_from_mapping
 from .core.density import density
 
-__all__ = ["bench_case", "run_bench"]
+__all__ = ["anchor_case", "bench_case", "bench_run", "phase_of", "run_bench"]
 
 FULL_CASES = [(15, 40_000), (50, 40_000), (200, 40_000), (1000, 40_000), (15, 1_000_000), (50, 1_000_000),
               (200, 1_000_000), (1000, 1_000_000)]
@@ -142,6 +152,127 @@ def bench_case(n: int, cells: int, *, repeat: int = 20, warmup: int = 40, baseli
     return out
 
 
+def _steady_scenario(n: int, cells: int):
+    """N agents inside one fixed 6 m x 6 m target in a square workspace of ``cells`` cells (>= 40k).
+
+    Every agent senses the target from the first step, so none explores and the detected area is the
+    same whatever the workspace: a step should cost the same at 40k and at 4M cells.
+    """
+    h = 0.05
+    side = math.sqrt(cells) * h
+    if side < 8.0:
+        raise ValueError(f"a steady case needs >= {int((8.0 / h) ** 2)} cells, got {cells}")
+    t0 = 1.0
+    k = math.ceil(math.sqrt(n))
+    spacing = 6.0 / k
+    g = t0 + (np.arange(k) + 0.5) * spacing
+    gx, gy = np.meshgrid(g, g)
+    pos = np.column_stack([gx.ravel(), gy.ravel()])[:n]
+    d_min = min(0.5, 0.45 * spacing)
+    return scenario_from_mapping({
+        "name": f"steady_{n}_{cells}",
+        "workspace": [[0, 0], [side, 0], [side, side], [0, side]],
+        "targets": [[[t0, t0], [t0 + 6.0, t0], [t0 + 6.0, t0 + 6.0], [t0, t0 + 6.0]]],
+        "agents": {"positions": pos.tolist(), "sensor_radius": 1.0, "max_speed": 0.5},
+        "controller": {"d_min": d_min, "grid_resolution": h, "cbf": {"time_limit_fraction": 0.0}},
+    })
+
+
+#: phases of a run, in the order printed
+PHASES = ("discovery", "covering", "settled")
+
+
+def phase_of(diag, map_changed: bool, commands: np.ndarray, max_speed: float) -> str:
+    """The phase of one step: someone explores or the detected map changed (discovery), everyone covers
+    and someone still moves faster than 5 % of ``max_speed`` (covering), or neither (settled)."""
+    if diag.explorers > 0 or map_changed:
+        return "discovery"
+    if commands.size and float(np.max(np.hypot(commands[:, 0], commands[:, 1]))) > 0.05 * max_speed:
+        return "covering"
+    return "settled"
+
+
+def bench_run(n: int, cells: int, *, steps: int | None = None, kind: str = "case") -> list[dict]:
+    """Time every step of one run from its start, per phase (see :func:`phase_of`).
+
+    Parameters
+    ----------
+    n, cells : int
+        Agents and workspace raster cells.
+    steps : int, optional
+        Control steps (default: the scenario's duration, 64 s at 20 Hz).
+    kind : str
+        ``case`` (:func:`_case_scenario`) or ``steady`` (:func:`_steady_scenario`).
+
+    Returns
+    -------
+    list of dict
+        The run line, then one line per phase met (with its per-stage medians).
+    """
+    from sim_agents.world import World
+
+    sc = _case_scenario(n, cells) if kind == "case" else _steady_scenario(n, cells)
+    ctl = CoverageController(sc.controller)
+    world = World(targets=sc.targets, positions=np.array(sc.agents.positions), sensor_radius=sc.agents.sensor_radius,
+                  max_speed=sc.agents.max_speed)
+    dt = sc.controller.period
+    total = int(round(sc.simulation.duration / dt)) if steps is None else int(steps)
+    times, stages, phases, fallbacks = [], [], [], 0
+    for k in range(total):
+        reports = world.sense()
+        version = ctl.map.version
+        t0 = time.perf_counter()
+        u, diag = ctl.step(world.positions, reports, k * dt)
+        times.append(time.perf_counter() - t0)
+        stages.append(dict(ctl.timings))
+        phases.append(phase_of(diag, ctl.map.version != version, u, sc.agents.max_speed))
+        fallbacks += int(not diag.qp_ok)
+        world.step(u, dt)
+    cells_in = int(np.count_nonzero(ctl.fine.inside))
+    t = np.array(times) * 1e3
+    head = {"case": f"{kind}_run", "agents": n, "cells": cells_in, "steps": total,
+            "step_ms_median": round(float(np.median(t)), 3), "step_ms_p90": round(float(np.percentile(t, 90)), 3),
+            "detected_cells": int(ctl.map.detected.sum()), "qp_fallbacks": fallbacks}
+    out = [head]
+    ph = np.array(phases)
+    for name in PHASES:
+        sel = np.flatnonzero(ph == name)
+        if len(sel) == 0:
+            continue
+        line = {"case": f"phase:{name}", "agents": n, "cells": cells_in, "steps": int(len(sel)),
+                "first_step": int(sel[0]), "step_ms_median": round(float(np.median(t[sel])), 3)}
+        for stage in stages[sel[0]]:
+            line[f"{stage}_ms"] = round(float(np.median([stages[j].get(stage, 0.0) for j in sel])) * 1e3, 3)
+        out.append(line)
+    return out
+
+
+#: where the anchor's script lives (run by the anchor venv's interpreter)
+ANCHOR_SCRIPT = Path(__file__).resolve().parent.parent / "benchmarks" / "anchor_cvt.py"
+
+
+def anchor_case(venv: str | os.PathLike, n: int, cells: int, *, steps: int = 100) -> dict:
+    """CoverageControl's ``CentralizedCVT`` step on a square map of ``round(sqrt(cells))`` cells a side.
+
+    Runs :data:`ANCHOR_SCRIPT` with ``venv``'s interpreter (a subprocess: our venv never imports
+    coverage-control).  Returns its JSON line, or ``{"error": ...}`` when it could not run.
+    """
+    python = Path(venv) / "bin" / "python"
+    if not python.exists():
+        return {"error": f"no interpreter at {python}"}
+    side = int(round(math.sqrt(cells)))
+    cmd = [str(python), str(ANCHOR_SCRIPT), "--robots", str(n), "--map-size", str(side), "--steps", str(steps)]
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=1800)
+    except (OSError, subprocess.TimeoutExpired) as exc:
+        return {"error": f"{type(exc).__name__}: {exc}"}
+    lines = [l for l in proc.stdout.splitlines() if l.startswith("{")]
+    if proc.returncode != 0 or not lines:
+        err = (proc.stderr.strip().splitlines() or ["no output"])[-1]
+        return {"error": f"exit {proc.returncode}: {err}"}
+    return json.loads(lines[-1])
+
+
 def _fit(lines: list[dict]) -> dict | None:
     rows = [(l["agents"], l["cells"], l["step_ms_median"]) for l in lines if l["case"] == "controller_step"]
     if len(rows) < 3:
@@ -153,8 +284,61 @@ def _fit(lines: list[dict]) -> dict | None:
             "a": round(float(coef[1]), 3), "b": round(float(coef[2]), 3)}
 
 
-def run_bench(*, json_lines: bool, repeat: int, quick: bool, baseline: bool = True) -> int:
-    cases = QUICK_CASES if quick else FULL_CASES
+#: the cases of ``--quick`` and of the full bench, as (kind, agents, cells)
+QUICK_RUNS = [("case", 15, 40_000), ("case", 15, 262_144), ("steady", 15, 40_000), ("steady", 15, 4_000_000)]
+FULL_RUNS = QUICK_RUNS[:2] + [("case", 200, 1_000_000), ("case", 1000, 1_000_000), ("steady", 15, 40_000),
+                               ("steady", 15, 400_000), ("steady", 15, 4_000_000)]
+
+
+def _print_run(out: list[dict], anchor: dict | None) -> None:
+    head = out[0]
+    extra = ""
+    if anchor is not None:
+        extra = (f"  | CentralizedCVT {anchor['step_ms_median']:.2f} ms ({anchor['map_size']}^2, {anchor['steps']} steps)"
+                 if "error" not in anchor else f"  | CentralizedCVT: {anchor['error']}")
+    print(f"{head['case']:10s} N={head['agents']:5d} cells={head['cells']:8d} steps={head['steps']:5d}  "
+          f"median {head['step_ms_median']:8.2f} ms  p90 {head['step_ms_p90']:8.2f} ms{extra}", flush=True)
+    for line in out[1:]:
+        stages = "  ".join(f"{k[:-3]} {v:.2f}" for k, v in line.items() if k.endswith("_ms"))
+        print(f"    {line['case'][6:]:9s} {line['steps']:5d} steps from {line['first_step']:5d}  "
+              f"median {line['step_ms_median']:8.2f} ms   {stages}", flush=True)
+
+
+def run_bench(*, json_lines: bool, repeat: int, quick: bool, baseline: bool = True,
+              cases: list[tuple[int, int]] | None = None, steady: list[tuple[int, int]] | None = None,
+              steps: int | None = None, anchor_venv: str | None = None, anchor_steps: int = 100,
+              window: bool = False) -> int:
+    """``coverage bench``.
+
+    Without ``window``: every step of whole runs (``steps`` each, default the scenario's duration) per
+    phase, for ``cases`` and ``steady`` (default: :data:`QUICK_RUNS` or :data:`FULL_RUNS`), each ``case``
+    beside CoverageControl's ``CentralizedCVT`` when ``anchor_venv`` is given.  With ``window``: the older
+    figure, ``repeat`` steps after a 40-step warm-up with the straightforward baseline beside them.
+    """
+    if window:
+        return _run_window(json_lines=json_lines, repeat=repeat, quick=quick, baseline=baseline, cases=cases)
+    if cases is None and steady is None:
+        runs = QUICK_RUNS if quick else FULL_RUNS
+    else:
+        runs = [("case", n, m) for n, m in cases or []] + [("steady", n, m) for n, m in steady or []]
+    if anchor_venv is None and not json_lines:
+        print("anchor: no --anchor-venv given, CoverageControl's CentralizedCVT is not timed", flush=True)
+    for kind, n, cells in runs:
+        out = bench_run(n, cells, steps=steps, kind=kind)
+        anchor = anchor_case(anchor_venv, n, cells, steps=anchor_steps) if anchor_venv and kind == "case" else None
+        if json_lines:
+            for line in out:
+                print(json.dumps(line), flush=True)
+            if anchor is not None:
+                print(json.dumps({"case": "anchor", "agents": n, "cells": cells, **anchor}), flush=True)
+        else:
+            _print_run(out, anchor)
+    return 0
+
+
+def _run_window(*, json_lines: bool, repeat: int, quick: bool, baseline: bool = True,
+                cases: list[tuple[int, int]] | None = None) -> int:
+    cases = cases or (QUICK_CASES if quick else FULL_CASES)
     lines: list[dict] = []
     for n, cells in cases:
         out = bench_case(n, cells, repeat=max(repeat, 1), with_baseline=baseline)

@@ -164,10 +164,26 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
     return 0
 
 
+def _case_arg(text: str) -> tuple[int, int]:
+    """``N,CELLS`` of ``coverage bench --case``: agents >= 1, cells >= 1024."""
+    parts = text.split(",")
+    try:
+        n, cells = (int(p) for p in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected N,CELLS (two integers), got {text!r}") from None
+    if n < 1 or cells < 1024:
+        raise argparse.ArgumentTypeError(f"expected N >= 1 agents and CELLS >= 1024, got {text!r}")
+    return n, cells
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     from .bench import run_bench
 
-    return run_bench(json_lines=args.json, repeat=args.repeat, quick=args.quick)
+    if args.anchor_venv is not None and not Path(args.anchor_venv, "bin", "python").exists():
+        raise UsageError(f"--anchor-venv {args.anchor_venv}: no bin/python there")
+    return run_bench(json_lines=args.json, repeat=args.repeat, quick=args.quick, cases=args.case,
+                     steady=args.steady, steps=args.steps or None, anchor_venv=args.anchor_venv,
+                     anchor_steps=max(args.anchor_steps, 1), window=args.window)
 
 
 def cmd_campaign(args: argparse.Namespace) -> int:
@@ -421,8 +437,19 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("bench", help="controller-step timings (prints, asserts nothing)")
     p.add_argument("--json", action="store_true", help="one JSON object per line")
-    p.add_argument("--repeat", type=_nonneg_int, default=20, help="timed steps per case (default 20)")
+    p.add_argument("--repeat", type=_nonneg_int, default=20, help="with --window: timed steps per case (default 20)")
     p.add_argument("--quick", action="store_true", help="small cases only")
+    p.add_argument("--case", type=_case_arg, action="append", metavar="N,CELLS",
+                   help="a run of N agents on CELLS raster cells (repeatable; replaces the default cases)")
+    p.add_argument("--steady", type=_case_arg, action="append", metavar="N,CELLS",
+                   help="a run of N agents inside one fixed target on CELLS cells (repeatable)")
+    p.add_argument("--steps", type=_nonneg_int, default=0,
+                   help="control steps per run (default: the scenario's whole run, 1280)")
+    p.add_argument("--anchor-venv", metavar="PATH",
+                   help="a venv with coverage-control: time its CentralizedCVT on each case's map and robots")
+    p.add_argument("--anchor-steps", type=_nonneg_int, default=100, help="timed anchor steps (default 100)")
+    p.add_argument("--window", action="store_true",
+                   help="the older figure: --repeat steps after a 40-step warm-up, with the dense baseline")
     p.set_defaults(func=cmd_bench)
 
     p = sub.add_parser("campaign", help="randomized safety campaign: random scenarios with injected faults")
