@@ -11,6 +11,13 @@ The latest observation of a cell wins: a cell inside a report's polygons is
 set to "target", and a cell inside the footprint but outside the polygons to
 "not target" (cells within one fine cell of the footprint's rim are only ever
 set, never cleared, so a polygonised disk edge does not erase what was seen).
+
+Folding a report touches only the cells of its footprint window, and what
+is derived from the map (the sorted detected cells, their bounds, the
+boundary, the per-block counts, the unexplored count and the clusters,
+:mod:`.clusters`) is updated from the cells that changed, not recomputed
+over the workspace.  Assigning ``detected`` or ``explored`` whole starts
+them again from scratch.
 """
 
 from __future__ import annotations
@@ -24,6 +31,7 @@ import numpy as np
 import shapely
 from scipy import ndimage
 
+from .clusters import ClusterState, dilate_square, label_full
 from .grid import Raster
 
 __all__ = ["DetectedMap", "SensorReport", "clean_polygons"]
@@ -104,11 +112,12 @@ class DetectedMap:
         self.fine = fine
         self.coarse = coarse
         self.min_shift = float(min_shift)
-        self.detected = np.zeros(fine.shape, dtype=bool)
-        self.explored = np.zeros(coarse.shape, dtype=bool)
-        self.version = 0
+        self._version = 0
         self._last: dict[int, tuple[float, float, bool]] = {}   # agent -> last folded origin and rho
         self._cache: dict[Hashable, tuple[int, Any]] = {}
+        self._clusters_of: dict[int, tuple[ClusterState, int]] = {}   # grow -> state, log position it is at
+        self.detected = np.zeros(fine.shape, dtype=bool)
+        self.explored = np.zeros(coarse.shape, dtype=bool)
 
     def copy(self) -> DetectedMap:
         other = DetectedMap(self.fine, self.coarse, min_shift=self.min_shift)
@@ -116,6 +125,67 @@ class DetectedMap:
         other.explored = self.explored.copy()
         other.version = self.version
         return other
+
+    @property
+    def detected(self) -> np.ndarray:
+        """(ny, nx) bool: fine cells reported as target.  Change it only by assigning it whole (or by reports)."""
+        return self._det
+
+    @detected.setter
+    def detected(self, value: np.ndarray) -> None:
+        det = np.array(value, dtype=bool)
+        if det.shape != self.fine.shape:
+            raise ValueError(f"detected must have shape {self.fine.shape}, got {det.shape}")
+        self._det = det
+        self.version = self._version + 1
+
+    @property
+    def version(self) -> int:
+        """Bumped whenever ``detected`` changes.  Bumping it from outside (after changing ``detected`` in
+        place) makes the derived state start again from scratch."""
+        return self._version
+
+    @version.setter
+    def version(self, value: int) -> None:
+        self._version = int(value)
+        self._stale = True
+
+    def _fresh(self) -> None:
+        """Rebuild the derived state from scratch if ``detected`` was assigned or ``version`` set from outside."""
+        if self._stale:
+            self._rebuild_index()
+            self._clusters_of.clear()
+            self._log: list[np.ndarray] = []          # cells changed since log position _log_start, per change
+            self._log_start = 0
+            self._stale = False
+
+    @property
+    def explored(self) -> np.ndarray:
+        """(cy, cx) bool: coarse workspace cells that have been inside a footprint."""
+        return self._expl
+
+    @explored.setter
+    def explored(self, value: np.ndarray) -> None:
+        ex = np.array(value, dtype=bool)
+        if ex.shape != self.coarse.shape:
+            raise ValueError(f"explored must have shape {self.coarse.shape}, got {ex.shape}")
+        self._expl = ex & self.coarse.inside
+        self._n_unexplored = int(np.count_nonzero(self.coarse.inside & ~self._expl))
+
+    def _rebuild_index(self) -> None:
+        """The sorted detected cells, the row, column and block counts and the boundary, from scratch."""
+        det = self._det
+        ny, nx = self.fine.shape
+        self._index = np.flatnonzero(det.ravel())
+        rows, cols = np.divmod(self._index, nx)
+        self._row_count = np.bincount(rows, minlength=ny)
+        self._col_count = np.bincount(cols, minlength=nx)
+        b = self.BLOCK
+        self._nbx = -(-nx // b)
+        self._block_count = np.bincount((rows // b) * self._nbx + cols // b,
+                                        minlength=-(-ny // b) * self._nbx).reshape(-1, self._nbx)
+        self._bnd = self._boundary_full()
+        self._bnd_index = np.flatnonzero(self._bnd.ravel())
 
     def update(self, report: SensorReport) -> None:
         """Fold one report into the maps."""
@@ -146,6 +216,7 @@ class DetectedMap:
             todo.append((xy, r, rep))
         if not todo:
             return
+        self._fresh()
         origins = np.array([o for o, _, _ in todo], dtype=float)
         radii = np.array([r for _, r, _ in todo])
         self._explore(origins, radii)
@@ -162,18 +233,24 @@ class DetectedMap:
     BLOCK = 8
 
     def _any_detected_near(self, origins: np.ndarray, radii: np.ndarray) -> np.ndarray:
-        """(K,) bool: whether the square window around each footprint holds a detected cell (conservative)."""
-        table = self._cached("blocks", self._block_table)
+        """(K,) bool: whether the square window around each footprint holds a detected cell (conservative).
+
+        Read from the per-block counts of detected cells (kept as cells change), over the blocks of each
+        window and one more on each side.
+        """
+        self._fresh()
+        counts = self._block_count
         h = self.fine.resolution * self.BLOCK
-        nby, nbx = table.shape[0] - 1, table.shape[1] - 1
+        nby, nbx = counts.shape
         lo = np.floor((origins - radii[:, None] - self.fine.origin) / h).astype(np.int64) - 1
         hi = np.floor((origins + radii[:, None] - self.fine.origin) / h).astype(np.int64) + 2
-        # np.minimum(np.maximum()) rather than np.clip, whose Python wrapper costs ~5 us a call on these few values
-        lo = np.maximum(lo, 0)
-        c0, c1 = np.minimum(lo[:, 0], nbx), np.minimum(np.maximum(hi[:, 0], 0), nbx)
-        r0, r1 = np.minimum(lo[:, 1], nby), np.minimum(np.maximum(hi[:, 1], 0), nby)
-        total = table[r1, c1] - table[r0, c1] - table[r1, c0] + table[r0, c0]
-        return total > 0
+        w = int(max(int((hi - lo).max()), 1))
+        steps = np.arange(w)
+        rr, cc = lo[:, 1:2] + steps[None, :], lo[:, 0:1] + steps[None, :]     # (K, w)
+        ok_r = (rr >= 0) & (rr < nby) & (rr < hi[:, 1:2])
+        ok_c = (cc >= 0) & (cc < nbx) & (cc < hi[:, 0:1])
+        vals = counts[np.minimum(np.maximum(rr, 0), nby - 1)[:, :, None], np.minimum(np.maximum(cc, 0), nbx - 1)[:, None, :]]
+        return ((vals > 0) & ok_r[:, :, None] & ok_c[:, None, :]).any(axis=(1, 2))
 
     def _block_table(self) -> np.ndarray:
         """Summed-area table of the ``BLOCK`` x ``BLOCK`` blocks holding a detected cell, ``(nby + 1, nbx + 1)``.
@@ -213,8 +290,12 @@ class DetectedMap:
         hit = ok & (d2 <= (radii ** 2)[:, None, None])
         k, i, j = np.nonzero(hit)
         flat = rows[k, i] * nx + cols[k, j]
-        self.explored.ravel()[flat] = True
-        self.explored &= raster.inside
+        ex = self._expl.ravel()
+        new = flat[raster.inside.ravel()[flat] & ~ex[flat]]
+        if len(new):
+            new = np.unique(new)
+            ex[new] = True
+            self._n_unexplored -= len(new)
 
     def _detect(self, origins: np.ndarray, radii: np.ndarray, reports: list[SensorReport]) -> None:
         raster = self.fine
@@ -273,17 +354,55 @@ class DetectedMap:
         inside = raster.inside.ravel()[flat_rc] & ok
         clear = flat_rc[core & ~seen & inside]
         put = flat_rc[seen & inside]
-        det = self.detected.ravel()
-        changed = bool(det[clear].any()) or not bool(det[put].all())
-        if changed:
+        det = self._det.ravel()
+        was_on, was_off = det[clear], ~det[put]
+        if was_on.any() or was_off.any():
+            off, on = clear[was_on], put[was_off]
             det[clear] = False
             det[put] = True
-            self.version += 1
+            off = off[~det[off]]                                      # cleared and not set again
+            self._apply_flips(np.union1d(off, on))
+            self._version += 1
+
+    def _apply_flips(self, flips: np.ndarray) -> None:
+        """Update the derived state for the cells ``flips`` (sorted flat indices whose state just changed)."""
+        if len(flips) == 0:
+            return
+        det = self._det.ravel()
+        nx = self.fine.shape[1]
+        on = det[flips]
+        sign = np.where(on, 1, -1)
+        rows, cols = np.divmod(flips, nx)
+        np.add.at(self._row_count, rows, sign)
+        np.add.at(self._col_count, cols, sign)
+        b = self.BLOCK
+        np.add.at(self._block_count.ravel(), (rows // b) * self._nbx + cols // b, sign)
+        self._index = _sorted_update(self._index, flips[on], flips[~on])
+        # the boundary changes only at the flipped cells and their 4-neighbours
+        ny = self.fine.shape[0]
+        rr = np.concatenate([rows, rows - 1, rows + 1, rows, rows])
+        cc = np.concatenate([cols, cols, cols, cols - 1, cols + 1])
+        ok = (rr >= 0) & (rr < ny) & (cc >= 0) & (cc < nx)
+        near = np.unique(rr[ok] * nx + cc[ok])
+        nr, nc = np.divmod(near, nx)
+
+        def at(r: np.ndarray, c: np.ndarray) -> np.ndarray:
+            inside = (r >= 0) & (r < ny) & (c >= 0) & (c < nx)
+            return inside & det[np.where(inside, r * nx + c, 0)]
+
+        new_b = det[near] & ~(at(nr - 1, nc) & at(nr + 1, nc) & at(nr, nc - 1) & at(nr, nc + 1))
+        bnd = self._bnd.ravel()
+        moved = new_b != bnd[near]
+        if moved.any():
+            cells = near[moved]
+            bnd[cells] = new_b[moved]
+            self._bnd_index = _sorted_update(self._bnd_index, cells[new_b[moved]], cells[~new_b[moved]])
+        self._log.append(flips)
 
     # ------------------------------------------------------------------ derived quantities
 
     def unexplored_area(self) -> float:
-        return float(np.count_nonzero(self.coarse.inside & ~self.explored)) * self.coarse.cell_area
+        return float(self._n_unexplored) * self.coarse.cell_area
 
     def _cached(self, key: Hashable, make: Callable[[], Any]) -> Any:
         """``make()``, computed once per version of the map."""
@@ -294,87 +413,103 @@ class DetectedMap:
         return hit[1]
 
     def detected_index(self) -> np.ndarray:
-        """Flat (row-major) indices of the detected cells, sorted (cached until the map changes)."""
-        return self._cached("index", lambda: np.flatnonzero(self.detected.ravel()))
+        """Flat (row-major) indices of the detected cells, sorted (kept as cells change; do not modify)."""
+        self._fresh()
+        return self._index
 
     def bounds(self) -> tuple[int, int, int, int] | None:
         """``(r0, r1, c0, c1)``: the rows and columns holding detected cells (half-open), None when none."""
-        def make():
-            rows = np.flatnonzero(self.detected.any(axis=1))
-            if len(rows) == 0:
-                return None
-            cols = np.flatnonzero(self.detected.any(axis=0))
-            return int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
-        return self._cached("bounds", make)
+        self._fresh()
+        if len(self._index) == 0:
+            return None
+        nx = self.fine.shape[1]
+        cols = np.flatnonzero(self._col_count)
+        return int(self._index[0] // nx), int(self._index[-1] // nx) + 1, int(cols[0]), int(cols[-1]) + 1
 
     def boundary_index(self) -> np.ndarray:
-        """Flat indices of :meth:`boundary` cells, sorted (cached until the map changes)."""
-        return self._cached("boundary_index", lambda: np.flatnonzero(self.boundary().ravel()))
+        """Flat indices of :meth:`boundary` cells, sorted (kept as cells change; do not modify)."""
+        self._fresh()
+        return self._bnd_index
+
+    #: changes kept in the log for the cluster states that lag (one behind by more is rebuilt)
+    LOG_KEEP = 64
 
     def clusters(self, merge_distance: float) -> tuple[np.ndarray, int]:
         """Label connected pieces of the detected region.
 
         Pieces closer than ``merge_distance`` are one cluster.  Returns the
-        label raster (0 = not detected, 1..K) and K.
+        label raster (0 = not detected, 1..K) and K.  The raster is updated
+        in place as the map changes (copy it to keep it).
         """
-        return self._cached(("clusters", merge_distance), lambda: self._clusters(merge_distance))
+        state = self._cluster_state(merge_distance)
+        return state.labels, state.k
+
+    def cluster_cells(self, merge_distance: float) -> np.ndarray:
+        """(K,) int: detected cells in each cluster (label order)."""
+        return self._cluster_state(merge_distance).count
+
+    def _cluster_state(self, merge_distance: float) -> ClusterState:
+        self._fresh()
+        grow = int(np.ceil(0.5 * merge_distance / self.fine.resolution))
+        end = self._log_start + len(self._log)
+        entry = self._clusters_of.get(grow)
+        if entry is None or entry[1] < self._log_start:
+            state = ClusterState(self.fine.shape, grow)
+            state.rebuild(self._det, self._index, self.bounds())
+        else:
+            state, at = entry
+            if at < end:
+                todo = self._log[at - self._log_start:]
+                state.update(self._det, self._index, np.unique(np.concatenate(todo)))
+        self._clusters_of[grow] = (state, end)
+        # drop the log entries every state has taken, and the oldest past LOG_KEEP
+        low = min(p for _, p in self._clusters_of.values())
+        low = max(low, end - self.LOG_KEEP)
+        if low > self._log_start:
+            del self._log[: low - self._log_start]
+            self._log_start = low
+        return state
 
     def _clusters(self, merge_distance: float) -> tuple[np.ndarray, int]:
-        box = self.bounds()
-        if box is None:
-            return np.zeros(self.fine.shape, dtype=np.int32), 0
+        """:meth:`clusters` from scratch (the reference of the incremental labels)."""
         grow = int(np.ceil(0.5 * merge_distance / self.fine.resolution))
-        # work on the bounding box of the detected cells, padded by the growth
-        r0, r1 = max(box[0] - grow - 1, 0), min(box[1] + grow + 1, self.fine.shape[0])
-        c0, c1 = max(box[2] - grow - 1, 0), min(box[3] + grow + 1, self.fine.shape[1])
-        det = self.detected[r0:r1, c0:c1]
-        mask = _dilate_square(det, grow)
-        labels, k = ndimage.label(mask, structure=np.ones((3, 3), bool))
-        labels[~det] = 0
-        if (r0, r1, c0, c1) == (0, self.fine.shape[0], 0, self.fine.shape[1]):
-            return labels, int(k)
-        out = np.zeros(self.fine.shape, dtype=labels.dtype)
-        out[r0:r1, c0:c1] = labels
-        return out, int(k)
+        return label_full(self._det, grow, self.bounds())
 
     def boundary(self) -> np.ndarray:
-        """Detected cells with a 4-neighbour that is not detected (where the nearest point from outside lies)."""
-        return self._cached("boundary", self._boundary)
+        """Detected cells with a 4-neighbour that is not detected (where the nearest point from outside lies).
 
-    def _boundary(self) -> np.ndarray:
-        out = np.zeros_like(self.detected)
-        box = self.bounds()
-        if box is not None:
+        Kept as cells change (do not modify).
+        """
+        self._fresh()
+        return self._bnd
+
+    def _boundary_full(self) -> np.ndarray:
+        """:meth:`boundary` from scratch, on the bounding box of the detected cells."""
+        out = np.zeros_like(self._det)
+        if len(self._index):
+            nx = self.fine.shape[1]
+            cols = np.flatnonzero(self._col_count)
+            box = (int(self._index[0] // nx), int(self._index[-1] // nx) + 1, int(cols[0]), int(cols[-1]) + 1)
             # on the bounding box of the detected cells (padded by one, so the erosion sees their outside)
             r0, r1 = max(box[0] - 1, 0), min(box[1] + 1, self.fine.shape[0])
             c0, c1 = max(box[2] - 1, 0), min(box[3] + 1, self.fine.shape[1])
-            det = self.detected[r0:r1, c0:c1]
+            det = self._det[r0:r1, c0:c1]
             out[r0:r1, c0:c1] = det & ~_erode_cross(det)
         return out
 
 
-def _dilate_square(mask: np.ndarray, grow: int) -> np.ndarray:
-    """Dilation of a bool raster by the ``(2 grow + 1)``-square (outside counts as False).
+def _sorted_update(index: np.ndarray, add: np.ndarray, remove: np.ndarray) -> np.ndarray:
+    """``index`` (sorted, unique) without ``remove`` (a subset) and with ``add`` (sorted, disjoint from it)."""
+    if len(remove):
+        keep = np.ones(len(index), dtype=bool)
+        keep[np.searchsorted(index, remove)] = False
+        index = index[keep]
+    if len(add):
+        index = np.insert(index, np.searchsorted(index, add), add)
+    return index
 
-    Separable: OR of shifted copies along each axis, with shifts doubling
-    (``[-1, 1]``, then ``[-3, 3]``, ...), so O(cells log grow); the same as
-    ``grow`` binary dilations by the 3 x 3 square, and 3 times faster than
-    two running-maximum filters at 1M cells.
-    """
-    out = mask.copy()
-    for axis in (0, 1):
-        reach = 0                                   # out holds the dilation by [-reach, reach] along this axis
-        while reach < grow:
-            s = min(reach + 1, grow - reach)        # [-reach, reach] + [-s, s] = [-(reach + s), reach + s]
-            prev = out.copy()
-            if axis == 0:
-                out[s:] |= prev[:-s]
-                out[:-s] |= prev[s:]
-            else:
-                out[:, s:] |= prev[:, :-s]
-                out[:, :-s] |= prev[:, s:]
-            reach += s
-    return out
+
+_dilate_square = dilate_square
 
 
 def _erode_cross(mask: np.ndarray) -> np.ndarray:
