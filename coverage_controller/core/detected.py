@@ -23,7 +23,7 @@ them again from scratch.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Hashable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -31,7 +31,7 @@ import numpy as np
 import shapely
 from scipy import ndimage
 
-from .clusters import ClusterState, dilate_square, label_full
+from .clusters import ClusterState, label_full
 from .grid import Raster
 
 __all__ = ["DetectedMap", "SensorReport", "clean_polygons"]
@@ -114,7 +114,6 @@ class DetectedMap:
         self.min_shift = float(min_shift)
         self._version = 0
         self._last: dict[int, tuple[float, float, bool]] = {}   # agent -> last folded origin and rho
-        self._cache: dict[Hashable, tuple[int, Any]] = {}
         self._clusters_of: dict[int, tuple[ClusterState, int]] = {}   # grow -> state, log position it is at
         self.detected = np.zeros(fine.shape, dtype=bool)
         self.explored = np.zeros(coarse.shape, dtype=bool)
@@ -404,14 +403,6 @@ class DetectedMap:
     def unexplored_area(self) -> float:
         return float(self._n_unexplored) * self.coarse.cell_area
 
-    def _cached(self, key: Hashable, make: Callable[[], Any]) -> Any:
-        """``make()``, computed once per version of the map."""
-        hit = self._cache.get(key)
-        if hit is None or hit[0] != self.version:
-            hit = (self.version, make())
-            self._cache[key] = hit
-        return hit[1]
-
     def detected_index(self) -> np.ndarray:
         """Flat (row-major) indices of the detected cells, sorted (kept as cells change; do not modify)."""
         self._fresh()
@@ -507,9 +498,6 @@ def _sorted_update(index: np.ndarray, add: np.ndarray, remove: np.ndarray) -> np
     if len(add):
         index = np.insert(index, np.searchsorted(index, add), add)
     return index
-
-
-_dilate_square = dilate_square
 
 
 def _erode_cross(mask: np.ndarray) -> np.ndarray:
