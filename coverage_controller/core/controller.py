@@ -172,6 +172,8 @@ class CoverageController:
         self._coarse_pos = np.full(self.coarse.shape[0] * self.coarse.shape[1], -1, dtype=np.intp)
         self._coarse_pos[self._coarse_idx] = np.arange(len(self._coarse_idx))   # flat cell -> row of _coarse_pts
         self._boundary_trees: dict[bytes, cKDTree] = {}      # k-d tree of each cluster's boundary cells, by cells
+        self._cells_key: tuple | None = None                 # what _detected_cells last computed for
+        self._cells: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
         self.steps = 0
         #: wall time (s) of each stage of the last step: observe, clusters, density, partition,
         #: centroids, allocation, exploration, cbf
@@ -307,10 +309,7 @@ class CoverageController:
         # ---- clusters of the detected region and each agent's distance to them
         labels, k = self.map.clusters(cfg.allocation.merge_distance)
         flat_labels = labels.ravel()
-        d_flat = self.map.detected_index()                              # sorted; labels > 0 exactly there
-        d_pts = self.fine.centres(d_flat)
-        d_lab = flat_labels[d_flat] - 1                                # cluster 0..K-1 per detected cell
-        areas = np.bincount(d_lab, minlength=k)[:k] * ca
+        d_flat, d_pts, d_lab, areas = self._detected_cells(k, flat_labels, ca)
         dist, near = self._cluster_distances(pos, labels, k)
         members = np.full(n, EXPLORE, dtype=int)
         if k:
@@ -390,6 +389,20 @@ class CoverageController:
         return self._finish(t0, t, pos_all, present, act, goal_all, mode_all, assign_all, extra_radius,
                             agent_rows, cost=float(cover.cost.sum()), mass=mass_all, centroid=centroid_all, k=k,
                             quotas=alloc.quotas, explorers=int(len(explorers)))
+
+    def _detected_cells(self, k: int, flat_labels: np.ndarray,
+                        ca: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The detected cells (D,), their centres (D, 2), cluster 0..K-1 (D,) and the clusters' areas (K,).
+
+        Kept while the map and the merge distance stay the same (a settled run changes neither).
+        """
+        key = (id(self.map), self.map.version, self.config.allocation.merge_distance, k)
+        if self._cells_key != key:
+            d_flat = self.map.detected_index()                          # sorted; labels > 0 exactly there
+            d_lab = flat_labels[d_flat] - 1                            # cluster 0..K-1 per detected cell
+            self._cells = (d_flat, self.fine.centres(d_flat), d_lab, np.bincount(d_lab, minlength=k)[:k] * ca)
+            self._cells_key = key
+        return self._cells
 
     def _finish(self, t0: float, t: float, pos_all: np.ndarray, present: np.ndarray, act: np.ndarray,
                 goal: np.ndarray, mode: np.ndarray, assign: np.ndarray, extra_radius: np.ndarray | None,

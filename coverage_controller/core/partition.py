@@ -133,9 +133,12 @@ def labels_at(raster: Raster, flat_index: np.ndarray, sites: np.ndarray, *, bloc
         return np.asarray(tree.query(raster.centres(idx), workers=workers)[1], dtype=np.intp)
     rows, cols = np.divmod(idx, raster.shape[1])
     br, bc = rows // f, cols // f
-    # only the blocks holding a selected cell, and their corners
-    nbx = -(-raster.shape[1] // f) + 1                     # corners per row
-    nby = -(-raster.shape[0] // f) + 1
+    # only the blocks holding a selected cell, and their corners, keyed over the box of those blocks (not the
+    # whole raster: the work follows the selected cells, whatever the workspace)
+    r_off, c_off = int(br.min()), int(bc.min())
+    br, bc = br - r_off, bc - c_off
+    nbx = int(bc.max()) + 2                                # corners per row
+    nby = int(br.max()) + 2
     k00 = br * nbx + bc
     # per block, not per cell: the blocks in use, the corners they need (a block's corners are its own key,
     # +1, +nbx, +nbx+1; the last corner column and row hold no block, so nothing wraps)
@@ -147,6 +150,7 @@ def labels_at(raster: Raster, flat_index: np.ndarray, sites: np.ndarray, *, bloc
     need[nbx + 1:] |= used[:-nbx - 1]
     corner = np.flatnonzero(need)
     cy, cx = np.divmod(corner, nbx)
+    cy, cx = cy + r_off, cx + c_off
     step = raster.resolution * f
     pts = np.column_stack([raster.origin[0] + cx * step, raster.origin[1] + cy * step])
     corner_label = np.zeros(nby * nbx, dtype=np.intp)
@@ -160,7 +164,7 @@ def labels_at(raster: Raster, flat_index: np.ndarray, sites: np.ndarray, *, bloc
     mixed = np.flatnonzero(out < 0)
     if len(mixed):
         pts = np.column_stack([raster.xs[cols[mixed]], raster.ys[rows[mixed]]])
-        out[mixed] = _nearest_in_blocks(tree, s, raster, pts, k00[mixed], nbx, f, workers)
+        out[mixed] = _nearest_in_blocks(tree, s, raster, pts, k00[mixed], nbx, f, workers, offset=(r_off, c_off))
     return out
 
 
@@ -169,7 +173,7 @@ _CANDIDATES = 8
 
 
 def _nearest_in_blocks(tree: cKDTree, sites: np.ndarray, raster: Raster, pts: np.ndarray, block_of: np.ndarray,
-                       nbx: int, f: int, workers: int) -> np.ndarray:
+                       nbx: int, f: int, workers: int, offset: tuple[int, int] = (0, 0)) -> np.ndarray:
     """Exact nearest site of cell centres ``pts`` in the mixed blocks ``block_of`` (corner keys), among few
     candidates.
 
@@ -186,6 +190,7 @@ def _nearest_in_blocks(tree: cKDTree, sites: np.ndarray, raster: Raster, pts: np
     slot[blocks] = np.arange(len(blocks))
     inv = slot[block_of]                                # block of each cell, 0..len(blocks)-1
     by, bx = np.divmod(blocks, nbx)
+    by, bx = by + offset[0], bx + offset[1]                # keys are over a box of blocks from ``offset``
     step = raster.resolution * f
     centre = np.column_stack([raster.origin[0] + (bx + 0.5) * step, raster.origin[1] + (by + 0.5) * step])
     reach = 2.0 * step * math.sqrt(0.5) * (1.0 + 1e-9) + 1e-12
