@@ -1,5 +1,5 @@
-"""Exact Voronoi cells (``voronoi_cells``) on every layout: known answers and a property test over degenerate
-layouts and workspaces."""
+"""Exact Voronoi cells (``voronoi_cells``) on every layout: known answers, a property test over degenerate
+layouts and workspaces, and the 4 x 4 grid of issue #14 that GEOS's Voronoi builder could not draw."""
 
 import math
 
@@ -327,3 +327,50 @@ def test_cells_are_the_exact_nearest_site_partition_for_any_layout(layout):
             event(f"+ {name}")
     check_cells(sites, ws, voronoi_cells(sites, ws), np.random.default_rng(len(sites)))
 
+
+# ---------------------------------------------------------------------------------------------- issue 14
+
+
+def grid_4x4(noise_seed: int | None = None) -> np.ndarray:
+    """The layout of issue #14: 16 agents on a 4 x 4 grid, 0.7 m apart, centred in [0, 10]^2; with a seed, the
+    same grid as a running system holds it (off by rounding, 1e-15 m), which is what broke GEOS's Voronoi."""
+    g = 5.0 + (np.arange(4) - 1.5) * 0.7
+    x, y = np.meshgrid(g, g)
+    sites = np.column_stack([x.ravel(), y.ravel()])
+    if noise_seed is not None:
+        sites = sites + np.random.default_rng(noise_seed).uniform(-1e-15, 1e-15, sites.shape)
+    return sites
+
+
+@pytest.mark.parametrize("noise_seed", [None, *range(40)])
+def test_the_4x4_grid_of_issue_14_gives_16_cells_covering_the_workspace(noise_seed):
+    sites = grid_4x4(noise_seed)
+    cells = voronoi_cells(sites, SQUARE)
+    assert len(cells) == 16
+    assert all(isinstance(c, shapely.Polygon) and not c.is_empty for c in cells)
+    # corner cells 4.3 x 4.3, edge cells 4.3 x 0.7, inner cells 0.7 x 0.7 (4.3 = 5 - 0.7)
+    sides = np.where(np.abs(sites - 5.0) < 0.7, 0.7, 4.3)
+    np.testing.assert_allclose([c.area for c in cells], sides.prod(axis=1), rtol=1e-9)
+    check_cells(sites, SQUARE, cells, np.random.default_rng(14))
+
+
+def test_the_figures_draw_the_4x4_grid_of_issue_14(tmp_path):
+    from coverage_controller.plotting import plot_all
+    from coverage_controller.results import RunData, Snapshot
+
+    exact, held = grid_4x4(), grid_4x4(4)           # seed 4: TopologyException in GEOS's Voronoi
+    ys, xs = np.mgrid[0:100, 0:100] * 0.1 + 0.05
+    density = (0.1 + np.exp(-((xs - 1.5) ** 2 + (ys - 1.5) ** 2))).astype(np.float32)
+    snaps = [Snapshot(t=t, positions=p, density=density, origin=np.zeros(2), resolution=0.1)
+             for t, p in ((0.0, exact), (1.0, held))]
+    positions = np.stack([exact, held, held])
+    run = RunData(scenario="grid_4x4", scenario_text="", workspace=np.array(SQUARE),
+                  targets=[np.array([[1.0, 1.0], [2.0, 1.0], [2.0, 2.0], [1.0, 2.0]])], d_min=0.5,
+                  sensor_radius=0.3, dt=0.5, t=np.array([0.0, 0.5, 1.0]), positions=positions,
+                  commands=np.zeros_like(positions), sensing=np.zeros((3, 16), dtype=bool),
+                  min_distance=np.full(3, 0.7), cost=np.zeros(3), qp_ok=np.ones(3, dtype=bool),
+                  step_ms=np.zeros(3), snapshots=snaps)
+    paths = plot_all(run, tmp_path)
+    assert [p.name for p in paths] == ["snapshots.png", "min_distance.png", "trajectories.png"]
+    for p in paths:
+        assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and p.stat().st_size > 10_000
