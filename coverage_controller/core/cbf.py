@@ -47,7 +47,7 @@ import math
 import os
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -62,7 +62,7 @@ __all__ = ["CBFFilter", "CBFResult", "pairs_within", "project_polygons", "status
 
 
 @contextlib.contextmanager
-def _quiet_stdout():
+def _quiet_stdout() -> Iterator[None]:
     """Silence the process's stdout file descriptor (C code printing) for the duration."""
     try:
         fd = sys.stdout.fileno()
@@ -426,6 +426,7 @@ class CBFFilter:
             parts_a.append(np.broadcast_to(self._edge_n, (n, len(self._edge_n), 2)))
             parts_b.append(edge_u)
         if self.extra_rows:
+            assert extra_dirs is not None and extra_bounds is not None
             parts_a.append(extra_dirs)
             parts_b.append(np.where(fix[:, None], np.inf, extra_bounds - tol))
         return np.concatenate(parts_a, axis=1), np.concatenate(parts_b, axis=1)
@@ -658,6 +659,7 @@ class CBFFilter:
         q = -un[agents].ravel()
         limit = self.time_limit
         self._setup(A, q, lower, upper, interval=s.adaptive_rho_interval, time_limit=limit)
+        assert self._solver is not None
         if s.warm_start and self._u is not None:
             self._solver.warm_start(x=self._u[agents].ravel())
         res, x, status, viol, iters = self._solve(A, lower, upper)
@@ -697,6 +699,7 @@ class CBFFilter:
                upper: np.ndarray) -> tuple[Any, np.ndarray, str, float, int]:
         """One solve of the set-up problem, polished on demand: (result, point, status, violation, iterations)."""
         s = self.settings
+        assert self._solver is not None
         if s.polishing == "always":
             with _quiet_stdout():      # OSQP prints "Polishing not needed" on stdout even with verbose off
                 res = self._solver.solve(raise_error=False)
@@ -718,7 +721,7 @@ class CBFFilter:
         return res, x, status, viol, iters
 
     @staticmethod
-    def _check(res, A: sp.csc_matrix, lower: np.ndarray, upper: np.ndarray) -> tuple[np.ndarray, str, float]:
+    def _check(res: Any, A: sp.csc_matrix, lower: np.ndarray, upper: np.ndarray) -> tuple[np.ndarray, str, float]:
         """The solver's point, its status name and its largest constraint violation (inf if unusable)."""
         status = status_name(res.info.status_val)
         x = np.asarray(res.x, dtype=float) if res.x is not None else np.full(A.shape[1], np.nan)

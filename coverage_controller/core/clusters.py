@@ -183,13 +183,13 @@ class ClusterState:
             b = self.box
             meet = ((b[:, 0:1] < d_r1[None, :]) & (b[:, 1:2] > d_r0[None, :])
                     & (b[:, 2:3] < d_c1[None, :]) & (b[:, 3:4] > d_c0[None, :]))
-            affected = meet.any(axis=1)
+            affected = np.asarray(meet.any(axis=1))
         # groups: tiles covered by the grown dirty tiles and the affected clusters' boxes, 8-connected
         cover = np.zeros((tny, tnx), dtype=bool)
-        rects = [np.column_stack([d_r0, d_r1, d_c0, d_c1])]
+        boxes = [np.column_stack([d_r0, d_r1, d_c0, d_c1])]
         if affected.any():
-            rects.append(self.box[affected])
-        rects = np.concatenate(rects)
+            boxes.append(self.box[affected])
+        rects = np.concatenate(boxes)
         tr0 = np.clip(rects[:, 0], 0, ny - 1) // t
         tr1 = np.clip(rects[:, 1] - 1, 0, ny - 1) // t + 1
         tc0 = np.clip(rects[:, 2], 0, nx - 1) // t
@@ -203,9 +203,7 @@ class ClusterState:
         flat = self.labels.ravel()
         new_lab, new_rows, new_cols = [], [], []
         n_new = 0
-        for gi, sl in enumerate(ndimage.find_objects(groups)):
-            if sl is None:
-                continue
+        for gi, sl in enumerate(ndimage.find_objects(groups)):         # ndimage.label's labels: no gaps
             r0, r1 = sl[0].start * t, min(sl[0].stop * t, ny)
             c0, c1 = sl[1].start * t, min(sl[1].stop * t, nx)
             crop = self.labels[r0:r1, c0:c1]
@@ -278,7 +276,9 @@ class ClusterState:
         old_comp = comp[old_ids]
         keys, box, count = self.keys.copy(), self.box.copy(), self.count.copy()
         alive = np.ones(k, dtype=bool)
-        fresh_keys, fresh_box, fresh_count = [], [], []
+        fresh_keys: list[int] = []
+        fresh_box: list[np.ndarray] = []
+        fresh_count: list[int] = []
         uc, inv = np.unique(cell_comp, return_inverse=True)
         rows, cols = np.divmod(cell_flat, nx)
         keys_p, box_p, count_p = self._meta(inv, rows, cols, len(uc))

@@ -25,6 +25,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
+import shapely
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
@@ -210,9 +211,9 @@ class CoverageController:
             self.rho[rep.agent] = bool(rep.detected)
             if rep.detected and rep.polygons and self.config.density.center == "detection":
                 geom = clean_polygons(rep.polygons)
-                if not geom.is_empty and geom.area > 0:
-                    c = geom.centroid
-                    self._det_centre[rep.agent] = (c.x, c.y)
+                if not shapely.is_empty(geom) and shapely.area(geom) > 0:
+                    c = shapely.centroid(geom)
+                    self._det_centre[rep.agent] = (shapely.get_x(c), shapely.get_y(c))
 
     def density_raster(self, positions: np.ndarray) -> np.ndarray:
         """Eq. (4) on the detected region (0 elsewhere) over the fine raster, for display.
@@ -395,6 +396,7 @@ class CoverageController:
             d_lab = flat_labels[d_flat] - 1                            # cluster 0..K-1 per detected cell
             self._cells = (d_flat, self.fine.centres(d_flat), d_lab, np.bincount(d_lab, minlength=k)[:k] * ca)
             self._cells_key = key
+        assert self._cells is not None
         return self._cells
 
     def _finish(self, t0: float, t: float, pos_all: np.ndarray, present: np.ndarray, act: np.ndarray,
@@ -414,10 +416,12 @@ class CoverageController:
         self.timings["cbf"] = time.perf_counter() - tq
         held = np.zeros(self.n, dtype=bool)
         if res.ok:
+            assert res.u is not None
             u = res.u.copy()
             status = res.status
         elif res.held is not None and cfg.cbf.fallback == "agents":
             # only these agents' own rows have no common point: they stop, the others keep their commands
+            assert res.u is not None
             u = res.u.copy()
             held = res.held.copy()
             status = f"held:{res.status}"

@@ -79,10 +79,10 @@ def clean_polygons(polygons: Sequence[np.ndarray], clip: shapely.Geometry | None
         if disk is not None:
             d2 = ((arr - disk[0]) ** 2).sum(axis=1)
             inside_disk &= bool(np.all(d2 <= disk[1] ** 2))
-        poly = shapely.Polygon(arr)
-        if not poly.is_valid:
+        poly: shapely.Geometry = shapely.Polygon(arr)
+        if not shapely.is_valid(poly):
             poly = shapely.make_valid(poly)
-        if poly.area > 0:
+        if shapely.area(poly) > 0:
             parts.append(poly)
     if not parts:
         return shapely.Polygon()

@@ -36,7 +36,7 @@ def closest_pair(positions: np.ndarray) -> tuple[int, int, float] | None:
     idx = np.flatnonzero(np.all(np.isfinite(pos), axis=1))
     if len(idx) < 2:
         return None
-    d, nn = cKDTree(pos[idx]).query(pos[idx], k=2)
+    d, nn = (np.asarray(a) for a in cKDTree(pos[idx]).query(pos[idx], k=2))
     k = int(np.argmin(d[:, 1]))
     i, j = sorted((int(idx[k]), int(idx[nn[k, 1]])))
     return i, j, float(d[k, 1])
@@ -53,7 +53,7 @@ def min_pairwise_distance(positions: np.ndarray) -> float:
     pos = np.asarray(positions, dtype=float).reshape(-1, 2)
     if len(pos) < 2:
         return math.inf
-    d, _ = cKDTree(pos).query(pos, k=2)
+    d = np.asarray(cKDTree(pos).query(pos, k=2)[0])
     return float(d[:, 1].min())
 
 
@@ -76,8 +76,8 @@ def min_distances(trajectory: np.ndarray) -> np.ndarray:
 
 def footprints(positions: np.ndarray, radius: float) -> np.ndarray:
     """Polygonised disk footprints of radius ``radius`` around the points, as a shapely array ``(N,)``."""
-    return shapely.buffer(shapely.points(np.asarray(positions, dtype=float).reshape(-1, 2)), float(radius),
-                          quad_segs=FOOTPRINT_QUAD_SEGS)
+    return np.asarray(shapely.buffer(shapely.points(np.asarray(positions, dtype=float).reshape(-1, 2)), float(radius),
+                                     quad_segs=FOOTPRINT_QUAD_SEGS))
 
 
 def sensing(positions: np.ndarray, radius: float, region: shapely.Geometry) -> np.ndarray:

@@ -46,7 +46,7 @@ class Raster:
         xs = origin[0] + (np.arange(nx) + 0.5) * resolution
         ys = origin[1] + (np.arange(ny) + 0.5) * resolution
         gx, gy = np.meshgrid(xs, ys)
-        inside = shapely.contains_xy(poly, gx, gy)
+        inside = np.asarray(shapely.contains_xy(poly, gx, gy), dtype=bool)
         inside.setflags(write=False)
         return cls(origin=origin, resolution=float(resolution), shape=(ny, nx), inside=inside)
 
@@ -70,7 +70,8 @@ class Raster:
 
     def window(self, centre: np.ndarray, radius: float | Sequence[float]) -> tuple[slice, slice]:
         """Row and column slices of the cells whose centres may lie within ``radius`` of ``centre``."""
-        rx, ry = (radius, radius) if np.isscalar(radius) else radius
+        rx, ry = ((float(radius), float(radius)) if isinstance(radius, (int, float, np.floating))
+                  else (radius[0], radius[1]))
         h = self.resolution
         c0 = int(np.floor((centre[0] - rx - self.origin[0]) / h))
         c1 = int(np.ceil((centre[0] + rx - self.origin[0]) / h)) + 1

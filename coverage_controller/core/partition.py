@@ -199,7 +199,7 @@ def _nearest_in_blocks(tree: cKDTree, sites: np.ndarray, raster: Raster, pts: np
     reach = 2.0 * step * math.sqrt(0.5) * (1.0 + 1e-9) + 1e-12
     n = len(sites)
     k = min(_CANDIDATES, n)
-    dk, cand = tree.query(centre, k=k, workers=workers)
+    dk, cand = (np.asarray(a) for a in tree.query(centre, k=k, workers=workers))
     dk, cand = dk.reshape(len(blocks), k), cand.reshape(len(blocks), k)
     within = dk <= dk[:, :1] + reach
     count = np.count_nonzero(within, axis=1)            # candidates per block
@@ -294,7 +294,7 @@ def voronoi_cells(sites: np.ndarray, workspace: Sequence[Sequence[float]]) -> li
     u = s[first]
     hull = ws.convex_hull                       # its vertices are workspace vertices, exactly
     convex = ws.equals(hull)
-    start = np.asarray((ws if convex else hull).exterior.coords)[:-1]
+    start = np.asarray(shapely.get_coordinates(ws if convex else hull))[:-1]
     if not shapely.LinearRing(start).is_ccw:
         start = start[::-1]                     # counter-clockwise, as Sutherland-Hodgman keeps it
     xy, owner, pairs = _convex_cells(u, start)
@@ -331,7 +331,7 @@ def voronoi_cells(sites: np.ndarray, workspace: Sequence[Sequence[float]]) -> li
     return out
 
 
-def _polygonal(geom: shapely.Geometry) -> shapely.Geometry:
+def _polygonal(geom: shapely.Geometry) -> shapely.Polygon | shapely.MultiPolygon:
     """The polygons of ``geom`` as a Polygon, a MultiPolygon or an empty Polygon."""
     polys = [g for g in shapely.get_parts(geom) if isinstance(g, shapely.Polygon) and not g.is_empty]
     multi = [g for g in shapely.get_parts(geom) if isinstance(g, shapely.MultiPolygon)]
@@ -493,7 +493,7 @@ def _unchecked_sites(xy: np.ndarray, owner: np.ndarray, s: np.ndarray, tree: cKD
         return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
     r = np.hypot(xy[:, 0] - s[owner, 0], xy[:, 1] - s[owner, 1])
     k = min(m, _NEAREST)
-    dist, near = tree.query(xy, k=k)
+    dist, near = (np.asarray(a) for a in tree.query(xy, k=k))
     dist, near = dist.reshape(len(xy), k), near.reshape(len(xy), k)
     close = dist <= r[:, None]
     pi = [np.repeat(owner, k)[close.ravel()]]

@@ -46,7 +46,7 @@ def report_from_cdr(data: bytes, *, agent_index: int, expected_agent: str | None
     try:
         body = _cdr.body(data)
         sec, nanosec, frame_id, off = _cdr.header_fields(body)
-        stamp_ns = nanoseconds_of(sec, nanosec)
+        stamp_ns: int | None = nanoseconds_of(sec, nanosec)
         agent, off = _cdr.string(body, off)
         detected = body[off] != 0
         off = (off + 1 + 7) & ~7

@@ -20,8 +20,9 @@ from rclpy._rclpy_pybind11 import RCLError
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-from rclpy.experimental import EventsExecutor
+from rclpy.experimental.events_executor import EventsExecutor
 from rclpy.signals import SignalHandlerOptions
+from rclpy.utilities import try_shutdown
 
 from ..core.errors import ConfigError, CoverageError
 from .params import EXECUTOR_PARAMETER, EXECUTORS
@@ -129,6 +130,6 @@ def spin_node(make_node: Callable[[], Any], *, prog: str, args: Sequence[str] | 
             node.destroy_node()
         return 0
     finally:
-        rclpy.try_shutdown()
+        try_shutdown()
         for s, h in previous.items():
             signal.signal(s, h)

@@ -67,7 +67,7 @@ def _marker(*, ns: str, mid: int, mtype: int, stamp: Time, frame_id: str, scale:
 
 
 def _exterior(geom: shapely.Geometry) -> np.ndarray:
-    if geom.is_empty:
+    if shapely.is_empty(geom):
         return np.zeros((0, 2))
     if isinstance(geom, shapely.Polygon):
         return np.asarray(geom.exterior.coords)[:, :2]
