@@ -560,7 +560,7 @@ def test_sigkill_then_recover_then_validate(tmp_path, rate_hz):
             assert child.poll() is None, child.stderr.read().decode()
             assert time.monotonic() < deadline, "child never started writing"
             time.sleep(0.05)
-        time.sleep(random.uniform(1.0, 3.0))
+        time.sleep(random.Random(int(rate_hz)).uniform(1.0, 3.0))     # seeded: a failure replays
         assert child.poll() is None, child.stderr.read().decode()
         os.kill(child.pid, signal.SIGKILL)
         child.wait(timeout=30)

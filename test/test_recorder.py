@@ -275,7 +275,7 @@ def test_recorder_killed_then_recovered_loses_at_most_a_second(tmp_path, graph, 
     try:
         pubs = [g.node.create_publisher(Odometry, f"/p{i}/odom", _qos()) for i in range(2)]
         g.spin_until(lambda: all(p.get_subscription_count() >= 1 for p in pubs), what="the recorder process")
-        kill_after = random.uniform(1.0, 3.0)
+        kill_after = random.Random(20).uniform(1.0, 3.0)     # seeded: a failure replays
         start = time.monotonic()
         while time.monotonic() - start < kill_after:        # 200 Hz per topic, as a simulator would publish
             for p in pubs:

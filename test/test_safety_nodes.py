@@ -428,7 +428,7 @@ def test_detection_flood_keeps_only_the_latest_report_and_the_step_period(rig) -
                 between=peer.tick)
     flood = _detection("agent_0", regions=[[(3.2, 4.3), (3.8, 4.3), (3.8, 4.9), (3.2, 4.9)]], origin=(3.0, 4.5))
     flood.header.frame_id = "world"
-    sent = {"n": 0, "next_odom": time.perf_counter(), "next_det": time.perf_counter()}
+    sent = {"n": 0, "odom": 0, "next_odom": time.perf_counter(), "next_det": time.perf_counter()}
     seen_reports = []
 
     def between() -> None:
@@ -439,6 +439,7 @@ def test_detection_flood_keeps_only_the_latest_report_and_the_step_period(rig) -
             sent["next_det"] += 1e-3
         if now >= sent["next_odom"]:                     # odometry at 20 Hz
             peer.publish()
+            sent["odom"] += 1
             sent["next_odom"] += period
         seen_reports.append(len(node.loop.pending))
 
@@ -453,7 +454,8 @@ def test_detection_flood_keeps_only_the_latest_report_and_the_step_period(rig) -
           f"max {gaps.max() * 1e3:.1f} ms (nominal {period * 1e3:.0f} ms)")
     assert sent["n"] > 1000
     assert max(seen_reports) <= len(AGENTS)               # callbacks keep the latest report per agent only
-    assert len(steps) >= 0.5 * wall / period              # the controller kept stepping under the flood
+    # the controller kept stepping under the flood: at least one step for every other pose set it was sent
+    assert len(steps) >= 0.5 * sent["odom"]
     assert node.core.map.detected.any() and _all_finite(peer)
 
 
