@@ -1,47 +1,16 @@
-"""Write rosbag2 bags (metadata.yaml version 9 + MCAP storage files).
+"""Write rosbag2 bags: ``metadata.yaml`` version 9 and MCAP storage files.
 
-Why the MCAP layer is written here with ``mcap.writer.Writer`` and not with
-``rosbags.rosbag2.Writer``
------------------------------------------------------------------------------
-rosbags' writer (checked in the installed 0.11.9 sources) accepts raw CDR
-bytes, but it has no MCAP attachments or user metadata records, a fixed 1 MiB
-chunk threshold, no chunk compression choice (zstd only, via a storage mode),
-no splitting and no way to flush a chunk early.  A previous measurement showed
-that 1 MiB chunks lose the whole file on SIGKILL at our rates, so the chunk
-size and the flush policy have to be ours.  ``mcap.writer.Writer`` provides
-exactly the MCAP record layer (chunk size, none/lz4/zstd chunk compression,
-CRCs, indexes, summary, metadata and attachment records, ``flush()``); this
-module adds the rosbag2 conventions on top of it:
+The MCAP records are written with ``mcap.writer.Writer`` rather than ``rosbags.rosbag2.Writer``, which
+has no attachments or metadata records, a fixed 1 MiB chunk threshold and no early flush (1 MiB chunks
+lost the whole file on SIGKILL at our rates).  This module adds rosbag2's conventions on top: the
+``ros2`` profile, ``ros2msg`` schemas with the full dependency text, ``cdr`` channels with
+``offered_qos_profiles`` and ``topic_type_hash``, rosbag2's Metadata record and an atomically written
+``metadata.yaml`` on close, files ``<name>_<i>.mcap`` split by duration or size.
 
-* the Header profile is ``ros2``; schemas are ``ros2msg`` with the full
-  concatenated dependency text (:func:`~coverage_controller.interface.types.message_definition`);
-  channels are ``cdr`` with ``offered_qos_profiles`` (YAML string, v9 enums)
-  and ``topic_type_hash`` metadata, as rosbag2_storage_mcap writes them;
-* on close each file gets rosbag2's ``rosbag2`` Metadata record
-  (``serialized_metadata``) and ``metadata.yaml`` is written atomically with
-  the message counts (layout in :mod:`coverage_controller.bag._meta`);
-* files are named ``<name>_<i>.mcap`` and split by duration or size.
-
-Flush policy and what a SIGKILL loses
--------------------------------------
-Chunks close by themselves when they reach ``chunk_size`` (64 KiB by default).
-On top of that, whenever ``flush_interval_s`` (0.25 s) has passed since the
-last flush, the open chunk is closed and the file object flushed to the OS:
-checked on every write and by a background thread while the topics are
-quiet.  Data handed to the OS survives a SIGKILL of the process, so a kill
-loses at most about ``1.5 * flush_interval_s`` of messages (well under the 1 s
-budget); ``fsync=True`` also protects against power loss, at a cost.
-:func:`coverage_controller.bag.recover` repairs a killed bag.
-
-Threading
----------
-Every public method takes an internal lock, so a recorder may write from
-executor callbacks in several threads.  Do not call :meth:`BagWriter.close`
-from inside a signal handler (it could interrupt a write of the same thread);
-let the handler request shutdown and call ``close()`` from the main flow.  A
-writer still open when the interpreter exits normally is closed by an
-``atexit`` hook; after SIGKILL (or a SIGTERM nobody handles) run
-:func:`coverage_controller.bag.recover`.
+Chunks close at ``chunk_size`` (64 KiB) and whenever ``flush_interval_s`` (0.25 s) has passed (checked
+on every write and by a background thread while topics are quiet), so a SIGKILL loses at most about
+``1.5 * flush_interval_s``; :func:`coverage_controller.bag.recover` repairs what it leaves.  Every
+public method takes a lock; do not call :meth:`BagWriter.close` from a signal handler.
 """
 
 from __future__ import annotations

@@ -1,39 +1,17 @@
 """Recruitment and allocation: which agent covers which detected cluster.
 
-The paper's CVT moves each agent to the centroid of its own Voronoi cell, so
-an agent whose cell holds no detected mass never learns of a target far
-away, and agents never move between distant targets.  This layer fills that
-gap (README: "Recruitment and allocation"):
+The paper's CVT never tells an agent whose cell holds no detected mass that a target exists, and never
+moves agents between distant targets.  This layer does (docs/design.md, "Recruitment and allocation"):
 
-1. *Apportionment.*  The N agents are shared, by the largest-remainder
-   method, among the detected clusters in proportion to their discovered
-   areas and an exploration bucket whose weight is ``explore_weight`` times
-   the unexplored area.  Every detected cluster keeps at least one agent.
-   Agents already covering a cluster, or on their way to one, are never
-   sent back to exploring (so the number of explorers only falls, and no
-   agent chatters between exploring and covering).  When nothing is left unexplored, every agent is
-   allocated to a cluster in proportion to its area, which is what the CVT
-   optimum of a uniform density over the targets does (the cost of ``n``
-   agents on area ``A`` scales as ``A^2 / n``, minimised by ``n ~ A``).
-2. *Assignment.*  A minimum-cost assignment (``linear_sum_assignment``)
-   fills the seats: an agent already sensing a cluster costs nothing to keep
-   there, any other agent costs its distance to the cluster, plus a penalty
-   for leaving the cluster it senses, less a bonus for keeping last step's
-   seat (hysteresis against chattering).  With ``keep_seats`` an agent that
-   senses the cluster it holds (an explorer that senses none) keeps its seat
-   outright while that cluster (exploration) still has a seat for every
-   holder; only the others (agents on their way, surplus holders) take part
-   in the assignment, on the seats left.  In steady state nobody
-   takes part, and the assignment, O(N^3) at worst, is not solved at all
-   (measured with 1000 agents: 50 ms per solve, needed at 16 of 59 steps).
-3. *Settled.*  Once every agent senses the cluster whose seat it holds,
-   the seats held are kept while no cluster is short of its proportional
-   share by more than ``settled_band`` seats (:func:`settle`); then one seat
-   at a time moves from the cluster with the largest surplus to the one
-   with the largest shortfall.  Near an integer share, largest remainder
-   flips a seat on area noise of a few cells, and a seat that flips between
-   distant clusters sends an agent across the map (measured on swarm_200:
-   a transfer at 157 s over 15 m left an agent travelling at 180 s).
+1. *apportionment*: the agents are shared by the largest-remainder method among the detected clusters
+   in proportion to their discovered areas, and an exploration bucket weighted by ``explore_weight``
+   times the unexplored area; every cluster keeps at least one agent, and covering agents are never
+   sent back to exploring;
+2. *assignment*: a minimum-cost assignment (``linear_sum_assignment``) fills the seats (distance, plus
+   ``switch_penalty`` for leaving a cluster, less ``stick_bonus`` for keeping last step's seat); with
+   ``keep_seats`` agents that sense the cluster they hold keep it, and only the others are assigned;
+3. *settled*: once every agent senses its seat's cluster, seats move only when a cluster is short of
+   its share by more than ``settled_band`` seats (:func:`settle`), one seat at a time.
 """
 
 from __future__ import annotations

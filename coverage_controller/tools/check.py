@@ -1,54 +1,14 @@
 """``covctl check``: re-run the control loop on a bag's recorded inputs and compare the commands.
 
-For each recorded control step (a ``/coverage/status`` message that is not a
-"waiting" one) the core is stepped with what the controller had received by
-then, in the order the bag holds it:
-
-* positions: each agent's latest pose published before the step's first
-  output (odometry, or the look-ahead point for unicycles, as the node
-  computes it), through the node's :class:`~coverage_controller.core.loop.ControlLoop`,
-  each pose taken at its header stamp (see :class:`~coverage_controller.recording.RecordedStep`
-  for unstamped ones), with the step's recorded ``actuation_delay_s``;
-* reports: the latest detection of each agent published since the previous
-  step's outputs;
-
-and its command, mapped to body-frame velocities and guarded as the node
-does it (inactive agents get zero), is compared with the recorded
-``cmd_vel``.  The
-configuration is the scenario inside the bag with the ``/controller`` node's
-recorded parameters applied (:func:`~coverage_controller.recording.controller_parameters`).
-
-Headless bags reproduce exactly: the bag holds the values the core was
-given, in the order it was given them, and their times.
-
-A live controller takes a pose or a detection when its executor gets to
-it, not when it was published: under load a pose or a detection published
-just before a step can reach the controller just after it.  So every status
-names the inputs its step consumed: each agent's pose by the time the
-controller took it at (``pose_times``), the detection it folded by its
-header stamp (``detection_stamps``), and the ``actuation_delay_s`` of the
-safety margin.  The check looks those messages up in the bag
-(:attr:`~coverage_controller.recording.RecordedStep.named_inputs`) and
-re-runs the core on exactly them; a step whose inputs are not all in the bag
-(unstamped poses, a message the recorder missed, a bag of an older
-controller) falls back to publish order, where a pose or a report may land
-one step early or late.  The summary counts those steps, and the steps whose
-positions differ from the controller's (its status'
-``min_pairwise_distance``) and whose detected map differs (its status'
-``cost``), so a reader can tell such a race from a real disagreement.  At
-the start of a live run the controller may step before it has heard every
-agent (its status lists them as missing): those steps, and the first one with
-every agent, are reported apart and not held against the tolerance
-(:attr:`CheckReport.startup_steps`).
-
-Measured on paper_two_areas (``covctl run``, lockstep, 2 cores, 12 s, four
-runs beside a CPU hog; and one 64 s run of 1279 steps): every step named its
-inputs and the commands agreed exactly (difference 0.0).  The
-default tolerance is therefore the headless one, 1e-9, when every step's
-inputs were found, and :data:`LIVE_TOLERANCE` (0.25 m/s) otherwise: with
-publish order alone, a report folded one step late moves an agent's goal and
-changed a command by up to 0.99 m/s in one such run; a wrong parameter or
-scenario gives differences of the order of the speed limit at most steps.
+For each recorded control step the same :class:`~coverage_controller.core.loop.ControlLoop` the node
+ran is stepped with what the controller had received by then: the poses and the detection each status
+names as consumed (``pose_times``, ``detection_stamps``) and its ``actuation_delay_s``, looked up in the
+bag, with the controller's recorded parameters; its guarded body-frame commands are compared with the
+recorded ``cmd_vel``.  Headless bags, and live bags whose every step named its inputs, reproduce
+exactly (:data:`HEADLESS_TOLERANCE`); a step whose inputs are not all in the bag falls back to publish
+order, where a report may land one step early or late (:data:`LIVE_TOLERANCE`).  Start-up steps before
+the controller had heard every agent, and steps whose live QP a wall clock cut off, are reported apart
+(see docs/bags.md).
 """
 
 from __future__ import annotations

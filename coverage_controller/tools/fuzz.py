@@ -1,32 +1,12 @@
-"""Plain seeded random fuzzing of the message conversions and the controller step (``covctl campaign --fuzz N``).
+"""Plain seeded random fuzzing of the message codecs and the controller step (``covctl campaign --fuzz N``).
 
-No hypothesis here (that is ``test/test_fuzz.py``, 10^4 inputs in the suite): numpy's
-generator draws every input, so 10^6 inputs fit in minutes.  Input ``i`` of a campaign with
-seed ``s`` is drawn from ``numpy.random.default_rng([s, i])`` alone, so a failure is replayed
-with :func:`fuzz_one` ``(s, i)``.
-
-Kinds of input (in the proportions of :data:`MIX`):
-
-* ``odometry`` / ``pose``: a ``nav_msgs/Odometry`` / ``geometry_msgs/PoseStamped`` with
-  ordinary, huge (1e300), tiny, signed-zero, NaN and infinite coordinates, zero, NaN or
-  unnormalised quaternions, other frames, any stamp, through
-  :func:`~coverage_controller.interface.pose.odometry_to_pose` (and ``pose_stamped_to_pose``):
-  either refused with a one-line reason, or a finite ``(x, y, yaw)`` within the coordinate limit;
-* ``detection``: a ``coverage_interfaces/Detection`` with 0..70 regions of 0..12 points (now and
-  then one of 5000), any of those values, any radius, through ``detection_to_report``: refused
-  with a reason, or a report whose polygons are finite rings of >= 3 points with area;
-* ``twist``: any ``(vx, vy, wz)`` (NaN, inf, huge) through ``velocity_to_twist``: never a
-  non-finite message; and any finite world command through ``RobotModel.to_body`` for both
-  robot models: finite, and within the unicycle's angular limit;
-* ``step``: one step of a :class:`~coverage_controller.core.controller.CoverageController` on a
-  small random workspace (a new random controller every :data:`STEPS_PER_CONTROLLER` steps, so
-  the detected map builds up in between) with random positions (inside, near, far outside the
-  workspace, coincident, closer than ``d_min``), random active masks (NaN positions for
-  inactive agents), random extra radii, and random detections passed through the conversions:
-  no exception, every command finite, within ``max_speed``, zero for inactive agents.
-
-A *failure* is an exception, a non-finite output, or a broken limit; each is reported with its
-``(seed, index)``.
+Numpy's generator draws every input (no hypothesis: that is ``test/test_fuzz.py``), so 10^6 inputs fit
+in minutes; input ``i`` of seed ``s`` comes from ``numpy.random.default_rng([s, i])`` alone and replays
+with :func:`fuzz_one` ``(s, i)``.  Kinds (:data:`MIX`): odometry and poses with special values, unit and
+degenerate quaternions, other frames; detections with 0..70 regions of 0..12 (sometimes 5000) points;
+twists and the robot models' body mapping; and controller steps on small random workspaces with
+positions inside, outside, coincident or closer than ``d_min``, random active masks and extra radii.
+A failure is an exception, a non-finite output or a broken limit, reported with its ``(seed, index)``.
 """
 
 from __future__ import annotations
