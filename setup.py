@@ -1,6 +1,6 @@
 """ament_python packaging of coverage_controller (layout as ros2/demos demo_nodes_py).
 
-The repo root is the working package: ./coverage and ./run_tests run the source
+The repo root is the working package: ./covctl and ./run_tests run the source
 tree. This file is what colcon (or pip) uses to install it into a ROS prefix:
   lib/coverage_controller/<console script>      (found by `ros2 run`)
   lib/python3.X/site-packages/{coverage_controller,sim_agents}
@@ -37,7 +37,7 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
-        ('share/' + package_name + '/launch', _files('launch/*.xml')),
+        ('share/' + package_name + '/launch', _files('launch/*.launch.py') + _files('launch/*.launch.xml')),
         ('share/' + package_name + '/config', _files('config/*.yaml') + _files('config/*.xml')),
     ],
     install_requires=['setuptools'],

@@ -1,11 +1,12 @@
 """The ``sim_agents`` node: simulated agents with disk sensors among hidden target areas.
 
-Per agent namespace ``ns`` it publishes ``/<ns>/odom`` (nav_msgs/Odometry,
-pose in ``world_frame``, twist in ``<ns>/base_link``) and ``/<ns>/detection``
-(coverage_interfaces/Detection) and subscribes ``/<ns>/cmd_vel`` (Twist, or
-TwistStamped with ``cmd_vel_stamped``).  It also publishes ``/sim/ground_truth``
+Per agent namespace ``ns`` it publishes ``<ns>/odom`` (nav_msgs/Odometry,
+pose in ``world_frame``, twist in ``<ns>/base_link``) and ``<ns>/detection``
+(coverage_interfaces/Detection) and subscribes ``<ns>/cmd_vel`` (Twist, or
+TwistStamped with ``cmd_vel_stamped``).  It also publishes ``sim/ground_truth``
 (geometry_msgs/PoseArray of the true poses, for observers that measure a run)
-and, with ``publish_clock``, ``/clock``.
+and, with ``publish_clock``, ``/clock``.  The names are relative to the node's
+namespace, but ``/clock`` (:mod:`~coverage_controller.interface.names`).
 
 Dynamics and sensing are :class:`~sim_agents.world.World`'s; unicycle
 kinematics are the core's :class:`~coverage_controller.core.robot_model.RobotModel`'s.  With ``publish_clock`` the
@@ -16,7 +17,7 @@ advances as soon as every agent has sent a command since the last step (and
 the paced time has come).
 With ``hold_until_matched`` time stands still (poses and detections are still
 published) until every agent's ``cmd_vel`` has a publisher, its ``odom`` a
-subscriber, and ``/sim/ground_truth`` has
+subscriber, and ``sim/ground_truth`` has
 ``wait_for_observers`` subscribers, so a graph
 that comes up in pieces starts from the scenario's initial state.  A command
 older than ``cmd_timeout`` (simulated seconds) is replaced by zero.
@@ -47,11 +48,11 @@ from coverage_controller.interface.detection import detection_cdr
 from coverage_controller.interface.frames import base_link, clock_message, time_message
 from coverage_controller.interface.names import (
     CLOCK_TOPIC,
-    GROUND_TRUTH_TOPIC,
+    GROUND_TRUTH,
     ROBOT_QOS,
     STATUS_QOS_DEPTH,
     TRUTH_QOS,
-    agent_topic,
+    agent_name,
 )
 from coverage_controller.interface.params import EXECUTOR_PARAMETER, ParamSpec, declare
 from coverage_controller.interface.pose import odometry_cdr, pose_array_cdr
@@ -85,7 +86,7 @@ NODE_PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("hold_until_matched", bool, True, "keep time at 0 until every cmd_vel topic has a publisher and "
               "every odom topic a subscriber",
               read_only=True),
-    ParamSpec("wait_for_observers", int, 0, "also wait for this many subscribers of /sim/ground_truth",
+    ParamSpec("wait_for_observers", int, 0, "also wait for this many subscribers of sim/ground_truth",
               read_only=True),
     ParamSpec("lockstep", bool, False, "with publish_clock: advance only once every agent has sent a command "
               "since the last step (the controller must run at rate_hz); real_time_factor is then an upper bound",
@@ -163,16 +164,16 @@ class SimAgentsNode(Node):
         cmd_type = TwistStamped if v["cmd_vel_stamped"] else Twist
         self._stamped = cmd_type is TwistStamped       # raw: read from the bytes (velocity_from_cdr)
         self._cmd_subs = [
-            self.create_subscription(cmd_type, agent_topic(ns, "cmd_vel"), partial(self._on_cmd, i), ROBOT_QOS,
+            self.create_subscription(cmd_type, agent_name(ns, "cmd_vel"), partial(self._on_cmd, i), ROBOT_QOS,
                                      event_callbacks=stream_events(i, publisher=False), raw=True)
             for i, ns in enumerate(agents)]
-        self.odom_pubs = [self.create_publisher(Odometry, agent_topic(ns, "odom"), ROBOT_QOS,
+        self.odom_pubs = [self.create_publisher(Odometry, agent_name(ns, "odom"), ROBOT_QOS,
                                                 event_callbacks=stream_events(i, publisher=True))
                           for i, ns in enumerate(agents)]
-        self.det_pubs = [self.create_publisher(Detection, agent_topic(ns, "detection"), ROBOT_QOS,
+        self.det_pubs = [self.create_publisher(Detection, agent_name(ns, "detection"), ROBOT_QOS,
                                                event_callbacks=stream_events(i, publisher=True))
                          for i, ns in enumerate(agents)]
-        self.truth_pub = self.create_publisher(PoseArray, GROUND_TRUTH_TOPIC, TRUTH_QOS)
+        self.truth_pub = self.create_publisher(PoseArray, GROUND_TRUTH, TRUTH_QOS)
         self._base_links = [base_link(ns) for ns in agents]
         self.clock_pub = self.create_publisher(ClockMsg, CLOCK_TOPIC, STATUS_QOS_DEPTH) if self.publish_clock else None
         self.add_on_set_parameters_callback(self._on_set_parameters)

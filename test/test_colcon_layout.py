@@ -32,8 +32,8 @@ SITE = Path(sysconfig.get_path('purelib', vars={'base': '.', 'platbase': '.'}))
 def _source_data_files() -> list[tuple[str, str]]:
     """(source file, expected install path) for the data files the tree has now."""
     pairs = []
-    for pattern, dest in (('launch/*.xml', 'launch'), ('config/*.yaml', 'config'),
-                          ('config/*.xml', 'config')):
+    for pattern, dest in (('launch/*.launch.py', 'launch'), ('launch/*.launch.xml', 'launch'),
+                          ('config/*.yaml', 'config'), ('config/*.xml', 'config')):
         for src in sorted(glob(pattern, root_dir=REPO)):
             pairs.append((src, f'share/{PKG}/{dest}/{Path(src).name}'))
     for src in sorted(glob(f'{PKG}/scenarios/*.yaml', root_dir=REPO)):

@@ -1,15 +1,19 @@
-"""launch/coverage.launch.xml and config/params.yaml against what the package declares.
+"""The graph description, the launch files built from it, and config/params.yaml against what the nodes declare.
 
-There is no ros2 launch here, so the XML is parsed: every ``<node exec=...>``
-must be a console script of setup.py, and every parameter it is given (a
-``<param name=...>`` or a key of a params file section that applies to it)
-must be declared by that node, with the declared type.
+CI has no ROS launch, so the graph description (``coverage_controller/tools/description.py``, plain data
+that ``coverage.launch.py`` and ``covctl run`` both start from) is checked directly: every node is a console
+script of setup.py, every parameter it is given (by the params file or by the description) is declared by
+that node with that type, and the launch arguments do what docs/ros.md says.  The launch files are checked
+as text: the XML one only includes the Python one, and the Python one declares the description's arguments
+and takes its nodes from it, never a parameter of its own.  Where ``launch`` and ``launch_ros`` are installed
+(a ROS machine), the Python launch description is also built and run into its Node actions.
 """
 
 from __future__ import annotations
 
 import ast
 import importlib
+import importlib.util
 import re
 import xml.etree.ElementTree as ET
 from pathlib import Path
@@ -18,9 +22,29 @@ from typing import Any
 import pytest
 import yaml
 
+from coverage_controller.nodes import recorder_node
+from coverage_controller.tools.description import (
+    LAUNCH_ARGUMENTS,
+    DescriptionError,
+    describe_from_launch,
+    describe_graph,
+    params_file_values,
+    ros_match,
+)
+from coverage_controller.tools.graph import ProcessSpec
+
 ROOT = Path(__file__).resolve().parents[1]
-LAUNCH = ROOT / "launch" / "coverage.launch.xml"
+LAUNCH_PY = ROOT / "launch" / "coverage.launch.py"
+LAUNCH_XML = ROOT / "launch" / "coverage.launch.xml"
+PARAMS = ROOT / "config" / "params.yaml"
 BUILTIN = {"use_sim_time"}  # declared by every rclpy node
+GRAPHS = {
+    "default": {},
+    "record": {"record": "true", "bag_dir": "/tmp/never_written"},
+    "team": {"namespace": "team1", "record": "true", "bag_dir": "/tmp/never_written"},
+    "robots": {"sim": "false", "record": "true", "bag_dir": "/tmp/never_written"},
+    "wall_clock_sim": {"use_sim_time": "false"},
+}
 
 
 def console_scripts() -> dict[str, str]:
@@ -28,60 +52,24 @@ def console_scripts() -> dict[str, str]:
     tree = ast.parse((ROOT / "setup.py").read_text(encoding="utf-8"))
     for node in ast.walk(tree):
         if isinstance(node, ast.keyword) and node.arg == "entry_points":
-            entry_points = ast.literal_eval(node.value)
             out = {}
-            for line in entry_points["console_scripts"]:
+            for line in ast.literal_eval(node.value)["console_scripts"]:
                 name, target = (part.strip() for part in line.split("=", 1))
                 out[name] = target.split(":")[0]
             return out
     raise AssertionError("setup.py has no entry_points")
 
 
-def launch_args(root: ET.Element) -> dict[str, str]:
-    return {a.get("name"): a.get("default", "") for a in root.iter("arg")}
-
-
-def substitute(text: str, args: dict[str, str]) -> str:
-    """Resolve ``$(var X)`` to the argument's default and the package's share dir to the source tree."""
-    def one(m: re.Match) -> str:
-        kind, _, value = m.group(1).partition(" ")
-        if kind == "var":
-            assert value in args, f"$(var {value}) names no <arg>"
-            return substitute(args[value], args)
-        if kind == "find-pkg-share":
-            assert value == "coverage_controller", f"unexpected package {value}"
-            return str(ROOT)  # setup.py installs config/ and launch/ into share/coverage_controller
-        raise AssertionError(f"unsupported substitution $({m.group(1)})")
-    return re.sub(r"\$\(([^)]*)\)", one, text)
-
-
-def node_specs(module: str) -> dict[str, Any] | None:
-    """The node module's ``parameter_specs()``, or None when the module cannot be imported yet."""
-    try:
-        mod = importlib.import_module(module)
-    except ModuleNotFoundError as exc:
-        if exc.name and module.startswith(exc.name):
-            return None
-        raise
-    return mod.parameter_specs() if hasattr(mod, "parameter_specs") else None
-
-
-def ros_match(pattern: str, fqn: str) -> bool:
-    """rcl's node-name wildcards: ``/**`` is any number of namespace tokens (none too), ``*`` one token."""
-    pattern = pattern if pattern.startswith("/") else f"/{pattern}"
-    regex = "".join("(/[^/]+)*" if tok == "/**" else "/" + re.escape(tok[1:]).replace(r"\*", "[^/]*")
-                    for tok in re.findall(r"/\*\*|/[^/]*", pattern))
-    return re.fullmatch(regex, fqn) is not None
-
-
-def sections_for(params: dict[str, Any], node_name: str) -> list[str]:
-    return [key for key in params if ros_match(key, f"/{node_name}")]
-
-
-def test_wildcards() -> None:
-    assert ros_match("/**", "/controller") and ros_match("/**/controller", "/controller")
-    assert ros_match("/**/controller", "/robots/controller") and ros_match("controller", "/controller")
-    assert not ros_match("/**/controller", "/sim_agents") and ros_match("/*", "/sim_agents")
+def node_specs(module: str) -> dict[str, Any]:
+    """What the node module declares: ``{name: ParamSpec}`` (the recorder's string arrays as list specs)."""
+    mod = importlib.import_module(module)
+    if hasattr(mod, "parameter_specs"):
+        return mod.parameter_specs()
+    assert mod is recorder_node
+    specs: dict[str, Any] = {s.name: s for s in recorder_node.NODE_PARAMETERS}
+    for name in recorder_node._STRING_ARRAYS:
+        specs[name] = recorder_node.ParamSpec(name, list, [], "")
+    return specs
 
 
 def _type_ok(spec: Any, value: Any) -> bool:
@@ -92,70 +80,195 @@ def _type_ok(spec: Any, value: Any) -> bool:
     if spec.type is tuple:
         return isinstance(value, list) and all(isinstance(v, float) for v in value)
     if spec.type is list:
-        return isinstance(value, list) and all(isinstance(v, str) for v in value)
+        return isinstance(value, (list, tuple)) and all(isinstance(v, str) for v in value)
     return isinstance(value, spec.type)
 
 
-ROOT_XML = ET.parse(LAUNCH).getroot()
-NODES = list(ROOT_XML.iter("node"))
+def test_wildcards() -> None:
+    assert ros_match("/**", "/controller") and ros_match("/**/controller", "/controller")
+    assert ros_match("/**/controller", "/robots/controller") and ros_match("controller", "/controller")
+    assert not ros_match("/**/controller", "/sim_agents") and ros_match("/*", "/sim_agents")
+    assert not ros_match("/*", "/team1/sim_agents") and ros_match("/team1/*", "/team1/sim_agents")
 
 
-def test_launch_file_has_the_graph() -> None:
-    assert ROOT_XML.tag == "launch"
-    assert {n.get("exec") for n in NODES} == {"sim_agents", "controller", "recorder"}
-
-
-@pytest.mark.parametrize("node", NODES, ids=lambda n: n.get("exec"))
-def test_every_exec_is_a_console_script(node: ET.Element) -> None:
+@pytest.mark.parametrize("args", GRAPHS.values(), ids=GRAPHS.keys())
+def test_every_node_is_a_console_script_and_every_parameter_declared(args: dict[str, str]) -> None:
+    graph = describe_from_launch(args)
     scripts = console_scripts()
-    assert node.get("pkg") == "coverage_controller"
-    assert node.get("exec") in scripts, f"{node.get('exec')} is not a console script of setup.py"
-    for attr in ("if", "unless"):
-        if node.get(attr):
-            assert substitute(node.get(attr), launch_args(ROOT_XML)) in ("true", "false")
-
-
-@pytest.mark.parametrize("node", NODES, ids=lambda n: n.get("exec"))
-def test_every_parameter_is_declared(node: ET.Element) -> None:
-    args = launch_args(ROOT_XML)
-    module = console_scripts()[node.get("exec")]
-    specs = node_specs(module)
-    name = node.get("name") or node.get("exec")
-    given: dict[str, Any] = {}
-    for param in node.iter("param"):
-        if param.get("from"):
-            path = Path(substitute(param.get("from"), args))
-            assert path.is_file(), f"params file {path} does not exist"
-            data = yaml.safe_load(path.read_text(encoding="utf-8"))
-            sections = sections_for(data, name)
-            assert sections, f"{path.name} has no section for node {name}"
-            for key in sections:
-                given.update(data[key]["ros__parameters"])
-        else:
-            given[param.get("name")] = yaml.safe_load(substitute(param.get("value"), args))
-    if specs is None:
-        assert set(given) <= BUILTIN, f"{module} cannot be imported to check {sorted(set(given) - BUILTIN)}"
-        return
-    for key, value in given.items():
-        if key in BUILTIN:
-            assert isinstance(value, bool), f"{key} must be a bool"
-            continue
-        assert key in specs, f"node {name} ({module}) declares no parameter {key!r}"
-        assert _type_ok(specs[key], value), f"{name}.{key}: {value!r} is not a {specs[key].type.__name__}"
+    data = yaml.safe_load(PARAMS.read_text(encoding="utf-8"))
+    fqns = {n.name: f"/{graph.namespace.strip('/')}/{n.name}".replace("//", "/") for n in graph.nodes}
+    all_specs = {n.name: node_specs(n.module) for n in graph.nodes}
+    for node in graph.nodes:
+        assert scripts.get(node.executable) == node.module, f"{node.executable} is not {node.module} in setup.py"
+        specs = all_specs[node.name]
+        assert node.params_file == str(PARAMS)
+        for section, body in data.items():
+            if not ros_match(section, fqns[node.name]):
+                continue
+            for key, value in body["ros__parameters"].items():
+                if key in BUILTIN:
+                    assert isinstance(value, bool)
+                elif key in specs:
+                    assert _type_ok(specs[key], value), f"{section} {key}: {value!r} is not a {specs[key].type}"
+                else:
+                    # rcl gives a node every matching section; a key of a section shared by the whole graph may
+                    # be another node's (rclpy ignores an override it does not declare)
+                    assert all(ros_match(section, f) for f in fqns.values()), f"{node.name} declares no {key}"
+                    assert any(key in s for s in all_specs.values()), f"no node declares {section} {key}"
+        for key, value in node.parameters.items():
+            if key in BUILTIN:
+                assert isinstance(value, bool)
+                continue
+            assert key in specs, f"node {node.name} ({node.module}) declares no parameter {key!r}"
+            assert _type_ok(specs[key], value), f"{node.name}.{key}: {value!r} is not a {specs[key].type}"
 
 
 def test_every_params_file_section_reaches_a_node() -> None:
-    data = yaml.safe_load((ROOT / "config" / "params.yaml").read_text(encoding="utf-8"))
-    names = [n.get("name") or n.get("exec") for n in NODES
-             if any(p.get("from") for p in n.iter("param"))]
+    data = yaml.safe_load(PARAMS.read_text(encoding="utf-8"))
+    names = [n.name for n in describe_from_launch(GRAPHS["record"]).nodes]
     for key, section in data.items():
         assert set(section) == {"ros__parameters"}, key
-        assert any(key in sections_for(data, n) for n in names), f"section {key} applies to no node"
+        assert any(ros_match(key, f"/{n}") for n in names), f"section {key} applies to no node"
 
 
 def test_sim_does_not_use_the_clock_it_publishes() -> None:
-    data = yaml.safe_load((ROOT / "config" / "params.yaml").read_text(encoding="utf-8"))
-    merged: dict[str, Any] = {}
-    for key in sections_for(data, "sim_agents"):
-        merged.update(data[key]["ros__parameters"])
-    assert merged.get("publish_clock", True) and not merged.get("use_sim_time", False)
+    graph = describe_from_launch({})
+    sim = {**params_file_values(PARAMS, "/sim_agents"), **graph.node("sim_agents").parameters}
+    ctl = {**params_file_values(PARAMS, "/controller"), **graph.node("controller").parameters}
+    assert sim["publish_clock"] and not sim.get("use_sim_time", False) and ctl["use_sim_time"]
+
+
+def test_launch_arguments() -> None:
+    assert [a.name for a in LAUNCH_ARGUMENTS] == ["scenario", "params_file", "namespace", "sim", "use_sim_time",
+                                                  "record", "bag_dir", "team_clock"]
+    graph = describe_from_launch({})
+    assert [n.name for n in graph.nodes] == ["sim_agents", "controller"] and graph.bag_dir is None
+    assert graph.use_sim_time and not graph.team_clock and graph.namespace == ""
+    assert graph.agents == tuple(f"agent_{i}" for i in range(10))
+
+
+@pytest.mark.parametrize("args, words", [
+    ({"record": "maybe"}, "record: must be true, false"),
+    ({"sim": ""}, "sim: must be true, false"),
+    ({"use_sim_time": "yes please"}, "use_sim_time: must be true, false or auto"),
+    ({"namespace": "1team"}, "namespace: '1team' is not a ROS namespace"),
+    ({"namespace": "team 1"}, "namespace: 'team 1' is not a ROS namespace"),
+    ({"bag_dir": "/tmp/b"}, "bag_dir: given without record:=true"),
+    ({"params_file": "/nonexistent/p.yaml"}, "params_file: no file /nonexistent/p.yaml"),
+    ({"scenario": "no_such_scenario"}, "no_such_scenario"),
+    ({"speed": "1"}, "speed: not an argument of coverage.launch.py"),
+])
+def test_bad_arguments_give_one_line_errors(args: dict[str, str], words: str) -> None:
+    with pytest.raises(ValueError) as info:
+        describe_from_launch(args)
+    assert words in str(info.value) and "\n" not in str(info.value)
+
+
+def test_bad_params_file_gives_one_line_errors(tmp_path: Path) -> None:
+    for text, words in (("a: [1", "is not valid YAML"), ("- 1\n", "must map node names"),
+                        ("/**:\n  x: 1\n", "has no ros__parameters mapping")):
+        path = tmp_path / "p.yaml"
+        path.write_text(text)
+        with pytest.raises(DescriptionError, match=words):
+            describe_from_launch({"params_file": str(path)})
+
+
+def test_record_defaults_to_a_new_bag_directory_and_waits_for_the_recorder(tmp_path: Path, monkeypatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    graph = describe_from_launch({"record": "true"})
+    assert graph.bag_dir and re.fullmatch(re.escape(str(tmp_path)) + r"/bags/run_paper_two_areas_\d{8}-\d{6}",
+                                          graph.bag_dir), graph.bag_dir
+    rec, sim, ctl = graph.nodes
+    assert rec.name == "recorder" and rec.parameters["bag_dir"] == graph.bag_dir
+    assert rec.parameters["agents"] == list(graph.agents) and rec.parameters["record_ground_truth"]
+    # the bag holds the whole run from the first step: time starts once the recorder hears the graph, and the
+    # controller's first step waits until its own publishers see the recorder (and the simulator)
+    assert sim.parameters["wait_for_observers"] == 1
+    assert ctl.parameters["wait_for_status_readers"] == 1 and ctl.parameters["wait_for_cmd_readers"] == 2
+    given = describe_from_launch({"record": "true", "bag_dir": "mine"})
+    assert given.bag_dir == str(tmp_path / "mine")
+
+
+def test_real_robots_get_the_controller_alone_on_the_wall_clock(tmp_path: Path) -> None:
+    params = tmp_path / "robots.yaml"
+    params.write_text("/**/controller:\n  ros__parameters:\n    agents: [robot_a, robot_b, robot_c]\n")
+    graph = describe_from_launch({"sim": "false", "params_file": str(params)})
+    assert [n.name for n in graph.nodes] == ["controller"] and not graph.use_sim_time
+    assert graph.node("controller").parameters["use_sim_time"] is False
+    assert graph.agents == ("robot_a", "robot_b", "robot_c")
+    rec = describe_from_launch({"sim": "false", "record": "true", "bag_dir": str(tmp_path / "b"),
+                                "params_file": str(params)})
+    assert [n.name for n in rec.nodes] == ["recorder", "controller"]
+    assert rec.node("recorder").parameters["agents"] == ["robot_a", "robot_b", "robot_c"]
+    assert rec.node("recorder").parameters["record_ground_truth"] is False
+    assert rec.node("controller").parameters["wait_for_cmd_readers"] == 1
+    assert describe_from_launch({"sim": "false", "use_sim_time": "true"}).node("controller").parameters[
+        "use_sim_time"] is True                                       # robots in a simulator that owns /clock
+
+
+def test_a_namespaced_simulated_team_keeps_its_own_clock() -> None:
+    team = describe_from_launch({"namespace": "team1"})
+    assert team.namespace == "team1" and team.team_clock
+    assert all(n.remappings == (("/clock", "clock"),) for n in team.nodes)
+    assert "-r" in team.nodes[0].ros_arguments(team.namespace)
+    assert team.nodes[0].ros_arguments(team.namespace)[3:5] == ["-r", "__ns:=/team1"]
+    assert not describe_from_launch({"namespace": "team1", "team_clock": "false"}).team_clock
+    assert not describe_from_launch({"namespace": "team1", "sim": "false"}).team_clock
+    assert describe_from_launch({}, enclosing_namespace="/fleet").team_clock        # pushed by a larger launch
+    assert not describe_from_launch({"namespace": "/", "team_clock": "auto"}).team_clock
+
+
+def test_wall_clock_simulation() -> None:
+    graph = describe_from_launch({"use_sim_time": "false"})
+    assert graph.node("sim_agents").parameters["publish_clock"] is False
+    assert graph.node("controller").parameters["use_sim_time"] is False
+
+
+def test_covctl_run_starts_the_described_processes() -> None:
+    graph = describe_graph("paper_two_areas", namespace="team1", record=True, bag_dir="/tmp/never_written",
+                           robot_model="holonomic", real_time_factor=2.0, lockstep=True, observers=1)
+    rec, sim, ctl = (ProcessSpec.of(n, graph.namespace) for n in graph.nodes)
+    argv = sim.argv()
+    assert argv[1:3] == ["-m", "sim_agents.sim_node"] and argv[3:9] == [
+        "--ros-args", "-r", "__node:=sim_agents", "-r", "__ns:=/team1", "--params-file"]
+    assert "wait_for_observers:=2" in argv and "lockstep:=true" in argv and argv[-2:] == ["-r", "/clock:=clock"]
+    assert "actuation_delay:=0.0" in ctl.argv()                 # lockstep at equal rates: no added delay
+    assert 'bag_dir:="/tmp/never_written"' in rec.argv()
+
+
+def test_the_launch_files_build_from_the_description() -> None:
+    root = ET.parse(LAUNCH_XML).getroot()
+    (include,) = list(root)
+    assert include.tag == "include" and include.get("file", "").endswith("/launch/coverage.launch.py")
+    tree = ast.parse(LAUNCH_PY.read_text(encoding="utf-8"))
+    imported = {a.name for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)
+                and n.module == "coverage_controller.tools.description" for a in n.names}
+    assert {"LAUNCH_ARGUMENTS", "describe_from_launch"} <= imported
+    assert any(isinstance(n, ast.FunctionDef) and n.name == "generate_launch_description" for n in tree.body)
+    # no parameter, node or topic of its own: every string literal is a launch_ros keyword's value or a docstring
+    declared = {k for n in describe_from_launch(GRAPHS["record"]).nodes for k in node_specs(n.module)}
+    literals = {n.value for n in ast.walk(tree) if isinstance(n, ast.Constant) and isinstance(n.value, str)}
+    assert not literals & (declared | {"controller", "sim_agents", "recorder"}), literals & declared
+
+
+def test_the_launch_description_runs_into_the_described_nodes(tmp_path: Path) -> None:
+    """Only where launch and launch_ros are installed (a ROS machine; the CI venv has neither)."""
+    pytest.importorskip("launch_ros")
+    from launch import LaunchContext
+    from launch.actions import DeclareLaunchArgument, OpaqueFunction
+
+    spec = importlib.util.spec_from_file_location("coverage_launch", LAUNCH_PY)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    ld = module.generate_launch_description()
+    declared = [e for e in ld.entities if isinstance(e, DeclareLaunchArgument)]
+    assert [(d.name, d.default_value[0].text) for d in declared] == [(a.name, a.default) for a in LAUNCH_ARGUMENTS]
+    context = LaunchContext()
+    args = {"namespace": "team1", "record": "true", "bag_dir": str(tmp_path / "bag")}
+    for d in declared:
+        context.launch_configurations[d.name] = args.get(d.name, d.default_value[0].text)
+    (opaque,) = [e for e in ld.entities if isinstance(e, OpaqueFunction)]
+    nodes = opaque.execute(context)
+    expected = describe_from_launch(args)
+    assert [(n.node_package, n.node_executable) for n in nodes] == [("coverage_controller", e.executable)
+                                                                    for e in expected.nodes]

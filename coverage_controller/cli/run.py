@@ -8,11 +8,19 @@ from pathlib import Path
 
 from ..results import compute_metrics
 from ..scenarios import load_scenario, scenario_text
+from ..tools.description import DescriptionError, check_namespace
 from ..tools.graph import run_graph
 from .common import Staging, default_out, domain_id, positive_float, print_summary, progress_printer
 from .outputs import report_figures, write_results
 
 __all__ = ["add_arguments", "run"]
+
+
+def _namespace(text: str) -> str:
+    try:
+        return check_namespace(text)
+    except DescriptionError as exc:
+        raise argparse.ArgumentTypeError(exc.problem) from None
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -26,6 +34,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--free-running", action="store_true",
                    help="the simulator does not wait for the controller's commands (default: lockstep)")
     p.add_argument("--domain-id", type=domain_id, metavar="ID", help="ROS domain id (default: from the pid)")
+    p.add_argument("--namespace", type=_namespace, default="", metavar="NS",
+                   help="run the team under this namespace (/NS/agent_0/odom, ..., its own /NS/clock), so that "
+                        "teams share a domain (default: none)")
+    p.add_argument("--params-file", metavar="YAML",
+                   help="the nodes' ROS params file (default: the package's config/params.yaml, as ros2 launch)")
     p.add_argument("--no-bag", action="store_true", help="do not record DIR/bag with the recorder node")
     p.add_argument("--quiet", action="store_true", help="no progress line")
 
@@ -40,7 +53,8 @@ def run(args: argparse.Namespace) -> int:
         data, info = run_graph(args.scenario, log_dir=staging.tmp / "logs", duration=args.duration,
                                real_time_factor=args.real_time_factor, domain_id=args.domain_id,
                                robot_model=args.robot_model, lockstep=not args.free_running, progress=show,
-                               bag_dir=None if args.no_bag else staging.tmp / "bag")
+                               bag_dir=None if args.no_bag else staging.tmp / "bag", namespace=args.namespace,
+                               params_file=args.params_file)
         if show is not None:
             print(file=sys.stderr)
         metrics = compute_metrics(data, seed=scenario.simulation.seed, scenario_source=source, mode="graph", **info)

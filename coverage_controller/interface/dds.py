@@ -41,33 +41,41 @@ _DROP = (
 )
 
 
-def fastdds_profile_path() -> Path:
-    """Path of the Fast DDS profile, from the source tree or an install tree.
+def package_file(relative: str) -> Path:
+    """Path of a data file of the package (``config/params.yaml``, ...), from the source tree or an install tree.
 
-    Looked for, in order: ``<repo>/config/`` next to this package (source tree),
-    ``share/coverage_controller/config/`` via ament_index (installed with
+    Looked for, in order: ``<repo>/<relative>`` next to this package (source tree),
+    ``share/coverage_controller/<relative>`` via ament_index (installed with
     colcon, AMENT_PREFIX_PATH set), and the share dir of the install prefix
     this module lives in (installed, AMENT_PREFIX_PATH not set).
+
+    Raises
+    ------
+    FileNotFoundError
+        Nowhere to be found (the message lists where it looked).
     """
     here = Path(__file__).resolve().parent
-    candidates = [here.parents[1] / 'config' / PROFILE_NAME]
+    candidates = [here.parents[1] / relative]
     # No ament_index_python, no AMENT_PREFIX_PATH (OSError), or the package is
     # not in the index (PackageNotFoundError, a KeyError): skip this candidate.
     with suppress(ImportError, LookupError, OSError):
         from ament_index_python.packages import get_package_share_directory
 
-        candidates.append(
-            Path(get_package_share_directory(PACKAGE_NAME, print_warning=False))
-            / 'config' / PROFILE_NAME)
+        candidates.append(Path(get_package_share_directory(PACKAGE_NAME, print_warning=False)) / relative)
     # <prefix>/lib/pythonX.Y/site-packages/coverage_controller/interface/dds.py
     if len(here.parents) >= 5:
-        candidates.append(here.parents[4] / 'share' / PACKAGE_NAME / 'config' / PROFILE_NAME)
+        candidates.append(here.parents[4] / 'share' / PACKAGE_NAME / relative)
     for path in candidates:
         if path.is_file():
             return path
     raise FileNotFoundError(
-        f'Fast DDS profile {PROFILE_NAME} not found; looked in: '
+        f'{Path(relative).name} of {PACKAGE_NAME} not found; looked in: '
         + ', '.join(str(p) for p in candidates))
+
+
+def fastdds_profile_path() -> Path:
+    """Path of the Fast DDS profile (:func:`package_file` ``config/fastdds_localhost.xml``)."""
+    return package_file(f'config/{PROFILE_NAME}')
 
 
 def _prepend_path(value: str | None, entry: str) -> str:

@@ -3,10 +3,19 @@
 Every topic, QoS profile and bag metadata key of the graph is defined here
 once; nodes, the recorder and the bag tools import them from here.
 
-Per agent namespace ``ns``: ``/<ns>/odom`` or ``/<ns>/pose`` and
-``/<ns>/detection`` from the robot, ``/<ns>/cmd_vel`` to it.  The controller
-publishes ``/coverage/status``, ``/coverage/markers``, ``/coverage/density``
-and ``/diagnostics``; the simulator ``/sim/ground_truth`` and ``/clock``.
+Nodes create their endpoints with *relative* names, so that one namespace
+(``-r __ns:=/team1``, a launch ``namespace``) moves a whole team: per agent
+namespace ``ns``, ``<ns>/odom`` or ``<ns>/pose`` and ``<ns>/detection`` from the
+robot, ``<ns>/cmd_vel`` to it; the controller's ``coverage/status``,
+``coverage/markers`` and ``coverage/density``; the simulator's
+``sim/ground_truth``.  Two names stay absolute, by ROS convention: ``/clock``
+(every node's time source listens there; a namespaced simulated team remaps
+it, see :mod:`coverage_controller.tools.description`) and ``/diagnostics``
+(one aggregated topic per domain; each controller's status is named after its
+node, :func:`diagnostic_name`, so that teams stay apart on it).
+
+Bags hold resolved (absolute) names: :func:`qualify` and the ``*_TOPIC``
+constants (the names in the root namespace) give them.
 """
 
 from __future__ import annotations
@@ -17,28 +26,75 @@ from collections.abc import Sequence
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 __all__ = [
-    "CLOCK_TOPIC", "COMMAND_QOS", "CONTROLLER_NODE", "DENSITY_TOPIC", "DIAGNOSTICS_TOPIC", "GROUND_TRUTH_TOPIC",
-    "INPUT_QOS", "KIND_ORDER", "MARKERS_TOPIC", "MSGTYPES", "PARAMETERS_PREFIX", "ROBOT_QOS", "RUN_METADATA",
-    "SCENARIO_ATTACHMENT", "STATUS_QOS_DEPTH", "STATUS_TOPIC", "TRUTH_QOS", "TWIST_STAMPED", "agent_topic",
-    "compatible_qos", "message_class", "split_agent_topic", "topic_kind",
+    "AGENT_KINDS", "CLOCK_TOPIC", "COMMAND_QOS", "CONTROLLER_NODE", "CONTROLLER_NODE_NAME", "DENSITY",
+    "DENSITY_TOPIC", "DIAGNOSTICS_TOPIC", "GROUND_TRUTH", "GROUND_TRUTH_TOPIC", "INPUT_QOS", "KIND_ORDER",
+    "LEGACY_DIAGNOSTIC_NAME", "MARKERS", "MARKERS_TOPIC", "MSGTYPES", "PARAMETERS_PREFIX", "ROBOT_QOS",
+    "RUN_METADATA", "SCENARIO_ATTACHMENT", "STATUS", "STATUS_QOS_DEPTH", "STATUS_TOPIC", "TRUTH_QOS",
+    "TWIST_STAMPED", "agent_name", "agent_topic", "compatible_qos", "diagnostic_name", "message_class",
+    "namespace_of", "normalize_namespace", "qualify", "split_agent_topic", "topic_kind",
 ]
 
+# --------------------------------------------------------------------------- names
+#: relative names, resolved in the node's namespace
+STATUS = "coverage/status"
+MARKERS = "coverage/markers"
+DENSITY = "coverage/density"
+GROUND_TRUTH = "sim/ground_truth"
+#: absolute names (ROS convention)
 CLOCK_TOPIC = "/clock"
-STATUS_TOPIC = "/coverage/status"
 DIAGNOSTICS_TOPIC = "/diagnostics"
-MARKERS_TOPIC = "/coverage/markers"
-DENSITY_TOPIC = "/coverage/density"
-GROUND_TRUTH_TOPIC = "/sim/ground_truth"
-#: per-agent topic kinds (``/<ns>/<kind>``)
+#: per-agent topic kinds (``<ns>/<kind>``)
 AGENT_KINDS = ("odom", "pose", "detection", "cmd_vel")
+
+
+def normalize_namespace(namespace: str | None) -> str:
+    """A namespace as rcl writes it: ``"/"`` for the root, else ``"/a/b"`` (no trailing slash)."""
+    parts = [p for p in (namespace or "").split("/") if p]
+    return "/" + "/".join(parts)
+
+
+def qualify(name: str, namespace: str | None = "/") -> str:
+    """The absolute name of topic or node ``name`` in ``namespace`` (an absolute ``name`` is kept)."""
+    if name.startswith("/"):
+        return name
+    ns = normalize_namespace(namespace)
+    return f"{ns.rstrip('/')}/{name.strip('/')}"
+
+
+def namespace_of(fully_qualified: str) -> str:
+    """The namespace of a fully qualified node or topic name (``/team1/controller`` -> ``/team1``)."""
+    return normalize_namespace(fully_qualified.rpartition("/")[0])
+
+
+#: the names in the root namespace: what a graph started without a namespace, and every headless bag, holds
+STATUS_TOPIC = qualify(STATUS)
+MARKERS_TOPIC = qualify(MARKERS)
+DENSITY_TOPIC = qualify(DENSITY)
+GROUND_TRUTH_TOPIC = qualify(GROUND_TRUTH)
 
 #: the bag's attachment holding the scenario YAML (targets included: the figures and metrics need them)
 SCENARIO_ATTACHMENT = "scenario.yaml"
-#: the bag's metadata record describing the run (``mode``, ``scenario``, ``agents``, ...)
+#: the bag's metadata record describing the run (``mode``, ``scenario``, ``agents``, ``namespace``, ...)
 RUN_METADATA = "coverage_run"
 #: prefix of the bag's metadata records of a node's parameters (``parameters:/controller``), values JSON
 PARAMETERS_PREFIX = "parameters:"
-CONTROLLER_NODE = "/controller"
+#: the controller's node name, and its fully qualified name in the root namespace
+CONTROLLER_NODE_NAME = "controller"
+CONTROLLER_NODE = qualify(CONTROLLER_NODE_NAME)
+#: the name of the controller's DiagnosticStatus before it was named after the node (headless bags keep it)
+LEGACY_DIAGNOSTIC_NAME = "coverage_controller"
+
+
+def diagnostic_name(node_fqn: str) -> str:
+    """The name of a controller's ``DiagnosticStatus`` on ``/diagnostics``: ``"<node>: coverage step"``.
+
+    ``/diagnostics`` is one topic for the whole domain, so the status is named
+    after the node's fully qualified name (``team1/controller: coverage step``,
+    diagnostic_updater's ``node: task`` form): an aggregator groups teams by
+    it, and the bag reader and ``covctl run`` keep only their own team's.
+    """
+    return f"{node_fqn.strip('/')}: coverage step"
+
 
 # --------------------------------------------------------------------------- QoS
 # The controller's per-agent subscriptions are best effort, keep-last 1.  A step uses the latest pose and the
@@ -98,28 +154,52 @@ KIND_ORDER: dict[str, int] = {"clock": 0, "ground_truth": 1, "odom": 2, "pose": 
                               "status": 5, "diagnostics": 6, "markers": 7, "density": 8}
 
 
-_GLOBAL_TOPICS = {CLOCK_TOPIC: "clock", STATUS_TOPIC: "status", DIAGNOSTICS_TOPIC: "diagnostics",
-                  MARKERS_TOPIC: "markers", DENSITY_TOPIC: "density", GROUND_TRUTH_TOPIC: "ground_truth"}
+_GLOBAL_KINDS = {STATUS: "status", MARKERS: "markers", DENSITY: "density", GROUND_TRUTH: "ground_truth"}
+_ABSOLUTE_KINDS = {DIAGNOSTICS_TOPIC: "diagnostics"}
 
 
-def agent_topic(namespace: str, kind: str) -> str:
-    """``/<ns>/<kind>`` for an agent namespace (leading/trailing slashes ignored)."""
-    return f"/{namespace.strip('/')}/{kind}"
+def agent_name(agent: str, kind: str) -> str:
+    """``<agent>/<kind>``: the relative name of an agent's topic (the node's namespace goes in front)."""
+    return f"{agent.strip('/')}/{kind}"
 
 
-def split_agent_topic(topic: str) -> tuple[str, str] | None:
-    """``(namespace, kind)`` of ``/<ns>/odom|pose|detection|cmd_vel``, else None."""
-    ns, _, kind = topic.strip("/").rpartition("/")
+def agent_topic(agent: str, kind: str, namespace: str | None = "/") -> str:
+    """``/<namespace>/<agent>/<kind>``: the resolved name of an agent's topic (leading/trailing slashes ignored)."""
+    return qualify(agent_name(agent, kind), namespace)
+
+
+def _relative(topic: str, namespace: str | None) -> str | None:
+    """``topic`` relative to ``namespace`` (``None`` when it is not inside it)."""
+    ns = normalize_namespace(namespace).rstrip("/")
+    if not topic.startswith(ns + "/"):
+        return None
+    return topic[len(ns) + 1:]
+
+
+def split_agent_topic(topic: str, namespace: str | None = "/") -> tuple[str, str] | None:
+    """``(agent, kind)`` of ``/<namespace>/<agent>/odom|pose|detection|cmd_vel``, else None."""
+    rel = _relative(topic, namespace)
+    if rel is None:
+        return None
+    ns, _, kind = rel.strip("/").rpartition("/")
     if ns and kind in AGENT_KINDS:
         return ns, kind
     return None
 
 
-def topic_kind(topic: str) -> str | None:
-    """The kind (a key of :data:`KIND_ORDER`) of a topic of the graph, or None for another topic."""
-    if topic in _GLOBAL_TOPICS:
-        return _GLOBAL_TOPICS[topic]
-    split = split_agent_topic(topic)
+def topic_kind(topic: str, namespace: str | None = "/", *, clock_topic: str = CLOCK_TOPIC) -> str | None:
+    """The kind (a key of :data:`KIND_ORDER`) of a resolved topic of the graph in ``namespace``, or None.
+
+    ``clock_topic`` is where the graph's clock was (``/clock``, or a team's own ``/<ns>/clock``).
+    """
+    if topic == clock_topic:
+        return "clock"
+    if topic in _ABSOLUTE_KINDS:
+        return _ABSOLUTE_KINDS[topic]
+    rel = _relative(topic, namespace)
+    if rel in _GLOBAL_KINDS:
+        return _GLOBAL_KINDS[rel]
+    split = split_agent_topic(topic, namespace)
     return split[1] if split else None
 
 

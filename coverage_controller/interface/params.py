@@ -19,6 +19,7 @@ The same :class:`ParamSpec` rows describe each node's own parameters
 from __future__ import annotations
 
 import inspect
+import json
 import re
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import MISSING, dataclass, fields, replace
@@ -43,7 +44,7 @@ from ..scenarios import scenario_text
 
 __all__ = [
     "CONTROLLER_TABLE", "EXECUTORS", "EXECUTOR_PARAMETER", "ParamSpec", "config_from_values", "controller_values",
-    "declare", "load_controller_view", "parameter_names_of", "parameter_values_of", "validate_update",
+    "declare", "load_controller_view", "parameter_names_of", "parameter_values_of", "ros_literal", "validate_update",
 ]
 
 # Scenario geometry and the agents' physical limits: given by the scenario and the agents list, not tunable.
@@ -303,6 +304,23 @@ def validate_update(current: Mapping[str, Any], update: Mapping[str, Any], *, ba
         return config_from_values(merged, base=base, d_min_inflation=d_min_inflation), ""
     except ConfigError as exc:
         return None, str(exc)
+
+
+def ros_literal(value: Any) -> str:
+    """A ``-p name:=value`` literal that rcl parses back to the same type.
+
+    rcl reads the value as YAML: floats keep a dot, booleans are ``true``/``false``, and strings are
+    double-quoted so that ``"1"``, ``"true"`` or a path stay strings.
+    """
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return repr(float(value))
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(ros_literal(v) for v in value) + "]"
+    if isinstance(value, str):
+        return json.dumps(value)
+    return str(value)
 
 
 #: the rclpy executors a node can spin in (:func:`~coverage_controller.interface.runtime.spin_node`)

@@ -9,7 +9,7 @@ exactly that step (``covctl check``).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -114,6 +114,7 @@ def diagnostics_message(*, name: str, values: dict[str, float | int | str], stam
     return DiagnosticArray(header=header(stamp, ""), status=[status])
 
 
-def diagnostics_values(msg: DiagnosticArray) -> dict[str, str]:
-    """Key/value pairs of every status in a DiagnosticArray (later statuses win)."""
-    return {kv.key: kv.value for st in msg.status for kv in st.values}
+def diagnostics_values(msg: DiagnosticArray, *, names: Collection[str] | None = None) -> dict[str, str]:
+    """Key/value pairs of every status in a DiagnosticArray (later statuses win), or only of the statuses
+    named in ``names`` (``/diagnostics`` is one topic for the whole domain)."""
+    return {kv.key: kv.value for st in msg.status if names is None or st.name in names for kv in st.values}

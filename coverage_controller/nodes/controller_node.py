@@ -1,15 +1,16 @@
 """The central ``controller`` node: agents' poses and detections in, velocity commands out.
 
-Subscribes, per agent namespace ``ns``:
-  ``/<ns>/odom`` (nav_msgs/Odometry) or ``/<ns>/pose`` (geometry_msgs/PoseStamped), by ``pose_source``;
-  ``/<ns>/detection`` (coverage_interfaces/Detection).
+Every name is relative to the node's namespace (``/team1/agent_0/odom`` under ``/team1``) but
+``/diagnostics`` (:mod:`~coverage_controller.interface.names`).  Subscribes, per agent namespace ``ns``:
+  ``<ns>/odom`` (nav_msgs/Odometry) or ``<ns>/pose`` (geometry_msgs/PoseStamped), by ``pose_source``;
+  ``<ns>/detection`` (coverage_interfaces/Detection).
 Publishes:
-  ``/<ns>/cmd_vel`` (geometry_msgs/Twist, or TwistStamped with ``cmd_vel_stamped``);
-  ``/coverage/status`` (coverage_interfaces/CoverageStatus), every step;
-  ``/coverage/markers`` (visualization_msgs/MarkerArray) and ``/coverage/density``
+  ``<ns>/cmd_vel`` (geometry_msgs/Twist, or TwistStamped with ``cmd_vel_stamped``);
+  ``coverage/status`` (coverage_interfaces/CoverageStatus), every step;
+  ``coverage/markers`` (visualization_msgs/MarkerArray) and ``coverage/density``
   (nav_msgs/OccupancyGrid), at ``viz_rate_hz`` when enabled;
-  ``/diagnostics`` (diagnostic_msgs/DiagnosticArray): step time, the latency from the
-  latest odometry receipt to the last command publication, dropped-message counts.
+  ``/diagnostics`` (diagnostic_msgs/DiagnosticArray, status ``<node>: coverage step``): step time, the
+  latency from the latest odometry receipt to the last command publication, dropped-message counts.
 
 Subscription callbacks only convert and store; a timer at ``rate_hz`` on the
 node's clock (simulated time under ``use_sim_time``) runs the core's step.  The
@@ -82,13 +83,14 @@ from ..interface.detection import report_from_cdr
 from ..interface.frames import base_link
 from ..interface.names import (
     COMMAND_QOS,
-    DENSITY_TOPIC,
+    DENSITY,
     DIAGNOSTICS_TOPIC,
     INPUT_QOS,
-    MARKERS_TOPIC,
+    MARKERS,
+    STATUS,
     STATUS_QOS_DEPTH,
-    STATUS_TOPIC,
-    agent_topic,
+    agent_name,
+    diagnostic_name,
 )
 from ..interface.params import (
     CONTROLLER_TABLE,
@@ -125,10 +127,10 @@ NODE_PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("lookahead", float, 0.1, "look-ahead distance l (m) of the unicycle mapping; d_min given to the "
               "core is d_min + 2 l", read_only=True),
     ParamSpec("max_angular_speed", float, 2.0, "unicycle angular speed limit (rad/s)"),
-    ParamSpec("pose_source", str, "odom", "odom: /<ns>/odom (nav_msgs/Odometry); pose: /<ns>/pose "
+    ParamSpec("pose_source", str, "odom", "odom: <ns>/odom (nav_msgs/Odometry); pose: <ns>/pose "
               "(geometry_msgs/PoseStamped)", read_only=True),
-    ParamSpec("publish_markers", bool, True, "publish /coverage/markers (MarkerArray)"),
-    ParamSpec("publish_density", bool, True, "publish /coverage/density (OccupancyGrid)"),
+    ParamSpec("publish_markers", bool, True, "publish coverage/markers (MarkerArray)"),
+    ParamSpec("publish_density", bool, True, "publish coverage/density (OccupancyGrid)"),
     ParamSpec("viz_rate_hz", float, 2.0, "rate of the markers and the density grid (Hz)", read_only=True),
     ParamSpec("actuation_delay", float, -1.0, "seconds from a step until its command acts at the robots, during "
               "which they move under the previous one (every safety radius grows by max_speed x this); "
@@ -139,7 +141,7 @@ NODE_PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("input_grace", float, 0.25, "under use_sim_time: wall seconds a due step waits for a new pose of "
               "every fresh agent before it runs on the poses it has (a simulated clock can run ahead of the "
               "messages of its time)"),
-    ParamSpec("wait_for_status_readers", int, 0, "before its first step, wait until /coverage/status has this "
+    ParamSpec("wait_for_status_readers", int, 0, "before its first step, wait until coverage/status has this "
               "many matched subscribers, seen from the publisher (a recorder: the recording has the first step)",
               range=(0, 1000), read_only=True),
     ParamSpec("wait_for_cmd_readers", int, 0, "before its first step, wait until every cmd_vel has this many "
@@ -279,18 +281,21 @@ class ControllerNode(Node):
         # raw subscriptions, read from their bytes (pose_from_cdr, report_from_cdr): rclpy's generated classes
         # took 37 us an Odometry, 400 messages a step at 200 agents
         for i, ns in enumerate(self.agents):
-            self.create_subscription(pose_type, agent_topic(ns, pose_topic), partial(self._on_pose, i), INPUT_QOS,
+            self.create_subscription(pose_type, agent_name(ns, pose_topic), partial(self._on_pose, i), INPUT_QOS,
                                      event_callbacks=stream_events(i, publisher=False), raw=True)
-            self.create_subscription(Detection, agent_topic(ns, "detection"), partial(self._on_detection, i),
+            self.create_subscription(Detection, agent_name(ns, "detection"), partial(self._on_detection, i),
                                      INPUT_QOS, event_callbacks=stream_events(i, publisher=False), raw=True)
-        self.cmd_pubs = [self.create_publisher(TwistStamped if self.stamped else Twist, agent_topic(ns, "cmd_vel"),
+        # relative names: the node's namespace moves the whole team; /diagnostics stays absolute (one aggregated
+        # topic per domain), the status on it named after this node
+        self.cmd_pubs = [self.create_publisher(TwistStamped if self.stamped else Twist, agent_name(ns, "cmd_vel"),
                                                COMMAND_QOS, event_callbacks=stream_events(i, publisher=True))
                          for i, ns in enumerate(self.agents)]
         self._base_links = [base_link(ns) for ns in self.agents]
-        self.status_pub = self.create_publisher(CoverageStatus, STATUS_TOPIC, STATUS_QOS_DEPTH)
-        self.markers_pub = self.create_publisher(MarkerArray, MARKERS_TOPIC, STATUS_QOS_DEPTH)
-        self.density_pub = self.create_publisher(OccupancyGrid, DENSITY_TOPIC, STATUS_QOS_DEPTH)
+        self.status_pub = self.create_publisher(CoverageStatus, STATUS, STATUS_QOS_DEPTH)
+        self.markers_pub = self.create_publisher(MarkerArray, MARKERS, STATUS_QOS_DEPTH)
+        self.density_pub = self.create_publisher(OccupancyGrid, DENSITY, STATUS_QOS_DEPTH)
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, STATUS_QOS_DEPTH)
+        self._diagnostic_name = diagnostic_name(self.get_fully_qualified_name())
 
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.add_post_set_parameters_callback(self._after_set_parameters)
@@ -500,8 +505,8 @@ class ControllerNode(Node):
     def _check_inputs(self) -> None:
         if self._readers_needed is not None and not self._readers_matched():
             status, cmd = self._readers_needed
-            self.get_logger().warn(f"waiting for {status} subscribers of /coverage/status and {cmd} of every cmd_vel "
-                                   "(wait_for_status_readers, wait_for_cmd_readers): not commanding yet")
+            self.get_logger().warn(f"waiting for {status} subscribers of {self.status_pub.topic_name} and {cmd} of "
+                                   "every cmd_vel (wait_for_status_readers, wait_for_cmd_readers): not commanding yet")
         if self.sim_time and self.get_clock().now().nanoseconds == 0:
             self.get_logger().warn("use_sim_time is true but no /clock has arrived: not commanding")
             return
@@ -561,7 +566,7 @@ class ControllerNode(Node):
             bad_stamps=self.counts["bad_stamps"], pose_times=out.pose_times,
             detection_stamps_ns=out.detection_stamps_ns, actuation_delay_s=delay))
         self.diag_pub.publish(diagnostics_message(
-            name="coverage_controller", stamp=stamp, ok=bool(diag.qp_ok and state.active.all() and not _any(diag.held)),
+            name=self._diagnostic_name, stamp=stamp, ok=bool(diag.qp_ok and state.active.all() and not _any(diag.held)),
             message=diag.qp_status,
             values={"step": self.steps, "step_time_ms": diag.step_time_s * 1e3,
                     "node_step_time_ms": (wall_pub - wall0) * 1e3,

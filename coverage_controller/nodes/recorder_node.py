@@ -2,13 +2,15 @@
 
 What it records
 ---------------
-Per agent namespace ``ns`` (parameter ``agents``; default the scenario's
-agent names): ``/<ns>/odom``, ``/<ns>/pose``, ``/<ns>/detection``,
-``/<ns>/cmd_vel``; and ``/coverage/status``, ``/clock``, ``/diagnostics``,
-``/sim/ground_truth`` (``record_ground_truth``), ``/coverage/markers``
-(``record_markers``), ``/coverage/density`` (``record_density``) and any
-``extra_topics``.  With ``any_agent`` (default) the same per-agent topics of
-namespaces not in the list are recorded too when they appear.
+The topics of its own namespace (names resolved as the other nodes resolve
+them, remappings included; ``/team1/agent_0/odom`` under ``/team1``).  Per
+agent namespace ``ns`` (parameter ``agents``; default the scenario's agent
+names): ``<ns>/odom``, ``<ns>/pose``, ``<ns>/detection``, ``<ns>/cmd_vel``;
+and ``coverage/status``, ``/clock``, ``/diagnostics``, ``sim/ground_truth``
+(``record_ground_truth``), ``coverage/markers`` (``record_markers``),
+``coverage/density`` (``record_density``) and any ``extra_topics``.  With
+``any_agent`` (default) the same per-agent topics of namespaces not in the
+list are recorded too when they appear (in this namespace only).
 
 Topics of known type are subscribed at once, so nothing published after
 the recorder is up is missed; the graph is polled every
@@ -29,10 +31,12 @@ stamps (simulated time) stay inside the messages; the bag tools take their
 time axis from them.
 
 What travels inside the bag: the scenario YAML (attachment ``scenario.yaml``),
-the run record ``coverage_run`` (agents, mode ``live``), this node's
-parameters (``parameters:/recorder``) and the parameters of the nodes in
-``capture_parameters_of`` (``parameters:/controller``, ...; fetched through
-their parameter services as soon as they are up).
+the run record ``coverage_run`` (agents, mode ``live``, the ``namespace`` and
+the resolved ``clock_topic``, so that the bag tools find the team's topics),
+this node's parameters (``parameters:/recorder``) and the parameters of the
+nodes in ``capture_parameters_of`` (``parameters:/controller``, ...; relative
+names are in this node's namespace; fetched through their parameter services
+as soon as they are up).
 
 Stopping
 --------
@@ -75,21 +79,23 @@ from ..bag.errors import BagError
 from ..core.errors import ConfigError
 from ..interface.names import (
     CLOCK_TOPIC,
-    DENSITY_TOPIC,
+    CONTROLLER_NODE_NAME,
+    DENSITY,
     DIAGNOSTICS_TOPIC,
-    GROUND_TRUTH_TOPIC,
-    MARKERS_TOPIC,
+    GROUND_TRUTH,
+    MARKERS,
     MSGTYPES,
     PARAMETERS_PREFIX,
     RUN_METADATA,
     SCENARIO_ATTACHMENT,
-    STATUS_TOPIC,
-    agent_topic,
+    STATUS,
+    agent_name,
     compatible_qos,
     message_class,
+    qualify,
     split_agent_topic,
 )
-from ..interface.params import ParamSpec, declare, parameter_names_of, parameter_values_of
+from ..interface.params import ParamSpec, declare, parameter_names_of, parameter_values_of, ros_literal
 from ..interface.runtime import spin_node, stream_events
 from ..scenarios import parse_scenario
 from ..scenarios import scenario_text as read_scenario
@@ -100,9 +106,10 @@ __all__ = ["NODE_PARAMETERS", "RecorderNode", "main", "parameter_names", "record
 _STRING_ARRAYS = {
     "agents": "agent namespaces (default: the scenario's agent names)",
     "extra_topics": "more topics to record (their type comes from the graph)",
-    "capture_parameters_of": "nodes whose parameters are stored in the bag (default /controller, /sim_agents)",
+    "capture_parameters_of": "nodes whose parameters are stored in the bag (default controller, sim_agents: "
+                             "relative names are in this node's namespace)",
 }
-_CAPTURE_DEFAULT = ["/controller", "/sim_agents"]
+_CAPTURE_DEFAULT = [CONTROLLER_NODE_NAME, "sim_agents"]
 #: How often the open chunk is closed and handed to the OS: what a SIGKILL loses at most (plus a chunk in flight).
 FLUSH_PERIOD_S = 0.25
 
@@ -162,7 +169,7 @@ def recorder_parameters(bag_dir: str | Path, *, agents: Sequence[str], scenario:
     compression : {None, "zstd", "lz4"}
     split_duration_s, split_size_mb : float, optional
     capture_parameters_of : sequence of str, optional
-        Default ``/controller`` and ``/sim_agents``.
+        Default ``controller`` and ``sim_agents`` (in the recorder's namespace).
     parameters : mapping, optional
         Any other parameter of :data:`NODE_PARAMETERS` (e.g. ``queue_depth``).
 
@@ -184,19 +191,6 @@ def recorder_parameters(bag_dir: str | Path, *, agents: Sequence[str], scenario:
         out["capture_parameters_of"] = [str(n) for n in capture_parameters_of]
     out.update(parameters or {})
     return out
-
-
-def _ros_arg(value: Any) -> str:
-    """A ``-p name:=value`` literal rclpy parses back to the same type (strings quoted: a path stays a string)."""
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, float):
-        return repr(value)
-    if isinstance(value, (list, tuple)):
-        return "[" + ",".join(_ros_arg(v) for v in value) + "]"
-    if isinstance(value, str):
-        return json.dumps(value)
-    return str(value)
 
 
 def recorder_command(bag_dir: str | Path, *, agents: Sequence[str], scenario: str, node_name: str = "recorder",
@@ -231,7 +225,7 @@ def recorder_command(bag_dir: str | Path, *, agents: Sequence[str], scenario: st
     cmd = [python or sys.executable, "-m", "coverage_controller.nodes.recorder_node", "--ros-args",
            "-r", f"__node:={node_name}"]
     for k, v in params.items():
-        cmd += ["-p", f"{k}:={_ros_arg(v)}"]
+        cmd += ["-p", f"{k}:={ros_literal(v)}"]
     return cmd
 
 
@@ -329,9 +323,20 @@ class RecorderNode(Node):
         self.agents: list[str] = [a.strip("/") for a in agents]
         if any(not a for a in self.agents) or len(set(self.agents)) != len(self.agents):
             raise ConfigError("agents", f"must be distinct non-empty namespaces, got {agents!r}")
-        self.capture = [n if n.startswith("/") else f"/{n}" for n in
+        self.namespace = self.get_namespace()
+        self.capture = [qualify(n, self.namespace) for n in
                         (v["capture_parameters_of"] if v["capture_parameters_of"] is not None else _CAPTURE_DEFAULT)]
         self.depth = int(v["queue_depth"])
+        # every name as the graph's nodes resolve it: this namespace, and any remapping given to this node too
+        # (a namespaced simulated team has its own clock, /clock remapped to <ns>/clock)
+        resolve = self.resolve_topic_name
+        self.names = {"status": resolve(STATUS), "clock": resolve(CLOCK_TOPIC),
+                      "diagnostics": resolve(DIAGNOSTICS_TOPIC), "markers": resolve(MARKERS),
+                      "density": resolve(DENSITY), "ground_truth": resolve(GROUND_TRUTH)}
+        try:
+            self._extra = {resolve(t) for t in (v["extra_topics"] or [])}
+        except RuntimeError as exc:             # rclpy's RCLError: not a valid topic name
+            raise ConfigError("extra_topics", str(exc).split(", at ")[0]) from None
 
         # The timed flush runs here (flush_timer below), not in the writer's own thread, so that a failing
         # flush (disk full) is seen and its messages are counted as lost.
@@ -343,7 +348,8 @@ class RecorderNode(Node):
         if scenario_text:
             self.bag.attach(SCENARIO_ATTACHMENT, scenario_text.encode("utf-8"), "application/yaml")
         self.bag.write_metadata(RUN_METADATA, {"mode": "live", "scenario": scenario_name,
-                                               "agents": json.dumps(self.agents), "time": "receive (system clock)"})
+                                               "agents": json.dumps(self.agents), "time": "receive (system clock)",
+                                               "namespace": self.namespace, "clock_topic": self.names["clock"]})
         self.bag.write_metadata(PARAMETERS_PREFIX + self.get_fully_qualified_name(),
                                 {k: json.dumps(val) for k, val in v.items()})
 
@@ -362,18 +368,16 @@ class RecorderNode(Node):
         cmd_type = {"twist_stamped": "geometry_msgs/msg/TwistStamped"}.get(v["cmd_vel_type"], MSGTYPES["cmd_vel"])
         for ns in self.agents:
             for kind in ("odom", "detection"):
-                self._subscribe(agent_topic(ns, kind), MSGTYPES[kind])
-            self._subscribe(agent_topic(ns, "cmd_vel"), cmd_type)
+                self._subscribe(self._agent_topic(ns, kind), MSGTYPES[kind])
+            self._subscribe(self._agent_topic(ns, "cmd_vel"), cmd_type)
         # the ground truth waits for the rest (see observe_timeout_s): a simulator holding time until the
         # recorder subscribes it then starts time only when the controller's status and commands are matched
         self._observing = False
         self._started = time.monotonic()
-        for topic, kind, on in ((STATUS_TOPIC, "status", True), (CLOCK_TOPIC, "clock", True),
-                                (DIAGNOSTICS_TOPIC, "diagnostics", True),
-                                (MARKERS_TOPIC, "markers", v["record_markers"]),
-                                (DENSITY_TOPIC, "density", v["record_density"])):
+        for kind, on in (("status", True), ("clock", True), ("diagnostics", True),
+                         ("markers", v["record_markers"]), ("density", v["record_density"])):
             if on:
-                self._subscribe(topic, MSGTYPES[kind])
+                self._subscribe(self.names[kind], MSGTYPES[kind])
         self._discover()
         self._discovery = self.create_timer(v["discovery_period_s"], self._discover, clock=self._steady)
         self._flush_timer = self.create_timer(FLUSH_PERIOD_S, self._flush, clock=self._steady)
@@ -384,17 +388,21 @@ class RecorderNode(Node):
 
     # ------------------------------------------------------------------ topics
 
+    def _agent_topic(self, agent: str, kind: str) -> str:
+        return self.resolve_topic_name(agent_name(agent, kind))
+
     def _wanted(self, topic: str) -> bool:
         v = self.values
-        if topic in (STATUS_TOPIC, CLOCK_TOPIC, DIAGNOSTICS_TOPIC) or topic in (v["extra_topics"] or []):
+        names = self.names
+        if topic in (names["status"], names["clock"], names["diagnostics"]) or topic in self._extra:
             return True
-        if topic == GROUND_TRUTH_TOPIC:
+        if topic == names["ground_truth"]:
             return bool(v["record_ground_truth"])
-        if topic == MARKERS_TOPIC:
+        if topic == names["markers"]:
             return bool(v["record_markers"])
-        if topic == DENSITY_TOPIC:
+        if topic == names["density"]:
             return bool(v["record_density"])
-        split = split_agent_topic(topic)
+        split = split_agent_topic(topic, self.namespace)
         return split is not None and (split[0] in self.agents or bool(v["any_agent"]))
 
     def _event_callbacks(self, topic: str) -> Any:
@@ -405,7 +413,7 @@ class RecorderNode(Node):
         and a QoS or type mismatch of a kind of agent topic shows on the first agent's.  A topic that is
         not an agent's counts as the first agent's; one of a namespace not in ``agents`` as another's.
         """
-        split = split_agent_topic(topic)
+        split = split_agent_topic(topic, self.namespace)
         if split is None or not self.agents:
             index = 0
         else:
@@ -448,8 +456,11 @@ class RecorderNode(Node):
         """Subscribe the ground truth once the control topics are matched (or the timeout has passed)."""
         if self._observing:
             return
-        needed = [STATUS_TOPIC] + [agent_topic(ns, kind) for ns in self.agents
-                                   for kind in ("odom", "detection", "cmd_vel")]
+        if not self.values["record_ground_truth"]:       # nothing to hold back (real robots: no simulator)
+            self._observing = True
+            return
+        needed = [self.names["status"]] + [self._agent_topic(ns, kind) for ns in self.agents
+                                           for kind in ("odom", "detection", "cmd_vel")]
         unmatched = [t for t in needed if t not in self._subs or self._subs[t].handle.get_publisher_count() == 0]
         waited = time.monotonic() - self._started
         if unmatched and waited < self.values["observe_timeout_s"]:
@@ -458,12 +469,11 @@ class RecorderNode(Node):
             self.get_logger().warn(f"{len(unmatched)} topics still without a publisher after {waited:.1f} s "
                                    f"(e.g. {unmatched[0]}): observing the simulation anyway")
         self._observing = True
-        if self.values["record_ground_truth"]:
-            self._subscribe(GROUND_TRUTH_TOPIC, MSGTYPES["ground_truth"])
+        self._subscribe(self.names["ground_truth"], MSGTYPES["ground_truth"])
 
     def _discover(self) -> None:
         for topic, _types in self.get_topic_names_and_types():
-            if not self._wanted(topic) or (topic == GROUND_TRUTH_TOPIC and not self._observing):
+            if not self._wanted(topic) or (topic == self.names["ground_truth"] and not self._observing):
                 continue
             pubs = self.get_publishers_info_by_topic(topic)
             types = sorted({p.topic_type for p in pubs})

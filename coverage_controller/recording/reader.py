@@ -3,10 +3,14 @@
 Both kinds of run leave one bag layout (rosbag2, MCAP storage): per agent
 ``/<ns>/odom`` (or ``pose``), ``/<ns>/detection`` and ``/<ns>/cmd_vel``;
 ``/clock``, ``/coverage/status``, ``/diagnostics`` and ``/sim/ground_truth``;
-optionally ``/coverage/markers`` and ``/coverage/density``.  The bag
+optionally ``/coverage/markers`` and ``/coverage/density``; every name but
+``/diagnostics`` under the team's namespace when the graph ran in one
+(``/team1/agent_0/odom``, and the team's own ``/team1/clock``).  The bag
 describes itself: the scenario YAML is the attachment ``scenario.yaml``, the
-run's kind and agents the metadata record ``coverage_run``, and each node's
-parameters the records ``parameters:/<node>``.
+run's kind, agents, namespace and clock topic the metadata record
+``coverage_run``, and each node's parameters the records
+``parameters:/<node>``.  Of ``/diagnostics`` only the team controller's
+statuses are read (other teams on the domain publish there too).
 
 A headless bag is stamped with simulated time; a live bag has the recorder's
 receive times, and its time axis comes from the status messages' header
@@ -41,15 +45,19 @@ from ..interface.errors import UnknownTypeError
 from ..interface.frames import clock_ns, header_stamp_ns, message_stamp
 from ..interface.names import (
     CLOCK_TOPIC,
-    CONTROLLER_NODE,
+    CONTROLLER_NODE_NAME,
     DIAGNOSTICS_TOPIC,
     KIND_ORDER,
+    LEGACY_DIAGNOSTIC_NAME,
     PARAMETERS_PREFIX,
     RUN_METADATA,
     SCENARIO_ATTACHMENT,
-    STATUS_TOPIC,
+    STATUS,
     agent_topic,
+    diagnostic_name,
     message_class,
+    normalize_namespace,
+    qualify,
     split_agent_topic,
     topic_kind,
 )
@@ -139,6 +147,8 @@ class RecordedRun:
         Messages that did not convert, by reason (counted, as the node counts them).
     topics : dict
         ``{topic: (msgtype, count)}``.
+    namespace : str
+        The team's namespace (``/`` for the root): its topics are ``<namespace>/<agent>/odom``, ...
     """
 
     path: Path
@@ -150,6 +160,7 @@ class RecordedRun:
     steps: list[RecordedStep]
     dropped: dict[str, int] = field(default_factory=dict)
     topics: dict[str, tuple[str, int]] = field(default_factory=dict)
+    namespace: str = "/"
 
 
 @dataclass
@@ -202,6 +213,15 @@ def _agents_of(run_meta: Mapping[str, str], params: Mapping[str, Any], scenario:
     return [a.strip("/") for a in scenario.agents.names]
 
 
+def _namespace_of(run_meta: Mapping[str, str], topics: Mapping[str, Any]) -> str:
+    """The team's namespace: the run record's, else that of the one status topic (bags older than the record)."""
+    if "namespace" in run_meta:
+        return normalize_namespace(run_meta["namespace"])
+    suffix = "/" + STATUS
+    found = sorted(t for t in topics if t.endswith(suffix))
+    return normalize_namespace(found[0][:-len(suffix)]) if len(found) == 1 else "/"
+
+
 def read_recorded(path: str | Path, *, on_progress: Callable[[int], None] | None = None) -> RecordedRun:
     """Read a covctl bag (headless or live) into its control steps.
 
@@ -229,8 +249,12 @@ def read_recorded(path: str | Path, *, on_progress: Callable[[int], None] | None
         desc = bag.metadata()
         scenario, text = _scenario_of(path, desc)
         run_meta, all_params = _decode_metadata(desc)
-        ctl_params = all_params.get(CONTROLLER_NODE)
         topics = {name: (t.msgtype, t.count) for name, t in bag.topics.items()}
+        namespace = _namespace_of(run_meta, topics)
+        clock_topic = run_meta.get("clock_topic") or CLOCK_TOPIC
+        controller = qualify(CONTROLLER_NODE_NAME, namespace)
+        ctl_params = all_params.get(controller)
+        diag_names = {diagnostic_name(controller), LEGACY_DIAGNOSTIC_NAME}
         agents = _agents_of(run_meta, ctl_params or {}, scenario)
         if len(agents) != scenario.agents.n:
             raise BagFormatError(f"{path}: {len(agents)} agents recorded, but the scenario has {scenario.agents.n}")
@@ -240,9 +264,9 @@ def read_recorded(path: str | Path, *, on_progress: Callable[[int], None] | None
             raise BagFormatError(f"{path}: the recorded controller parameters are invalid: {exc}") from None
         index = {a: i for i, a in enumerate(agents)}
         pose_kind = "pose" if setup.pose_source == "pose" else "odom"
-        wanted = {STATUS_TOPIC, DIAGNOSTICS_TOPIC, CLOCK_TOPIC}
+        wanted = {qualify(STATUS, namespace), DIAGNOSTICS_TOPIC, clock_topic}
         for a in agents:
-            wanted |= {agent_topic(a, pose_kind), agent_topic(a, "detection"), agent_topic(a, "cmd_vel")}
+            wanted |= {agent_topic(a, kind, namespace) for kind in (pose_kind, "detection", "cmd_vel")}
         classes: dict[str, type] = {}
         events: list[_Event] = []
         dropped: dict[str, int] = {}
@@ -264,8 +288,8 @@ def read_recorded(path: str | Path, *, on_progress: Callable[[int], None] | None
             except Exception as exc:  # noqa: BLE001 - rclpy raises plain Exception subclasses from C for bad CDR
                 raise BagFormatError(f"{path}: message on {topic} at {ts} does not decode as {msgtype}: "
                                      f"{' '.join(str(exc).split())}") from None
-            kind = topic_kind(topic) or ""
-            split = split_agent_topic(topic)
+            kind = topic_kind(topic, namespace, clock_topic=clock_topic) or ""
+            split = split_agent_topic(topic, namespace)
             agent = index.get(split[0], -1) if split else -1
             value: Any
             if kind in ("odom", "pose"):
@@ -292,7 +316,10 @@ def read_recorded(path: str | Path, *, on_progress: Callable[[int], None] | None
             elif kind == "status":
                 value = status_values(msg)
             elif kind == "diagnostics":
-                value = (header_stamp_ns(msg), diagnostics_values(msg))
+                values = diagnostics_values(msg, names=diag_names)
+                if not values:
+                    continue                  # another team's controller, or another node, on /diagnostics
+                value = (header_stamp_ns(msg), values)
             elif kind == "clock":
                 value = clock_ns(msg)
             else:
@@ -300,11 +327,12 @@ def read_recorded(path: str | Path, *, on_progress: Callable[[int], None] | None
             events.append(_Event((ts, KIND_ORDER[kind], agent, n), kind, agent, value))
     events.sort(key=lambda e: e.key)
     steps = _assemble_steps(events, len(agents), stamped=setup.cmd_vel_stamped,
-                            has_clock=topics.get(CLOCK_TOPIC, ("", 0))[1] > 0,
+                            has_clock=topics.get(clock_topic, ("", 0))[1] > 0,
                             policy=StampPolicy(sim_time=setup.use_sim_time,
                                                future_tolerance=setup.future_stamp_tolerance))
     return RecordedRun(path=path, scenario=scenario, scenario_text=text, agents=agents, setup=setup,
-                       mode=run_meta.get("mode", "unknown"), steps=steps, dropped=dropped, topics=topics)
+                       mode=run_meta.get("mode", "unknown"), steps=steps, dropped=dropped, topics=topics,
+                       namespace=namespace)
 
 
 def _publish_ordered(path: Path, files: Sequence[Path], topics: set[str]) -> Iterator[tuple[str, str, int, bytes]]:

@@ -1,9 +1,12 @@
 """``covctl run``: the live ROS 2 graph as separate processes, measured from outside.
 
-:func:`run_graph` starts ``sim_agents`` and ``controller`` as OS processes
-(``python -m ...`` of this interpreter, parameters as ``--ros-args -p``, the
-environment of :func:`~coverage_controller.interface.dds.graph_env` with a domain of
-their own), waits until the graph is matched, lets it run until the
+:func:`run_graph` starts the nodes :func:`~.description.describe_graph` gives
+(``sim_agents``, ``controller`` and the ``recorder``: the graph
+``ros2 launch coverage_controller coverage.launch.py`` starts) as OS processes
+(``python -m ...`` of this interpreter, ``--ros-args`` with the params file,
+the ``-p`` overrides, the namespace and the remappings; the environment of
+:func:`~coverage_controller.interface.dds.graph_env` with a domain of their
+own), waits until the graph is matched, lets it run until the
 scenario's duration in simulated time, stops the children (SIGINT, then
 SIGTERM, then SIGKILL on time-outs) and returns a :class:`~.results.RunData`
 of what the graph actually did.
@@ -11,12 +14,13 @@ of what the graph actually did.
 How it is measured
 ------------------
 This process runs a small rclpy observer node (:class:`Observer`) in the same
-domain.  The simulator publishes ``/sim/ground_truth`` (the *true* poses,
-stamped with simulated time, every integration step); the observer takes one
-sample per ground-truth message and adds the latest commands it heard on
-every ``/<ns>/cmd_vel``, the latest ``/coverage/status`` (cost, QP status),
-the controller's ``/diagnostics`` (step time, odometry-to-command latency)
-and, at the snapshot times, the latest ``/coverage/density``.  Sensing,
+domain and the team's namespace.  The simulator publishes ``sim/ground_truth``
+(the *true* poses, stamped with simulated time, every integration step); the
+observer takes one sample per ground-truth message and adds the latest
+commands it heard on every ``<ns>/cmd_vel``, the latest ``coverage/status``
+(cost, QP status), the team controller's status on ``/diagnostics`` (step
+time, odometry-to-command latency) and, at the snapshot times, the latest
+``coverage/density``.  Sensing,
 agents per target and minimum distances are computed here from the true
 positions and the scenario's targets with the simulator's own
 :class:`~sim_agents.world.World`, exactly as the headless runner does: the
@@ -59,22 +63,26 @@ from ..interface.dds import graph_env
 from ..interface.frames import stamp_to_seconds
 from ..interface.names import (
     COMMAND_QOS,
-    DENSITY_TOPIC,
+    CONTROLLER_NODE_NAME,
+    DENSITY,
     DIAGNOSTICS_TOPIC,
-    GROUND_TRUTH_TOPIC,
+    GROUND_TRUTH,
+    STATUS,
     STATUS_QOS_DEPTH,
-    STATUS_TOPIC,
     TRUTH_QOS,
-    agent_topic,
+    agent_name,
+    diagnostic_name,
+    normalize_namespace,
+    qualify,
 )
 from ..interface.pose import pose_array_to_poses
 from ..interface.runtime import stream_events
 from ..interface.status import diagnostics_values
 from ..interface.twist import twist_to_velocity
 from ..interface.viz import grid_to_density
-from ..nodes.recorder_node import recorder_parameters
 from ..results import RunData, Snapshot
 from ..scenarios import load_scenario, scenario_text
+from .description import NodeDescription, describe_graph
 
 __all__ = ["GraphError", "ProcessSpec", "pick_domain_id", "run_graph"]
 
@@ -89,31 +97,27 @@ class GraphError(CoverageError):
 
 @dataclass(frozen=True)
 class ProcessSpec:
-    """One child process of the graph: ``python -m module --ros-args -p k:=v ...``.
+    """One child process of the graph: ``python -m module --ros-args ...`` (:meth:`.NodeDescription.ros_arguments`).
 
-    The hook for further nodes (the recorder): pass them as ``extra`` to :func:`run_graph`.
+    The hook for further nodes: pass them as ``extra`` to :func:`run_graph`.
     """
 
     name: str
     module: str
     parameters: dict[str, Any] = field(default_factory=dict)
+    namespace: str = ""
+    params_file: str | None = None
+    remappings: tuple[tuple[str, str], ...] = ()
+
+    @classmethod
+    def of(cls, node: NodeDescription, namespace: str = "") -> ProcessSpec:
+        """The process of a node of the graph description."""
+        return cls(node.name, node.module, dict(node.parameters), namespace, node.params_file, node.remappings)
 
     def argv(self) -> list[str]:
-        out = [sys.executable, "-m", self.module, "--ros-args", "-r", f"__node:={self.name}"]
-        for key, value in self.parameters.items():
-            out += ["-p", f"{key}:={_ros_literal(value)}"]
-        return out
-
-
-def _ros_literal(value: Any) -> str:
-    """A ``-p name:=value`` literal that rclpy parses back to the same type (floats keep a dot)."""
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, float):
-        return repr(float(value))
-    if isinstance(value, (list, tuple)):
-        return "[" + ", ".join(_ros_literal(v) for v in value) + "]"
-    return str(value)
+        node = NodeDescription(self.name, executable=self.name, module=self.module, parameters=self.parameters,
+                               params_file=self.params_file, remappings=self.remappings)
+        return [sys.executable, "-m", self.module, *node.ros_arguments(self.namespace)]
 
 
 def pick_domain_id(seed: int | None = None) -> int:
@@ -159,10 +163,14 @@ class Observer:
     context : rclpy.context.Context
     agents : sequence of str
     robot_model : str
+    namespace : str
+        The team's (its topics are relative names in it; of ``/diagnostics`` only its controller's status counts).
     """
 
-    def __init__(self, *, context: Any, agents: Sequence[str], robot_model: str) -> None:
-        self.node = Node("coverage_run_observer", context=context, start_parameter_services=False)
+    def __init__(self, *, context: Any, agents: Sequence[str], robot_model: str, namespace: str = "/") -> None:
+        self.node = Node("coverage_run_observer", namespace=normalize_namespace(namespace), context=context,
+                         start_parameter_services=False)
+        self._diagnostic_names = {diagnostic_name(qualify(CONTROLLER_NODE_NAME, normalize_namespace(namespace)))}
         self.agents = list(agents)
         self.robot = RobotModel(kind=robot_model)
         n = len(self.agents)
@@ -179,14 +187,14 @@ class Observer:
         self.densities: dict[int, tuple[np.ndarray, np.ndarray, float] | None] = {}
         self.status_count = 0
         n_sub = self.node.create_subscription
-        self.truth_sub = n_sub(PoseArray, GROUND_TRUTH_TOPIC, self._on_truth, TRUTH_QOS)
+        self.truth_sub = n_sub(PoseArray, GROUND_TRUTH, self._on_truth, TRUTH_QOS)
         # rclpy's default QoS event handlers on the first agent's topic only, as in the nodes
-        self.cmd_subs = [n_sub(Twist, agent_topic(ns, "cmd_vel"), self._cmd_callback(i), COMMAND_QOS,
+        self.cmd_subs = [n_sub(Twist, agent_name(ns, "cmd_vel"), self._cmd_callback(i), COMMAND_QOS,
                                event_callbacks=stream_events(i, publisher=False))
                          for i, ns in enumerate(self.agents)]
-        self.status_sub = n_sub(CoverageStatus, STATUS_TOPIC, self._on_status, STATUS_QOS_DEPTH)
+        self.status_sub = n_sub(CoverageStatus, STATUS, self._on_status, STATUS_QOS_DEPTH)
         n_sub(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diagnostics, 50)
-        n_sub(OccupancyGrid, DENSITY_TOPIC, self._on_density, 2)
+        n_sub(OccupancyGrid, DENSITY, self._on_density, 2)
 
     def _cmd_callback(self, i: int) -> Callable[[Any], None]:
         def store(msg: Any) -> None:
@@ -200,7 +208,7 @@ class Observer:
         self.status_count += 1
 
     def _on_diagnostics(self, msg: Any) -> None:
-        values = diagnostics_values(msg)
+        values = diagnostics_values(msg, names=self._diagnostic_names)
         if "step_time_ms" in values:
             self.step_ms.append(float(values["step_time_ms"]))
             self.latency_ms.append(float(values["odom_to_cmd_latency_ms"]))
@@ -227,9 +235,9 @@ class Observer:
         """What is not matched yet (empty when the whole graph is up)."""
         missing = []
         if self.truth_sub.get_publisher_count() == 0:
-            missing.append(GROUND_TRUTH_TOPIC)
+            missing.append(self.truth_sub.topic_name)
         if self.status_sub.get_publisher_count() == 0:
-            missing.append(STATUS_TOPIC)
+            missing.append(self.status_sub.topic_name)
         unmatched = [ns for ns, s in zip(self.agents, self.cmd_subs) if s.get_publisher_count() == 0]
         if unmatched:
             missing.append(f"cmd_vel of {len(unmatched)} agents")
@@ -242,8 +250,8 @@ class Observer:
 def run_graph(scenario_name: str, *, log_dir: Path, duration: float | None = None, real_time_factor: float = 1.0,
               domain_id: int | None = None, robot_model: str = "holonomic", lockstep: bool = True,
               progress: Callable[[float, float, int, int, float], None] | None = None,
-              extra: Sequence[ProcessSpec] = (), bag_dir: Path | None = None,
-              startup_timeout_s: float = 60.0, stall_timeout_s: float = 30.0,
+              extra: Sequence[ProcessSpec] = (), bag_dir: Path | None = None, namespace: str = "",
+              params_file: str | Path | None = None, startup_timeout_s: float = 60.0, stall_timeout_s: float = 30.0,
               stop_timeout_s: float = 10.0) -> tuple[RunData, dict[str, Any]]:
     """Run a scenario on the live graph and measure it.
 
@@ -271,6 +279,11 @@ def run_graph(scenario_name: str, *, log_dir: Path, duration: float | None = Non
     bag_dir : Path, optional
         Record the run there with the ``recorder`` node (a third process, started before simulated
         time begins and stopped last, so the bag holds the whole run).
+    namespace : str
+        The team's namespace (every node and topic under it, and its own ``<namespace>/clock``): graphs in
+        different namespaces share a domain without hearing each other.
+    params_file : str or Path, optional
+        The nodes' params file (default: the package's ``config/params.yaml``, as ``ros2 launch``).
     startup_timeout_s, stall_timeout_s, stop_timeout_s : float
         Wall-clock bounds: graph matching, longest gap between samples, each stop signal.
 
@@ -296,30 +309,16 @@ def run_graph(scenario_name: str, *, log_dir: Path, duration: float | None = Non
     for key in _DDS_KEYS:  # this process joins the same local graph
         if key in env:
             os.environ[key] = env[key]
-    name_arg = str(Path(scenario_name).resolve()) if Path(scenario_name).is_file() else scenario_name
-    agents = list(scenario.agents.names)
-    # lockstep needs the simulator and the controller at one rate (one command per simulated step)
-    stepped = bool(lockstep) and abs(scenario.controller.rate_hz * sim_cfg.dt - 1.0) < 1e-9
-    children_specs = [
-        ProcessSpec("sim_agents", "sim_agents.sim_node", {
-            "scenario": name_arg, "real_time_factor": float(real_time_factor),
-            "wait_for_observers": 2 if bag_dir is not None else 1,     # this run's observer, and the recorder
-            "robot_model": robot_model, "lockstep": stepped}),
-        # in lockstep a command acts from the very time of the poses it was computed from (the simulator
-        # waits for it), so no actuation delay is added, as in headless runs; free-running, the automatic one
-        # with a recorder, the first step waits until the controller's own publishers see it (its readers can
-        # match first, and what is published before the writer matches is lost: a CI run's bag began at step 4)
-        ProcessSpec("controller", "coverage_controller.nodes.controller_node", {
-            "scenario": name_arg, "use_sim_time": True, "robot_model": robot_model,
-            "actuation_delay": 0.0 if stepped else -1.0,
-            "wait_for_status_readers": 1 if bag_dir is not None else 0,
-            "wait_for_cmd_readers": 2 if bag_dir is not None else 1}),
-        *extra,
-    ]
-    if bag_dir is not None:      # first in the list: stopped last, after the simulator
-        children_specs.insert(0, ProcessSpec("recorder", "coverage_controller.nodes.recorder_node",
-                                             recorder_parameters(bag_dir, agents=agents, scenario=name_arg,
-                                                                 cmd_vel_stamped=False)))
+    # the graph ros2 launch starts, with this run's observer waiting on the ground truth too; lockstep needs the
+    # simulator and the controller at one rate (one command per simulated step), else they run free
+    graph = describe_graph(scenario_name, params_file=params_file, namespace=namespace, sim=True,
+                           use_sim_time=True, record=bag_dir is not None, bag_dir=bag_dir, robot_model=robot_model,
+                           real_time_factor=real_time_factor, lockstep=lockstep, observers=1)
+    stepped = bool(graph.node("sim_agents").parameters["lockstep"])
+    agents = list(graph.agents)
+    # the recorder first in the list: stopped last, after the simulator; the extras after the controller
+    children_specs = [ProcessSpec.of(n, namespace) for n in graph.nodes]
+    children_specs += list(extra)
     log_dir.mkdir(parents=True, exist_ok=True)
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
@@ -328,7 +327,7 @@ def run_graph(scenario_name: str, *, log_dir: Path, duration: float | None = Non
     wall0 = time.perf_counter()
     codes: dict[str, int] = {}
     try:
-        observer = Observer(context=ctx, agents=agents, robot_model=robot_model)
+        observer = Observer(context=ctx, agents=agents, robot_model=robot_model, namespace=namespace)
         executor = SingleThreadedExecutor(context=ctx)
         executor.add_node(observer.node)
         children = [_Child(spec, env=env, log_dir=log_dir) for spec in children_specs]
@@ -344,7 +343,8 @@ def run_graph(scenario_name: str, *, log_dir: Path, duration: float | None = Non
             check_children()
             if time.monotonic() > deadline:
                 raise GraphError(f"the graph did not come up in {startup_timeout_s:g} s: no {', '.join(missing)} "
-                                 f"(domain {domain}, logs in {log_dir.name}/)")
+                                 f"(domain {domain}, namespace {normalize_namespace(namespace)}, logs in "
+                                 f"{log_dir.name}/)")
             executor.spin_once(timeout_sec=0.05)
         matched_s = time.perf_counter() - wall0
         last_progress, last_count, last_change = -1, 0, time.monotonic()
@@ -398,7 +398,8 @@ def run_graph(scenario_name: str, *, log_dir: Path, duration: float | None = Non
     )
     lat = np.asarray(observer.latency_ms)
     info = {
-        "domain_id": domain, "real_time_factor": float(real_time_factor), "robot_model": robot_model,
+        "domain_id": domain, "namespace": normalize_namespace(namespace), "real_time_factor": float(real_time_factor),
+        "robot_model": robot_model,
         "lockstep": stepped,
         "wall_time_s": round(wall, 3), "graph_matched_after_s": round(matched_s, 3),
         "controller_steps": observer.status_count,
