@@ -54,7 +54,7 @@ from coverage_controller.interface.names import (
     TRUTH_QOS,
     agent_name,
 )
-from coverage_controller.interface.params import EXECUTOR_PARAMETER, ParamSpec, declare
+from coverage_controller.interface.params import EXECUTOR_PARAMETER, Guard, ParamSpec, declare, loosening
 from coverage_controller.interface.pose import odometry_cdr, pose_array_cdr
 from coverage_controller.interface.runtime import spin_node, stream_events
 from coverage_controller.interface.twist import velocity_from_cdr
@@ -74,7 +74,8 @@ NODE_PARAMETERS: tuple[ParamSpec, ...] = (
               read_only=True),
     ParamSpec("real_time_factor", float, 1.0, "simulated seconds per wall second (with publish_clock)"),
     ParamSpec("publish_clock", bool, True, "own simulated time: step it and publish /clock", read_only=True),
-    ParamSpec("cmd_timeout", float, 0.5, "a command older than this (s) is replaced by zero"),
+    ParamSpec("cmd_timeout", float, 0.5, "a command older than this (s) is replaced by zero",
+              guard=Guard("higher", "how long a simulated robot keeps moving on its last command")),
     ParamSpec("robot_model", str, HOLONOMIC, "holonomic (cmd linear.x/y) or unicycle (linear.x, angular.z)",
               read_only=True),
     ParamSpec("max_angular_speed", float, 2.0, "unicycle turn-rate limit (rad/s)", read_only=True),
@@ -200,7 +201,10 @@ class SimAgentsNode(Node):
             if p.name in positive and not (math.isfinite(p.value) and p.value > 0):
                 return SetParametersResult(successful=False,
                                            reason=f"{p.name}: must be a positive finite number, got {p.value!r}")
-        return SetParametersResult(successful=True)
+        specs = parameter_specs()
+        current = {p.name: self.get_parameter(p.name).value for p in params if p.name in specs}
+        reason = loosening(current, {p.name: p.value for p in params}, specs)
+        return SetParametersResult(successful=not reason, reason=reason)
 
     def _after_set_parameters(self, params: list[Parameter]) -> None:
         self.cmd_timeout = self.get_parameter("cmd_timeout").value

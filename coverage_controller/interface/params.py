@@ -14,6 +14,15 @@ one-line error is the refusal reason of a bad update.
 
 The same :class:`ParamSpec` rows describe each node's own parameters
 (:func:`declare`), so the launch-file test can check names without a node.
+
+Safety parameters are *guarded* (:class:`Guard`, :func:`loosening`): at run
+time a change that loosens what they guarantee (``d_min`` down, ``gamma`` up,
+a CBF setting that weakens the barrier, a timeout that trusts old data
+longer, ...) is refused with the reason in the SetParameters result, and one
+that tightens it applies from the next step; at start-up (the command line,
+a params file, a launch file) any valid value is taken.  Anyone on the
+domain can call a node's parameter services, while the start-up
+configuration is the operator's.
 """
 
 from __future__ import annotations
@@ -43,8 +52,9 @@ from ..core.errors import ConfigError, ScenarioError
 from ..scenarios import scenario_text
 
 __all__ = [
-    "CONTROLLER_TABLE", "EXECUTORS", "EXECUTOR_PARAMETER", "ParamSpec", "config_from_values", "controller_values",
-    "declare", "load_controller_view", "parameter_names_of", "parameter_values_of", "ros_literal", "validate_update",
+    "CONTROLLER_TABLE", "EXECUTORS", "EXECUTOR_PARAMETER", "Guard", "ParamSpec", "config_from_values",
+    "controller_values", "declare", "hold_problem", "load_controller_view", "loosening", "parameter_names_of",
+    "parameter_values_of", "ros_literal", "validate_update",
 ]
 
 # Scenario geometry and the agents' physical limits: given by the scenario and the agents list, not tunable.
@@ -128,6 +138,65 @@ _READ_ONLY = frozenset({"grid_resolution", "exploration.resolution", "report_min
 
 
 @dataclass(frozen=True)
+class Guard:
+    """Which run-time changes of a safety parameter loosen what it guarantees.
+
+    Attributes
+    ----------
+    looser : {"lower", "higher", "order"}
+        A decrease loosens it, an increase does, or (``order``) a move along
+        ``order`` from the safest value towards the loosest.
+    what : str
+        What the parameter guarantees (the refusal reason names it).
+    order : tuple
+        For ``order``: the values, from the safest to the loosest.
+    """
+
+    looser: str
+    what: str
+    order: tuple[Any, ...] = ()
+
+    def loosens(self, old: Any, new: Any) -> bool:
+        """Whether the change ``old -> new`` loosens the guarantee (the same value never does)."""
+        if new == old:
+            return False
+        if self.looser == "lower":
+            return bool(new < old)
+        if self.looser == "higher":
+            return bool(new > old)
+        rank = {v: i for i, v in enumerate(self.order)}
+        return new not in rank or old not in rank or rank[new] > rank[old]
+
+    @property
+    def rule(self) -> str:
+        """What a run-time change may do, in a few words (``ros2 param describe``'s additional constraints)."""
+        if self.looser == "lower":
+            return "guarded: at run time it may only increase"
+        if self.looser == "higher":
+            return "guarded: at run time it may only decrease"
+        return "guarded: at run time it may only change towards " + " < ".join(repr(v) for v in self.order)
+
+
+# What each safety setting of the controller guarantees, and which way loosens it.  The others (the nominal
+# controller, the density, the allocation, the solver's effort) change where agents go, never how close
+# they may come: the CBF-QP filters every command, and a solver that stops early fails to a stop.
+_GUARDS: dict[str, Guard] = {
+    "d_min": Guard("lower", "the distance the CBF keeps between agents"),
+    "gamma": Guard("higher", "how fast the CBF lets agents close in"),
+    "stale_timeout": Guard("higher", "how old a pose may be while its agent is still commanded"),
+    # a lost agent's obstacle disk grows by max_speed x its pose age until dropout_timeout, then stops
+    "dropout_timeout": Guard("lower", "how far a lost agent's obstacle disk grows"),
+    "cbf.margin": Guard("lower", "the solver-tolerance guard added to d_min"),
+    "cbf.max_violation": Guard("higher", "how far an accepted QP solution may violate a barrier"),
+    "cbf.boundary": Guard("order", "the workspace barriers", (True, False)),
+    "cbf.sharing": Guard("order", "each agent's guard against a partner that stops", ("split", "joint")),
+    "cbf.fallback": Guard("order", "who stops when the QP has no solution", ("all", "agents")),
+    # on an infeasible QP, clip_widening cuts the pose-age growth of free pairs' distances to the room they have
+    "cbf.clip_widening": Guard("order", "the pose-age growth of the safety distances", (False, True)),
+}
+
+
+@dataclass(frozen=True)
 class ParamSpec:
     """One declared ROS parameter.
 
@@ -142,6 +211,8 @@ class ParamSpec:
     range : (lo, hi) or None
         Closed interval (FloatingPointRange / IntegerRange).
     read_only : bool
+    guard : Guard or None
+        A safety parameter: run-time changes may only tighten it (:func:`loosening`).
     """
 
     name: str
@@ -150,12 +221,14 @@ class ParamSpec:
     description: str
     range: tuple[float, float] | None = None
     read_only: bool = False
+    guard: Guard | None = None
 
     def descriptor(self) -> Any:
         """The ``rcl_interfaces/ParameterDescriptor`` of this parameter."""
         from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 
-        d = ParameterDescriptor(name=self.name, description=self.description, read_only=self.read_only)
+        d = ParameterDescriptor(name=self.name, description=self.description, read_only=self.read_only,
+                                additional_constraints=self.guard.rule if self.guard else "")
         if self.range is not None:
             lo, hi = self.range
             if self.type is int:
@@ -208,7 +281,7 @@ def _table() -> tuple[ParamSpec, ...]:
         kind = tuple if isinstance(default, tuple) else type(default)
         text = _DESCRIPTIONS.get(name) or documented.get(name) or f"core setting {name} (see ControllerConfig)"
         rows.append(ParamSpec(name=name, type=kind, default=default, description=text,
-                              range=_RANGES.get(name), read_only=name in _READ_ONLY))
+                              range=_RANGES.get(name), read_only=name in _READ_ONLY, guard=_GUARDS.get(name)))
 
     sections = dict(_SECTIONS)
     for f in fields(ControllerConfig):
@@ -289,6 +362,41 @@ def config_from_values(values: Mapping[str, Any], *, base: ControllerConfig, d_m
     if d_min_inflation:
         cfg = replace(cfg, d_min=cfg.d_min + float(d_min_inflation))
     return cfg
+
+
+def loosening(current: Mapping[str, Any], update: Mapping[str, Any], specs: Mapping[str, ParamSpec]) -> str:
+    """Why ``update`` loosens a guarded parameter against its ``current`` value ('' when it does not).
+
+    Parameters
+    ----------
+    current, update : mapping of name -> value
+    specs : mapping of name -> ParamSpec
+        The node's parameters (those without a guard are never refused here).
+    """
+    for name, new in update.items():
+        spec = specs.get(name)
+        if spec is None or spec.guard is None or name not in current:
+            continue
+        old = _plain(current[name])
+        if spec.guard.loosens(old, _plain(new)):
+            return (f"{name}: refused at run time: {old!r} -> {_plain(new)!r} loosens {spec.guard.what} "
+                    f"({spec.guard.rule}; a looser value is only taken at start-up)")
+    return ""
+
+
+def hold_problem(gamma: float, period: float, hold: float) -> str:
+    """Why ``gamma`` is refused when the robots hold each command ``max(period, hold)`` s ('' when it is fine).
+
+    The discrete-time CBF bound is on how long a command acts: a faster control rate set at run time does not
+    shorten how long the robots hold each command (a simulator integrates at its own step, a driver's loop has
+    its own period), so the check is against the start-up hold as well as the new period.
+    """
+    held = max(period, hold)
+    if gamma * held <= 1.0 + 1e-12:
+        return ""
+    return (f"gamma: gamma x command hold must be <= 1 for discrete-time safety: the robots hold each command "
+            f"{held:g} s (a faster rate_hz does not shorten the start-up hold of {hold:g} s), got {gamma:g} x "
+            f"{held:g} s = {gamma * held:g}")
 
 
 def validate_update(current: Mapping[str, Any], update: Mapping[str, Any], *, base: ControllerConfig,

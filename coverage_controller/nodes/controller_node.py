@@ -95,11 +95,14 @@ from ..interface.names import (
 from ..interface.params import (
     CONTROLLER_TABLE,
     EXECUTOR_PARAMETER,
+    Guard,
     ParamSpec,
     config_from_values,
     controller_values,
     declare,
+    hold_problem,
     load_controller_view,
+    loosening,
     validate_update,
 )
 from ..interface.pose import pose_from_cdr
@@ -126,7 +129,8 @@ NODE_PARAMETERS: tuple[ParamSpec, ...] = (
               "through a look-ahead point)", read_only=True),
     ParamSpec("lookahead", float, 0.1, "look-ahead distance l (m) of the unicycle mapping; d_min given to the "
               "core is d_min + 2 l", read_only=True),
-    ParamSpec("max_angular_speed", float, 2.0, "unicycle angular speed limit (rad/s)"),
+    ParamSpec("max_angular_speed", float, 2.0, "unicycle angular speed limit (rad/s) the robots can follow",
+              guard=Guard("higher", "the turn-rate limit the robots can follow")),
     ParamSpec("pose_source", str, "odom", "odom: <ns>/odom (nav_msgs/Odometry); pose: <ns>/pose "
               "(geometry_msgs/PoseStamped)", read_only=True),
     ParamSpec("publish_markers", bool, True, "publish coverage/markers (MarkerArray)"),
@@ -134,10 +138,13 @@ NODE_PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("viz_rate_hz", float, 2.0, "rate of the markers and the density grid (Hz)", read_only=True),
     ParamSpec("actuation_delay", float, -1.0, "seconds from a step until its command acts at the robots, during "
               "which they move under the previous one (every safety radius grows by max_speed x this); "
-              "negative: automatic, one control period plus the longest recent step time on the node's clock"),
+              "negative: automatic, one control period plus the longest recent step time on the node's clock",
+              guard=Guard("lower", "the safety radius grown by max_speed x the delay (an automatic delay counts "
+                                   "as its value now)")),
     ParamSpec("future_stamp_tolerance", float, 0.1, "a pose stamped up to this far (s) ahead of the controller's "
               "clock is taken at its stamp (clocks agree to within this); further ahead the receipt time is used "
-              "and the stamp counted as bad"),
+              "and the stamp counted as bad", guard=Guard("higher", "how far ahead of the clock a pose stamp is "
+                                                                    "believed")),
     ParamSpec("input_grace", float, 0.25, "under use_sim_time: wall seconds a due step waits for a new pose of "
               "every fresh agent before it runs on the poses it has (a simulated clock can run ahead of the "
               "messages of its time)"),
@@ -147,6 +154,9 @@ NODE_PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("wait_for_cmd_readers", int, 0, "before its first step, wait until every cmd_vel has this many "
               "matched subscribers, seen from the publishers (a simulator and a recorder: 2)", range=(0, 1000),
               read_only=True),
+    ParamSpec("allow_loosening", bool, False, "accept run-time parameter changes that loosen a guarded safety "
+              "setting (d_min down, gamma up, ...; each logged as a warning); read-only, so only the operator's "
+              "start-up configuration can allow it", read_only=True),
     EXECUTOR_PARAMETER,
 )
 
@@ -245,6 +255,8 @@ class ControllerNode(Node):
         self.viz_period: float = 1.0 / v["viz_rate_hz"]
         self.actuation_delay: float = v["actuation_delay"]
         self.input_grace: float = v["input_grace"]
+        self.allow_loosening: bool = v["allow_loosening"]
+        self._loosened = ""                                 # a loosening accepted (allow_loosening), to log once set
         counts = (v["wait_for_status_readers"], v["wait_for_cmd_readers"])
         self._readers_needed: tuple[int, int] | None = counts if any(counts) else None
         # the scenario's settings are the defaults of the parameters; overrides win
@@ -252,6 +264,9 @@ class ControllerNode(Node):
         values = declare(self, CONTROLLER_TABLE, defaults=controller_values(self._base))
         self.sim_time: bool = bool(self.get_parameter("use_sim_time").value)
         config = self._core_config(values)
+        # how long the robots hold each command: the start-up control period (what they were set up for); a
+        # faster rate at run time does not shorten it (hold_problem)
+        self.command_hold: float = config.period
         # a unicycle's turn-rate limit is two rows per agent inside the CBF-QP (clipping it afterwards would
         # move the look-ahead point off the filtered command and break its barrier)
         self.loop = ControlLoop(config, robot=self.robot, sim_time=self.sim_time,
@@ -408,15 +423,40 @@ class ControllerNode(Node):
         return {s.name: self.get_parameter(s.name).value for s in CONTROLLER_TABLE}
 
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
+        """Validate a set of changes (one, or an atomic set): every value, then the safety guard.
+
+        The guard (:func:`~.params.loosening`) compares each guarded value with the current one and refuses
+        a loosening (unless ``allow_loosening`` was given at start-up); every derived condition is checked
+        on the values the set leaves, against what the robots do: ``gamma`` against the longer of the new
+        period and the start-up command hold (:func:`~.params.hold_problem`).
+        """
         update = {p.name: p.value for p in params}
+        self._loosened = ""
         for key in ("max_angular_speed", "actuation_delay", "future_stamp_tolerance", "input_grace"):
             if key in update:
                 reason = _node_value_problem(key, update[key])
                 if reason:
                     return SetParametersResult(successful=False, reason=f"{key}: {reason}")
-        _, reason = validate_update(self._current_values(), update, base=self._base,
-                                    d_min_inflation=self.robot.d_min_inflation)
-        return SetParametersResult(successful=not reason, reason=reason)
+        if "use_sim_time" in update and update["use_sim_time"] != self.sim_time:
+            return SetParametersResult(successful=False, reason="use_sim_time: read-only once the controller runs "
+                                       "(its stamp policy and the QP's time limit were set for the clock it had)")
+        current = self._current_values()
+        config, reason = validate_update(current, update, base=self._base, d_min_inflation=self.robot.d_min_inflation)
+        if config is None:
+            return SetParametersResult(successful=False, reason=reason)
+        reason = hold_problem(config.gamma, config.period, self.command_hold)
+        if reason:
+            return SetParametersResult(successful=False, reason=reason)
+        specs = parameter_specs()
+        guarded = {k: self.get_parameter(k).value for k in update if k in specs and specs[k].guard is not None}
+        if "actuation_delay" in update:      # an automatic delay (negative) counts as the value it has now
+            guarded["actuation_delay"] = self._actuation_delay()
+            update = {**update, "actuation_delay": self._actuation_delay(update["actuation_delay"])}
+        reason = loosening(guarded, update, specs)
+        if reason and not self.allow_loosening:
+            return SetParametersResult(successful=False, reason=reason)
+        self._loosened = reason
+        return SetParametersResult(successful=True)
 
     def _core_config(self, values: dict[str, Any]) -> Any:
         """The core's configuration from the parameter values.
@@ -434,6 +474,9 @@ class ControllerNode(Node):
 
     def _after_set_parameters(self, params: list[Parameter]) -> None:
         names = {p.name for p in params}
+        if self._loosened:
+            self.get_logger().warn(f"allow_loosening is true, so this change was taken: {self._loosened}")
+            self._loosened = ""
         self.robot = replace(self.robot, max_angular_speed=self.get_parameter("max_angular_speed").value)
         self.loop.reconfigure(robot=self.robot,
                               future_stamp_tolerance=self.get_parameter("future_stamp_tolerance").value)
@@ -488,9 +531,11 @@ class ControllerNode(Node):
         if self._due_wall is not None and time.perf_counter() - self._due_wall >= self.input_grace:
             self._step()
 
-    def _actuation_delay(self) -> float:
-        if self.actuation_delay >= 0:
-            return self.actuation_delay
+    def _actuation_delay(self, value: float | None = None) -> float:
+        """The delay a step adds (``value``: of that ``actuation_delay`` setting; default the current one)."""
+        setting = self.actuation_delay if value is None else value
+        if setting >= 0:
+            return setting
         return self.core.config.period + (max(self._compute) if self._compute else 0.0)
 
     # ------------------------------------------------------------------ the step
