@@ -11,8 +11,12 @@
 #      this interpreter's,
 #   4. builds the interfaces package coverage_interfaces (msg_defs/) with colcon
 #      and installs it into the venv itself (merge install), so that in the venv
-#      `from coverage_interfaces.msg import Detection` works with nothing sourced,
-#   5. checks that the messages import and that rclpy finds their type support.
+#      `from coverage_interfaces.msg import Detection` works with nothing sourced;
+#      only the interfaces: coverage_controller runs from the source tree, and a
+#      copy installed here would run the code as it was at set-up time (copies
+#      left by set-ups before this rule are removed),
+#   5. checks that the messages import, that rclpy finds their type support, and
+#      that the venv holds no copy of coverage_controller or sim_agents.
 #
 # Each step has its own stamp (a hash of its inputs) under .venv/.setup/, so a
 # change re-runs only what depends on it: requirements.txt -> steps 2-5,
@@ -133,12 +137,13 @@ if ! stamp_ok interfaces "$IFACE_KEY"; then
   t=$SECONDS
   # A clean build every time: ~10 s, and no stale CMake cache after a move.
   rm -rf "$STATE/colcon"
-  # colcon does not look for packages inside a package folder, hence both base
-  # paths; only the interfaces are installed here (the root package is run from
-  # the source tree).
+  # Only msg_defs/ as base path: it holds the interfaces package alone, so only it
+  # is built and installed here (the root package is run from the source tree).
+  # Not --packages-select: that option comes with colcon-package-selection, which
+  # is not installed, and without it colcon read it as two more base paths and
+  # installed the root package into the venv as well.
   if ! "${build_env[@]}" "$VENV/bin/colcon" --log-base "$STATE/colcon/log" build \
-        --base-paths "$ROOT" "$ROOT/msg_defs" \
-        --packages-select coverage_interfaces \
+        --base-paths "$ROOT/msg_defs" \
         --build-base "$STATE/colcon/build" \
         --install-base "$VENV" --merge-install \
         --cmake-args -DBUILD_TESTING=OFF "-DPython3_EXECUTABLE=$PY" \
@@ -149,6 +154,19 @@ if ! stamp_ok interfaces "$IFACE_KEY"; then
   log "  colcon build done ($((SECONDS - t)) s)"
   stamp_set interfaces "$IFACE_KEY"
 fi
+
+# --- copies of the root package left by earlier set-ups --------------------------------
+# (their colcon call installed coverage_controller and sim_agents into the venv, see step 4)
+SITE="$("$PY" -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')"
+for stale in "$VENV/lib/coverage_controller" "$SITE/coverage_controller" "$SITE/sim_agents" \
+             "$SITE"/coverage_controller-*.egg-info "$VENV/share/coverage_controller" \
+             "$VENV/share/ament_index/resource_index/packages/coverage_controller" \
+             "$VENV/share/colcon-core/packages/coverage_controller"; do
+  if [[ -e "$stale" ]]; then
+    log "removing ${stale#"$VENV"/} (a stale copy of this package installed by an earlier set-up)"
+    rm -rf -- "$stale"
+  fi
+done
 
 # --- 5. check ------------------------------------------------------------------------
 # In a clean environment (as a user's shell would be): import the messages and
@@ -163,6 +181,15 @@ check_for_type_support(CoverageStatus)
   cat "$STATE/check.log" >&2
   rm -f "$STATE/interfaces.stamp"   # rebuild next time
   die "coverage_interfaces does not import in $VENV; run scripts/setup_env.sh --force"
+fi
+# ... and the root package must not import from outside the source tree
+if ! (cd / && env -u PYTHONPATH "$PY" -c '
+import importlib.util, sys
+found = [m for m in ("coverage_controller", "sim_agents") if importlib.util.find_spec(m)]
+sys.exit(f"importable from outside the source tree: {found}" if found else 0)
+') >"$STATE/check.log" 2>&1; then
+  cat "$STATE/check.log" >&2
+  die "$VENV holds a copy of coverage_controller or sim_agents (it would run stale code); remove it and run scripts/setup_env.sh --force"
 fi
 
 stamp_set all "$ALL_KEY"
