@@ -125,10 +125,10 @@ class SimAgentsNode(Node):
         v = declare(self, NODE_PARAMETERS, defaults={
             "agents": list(scenario.agents.names), "rate_hz": 1.0 / sim.dt, "seed": sim.seed,
             "position_noise": sim.position_noise})
-        agents = [a.strip("/") for a in v["agents"]]
+        agents = [a.strip("/") for a in v["agents"] or []]     # `-p agents:=[]` gives no value
         if len(agents) != scenario.agents.n or len(set(agents)) != len(agents) or not all(agents):
             raise ConfigError("agents", f"must be {scenario.agents.n} distinct namespaces (one per agent of "
-                                        f"{scenario.name}), got {list(v['agents'])!r}")
+                                        f"{scenario.name}), got {agents!r}")
         for key in ("rate_hz", "real_time_factor", "cmd_timeout", "max_angular_speed", "lockstep_timeout"):
             if not (math.isfinite(v[key]) and v[key] > 0):
                 raise ConfigError(key, f"must be a positive finite number, got {v[key]!r}")

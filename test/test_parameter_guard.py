@@ -10,6 +10,9 @@ from __future__ import annotations
 
 import itertools
 import os
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 import rclpy
@@ -27,6 +30,7 @@ from coverage_controller.nodes.controller_node import ControllerNode, parameter_
 from sim_agents import sim_node
 from sim_agents.sim_node import SimAgentsNode
 
+ROOT = Path(__file__).resolve().parents[1]
 AGENTS = ["agent_0", "agent_1", "agent_2"]
 _DOMAINS = itertools.count(60 + os.getpid() % 30 * 2)
 
@@ -232,3 +236,27 @@ def test_sim_refuses_a_longer_command_timeout(ctx) -> None:
         assert r.successful and node.cmd_timeout == 0.2
     finally:
         node.destroy_node()
+
+
+def test_setting_the_current_values_again_rebuilds_nothing(ctx) -> None:
+    """``ros2 param load`` of a dump sets every parameter to its value: the core is not rebuilt for that."""
+    node = make_controller(ctx)
+    try:
+        cfg, cbf = node.core.config, node.core.cbf
+        names = [s.name for s in CONTROLLER_TABLE if not s.read_only]
+        results = node.set_parameters([Parameter(n, value=node.get_parameter(n).value) for n in names])
+        assert all(r.successful for r in results)
+        assert node.core.config is cfg and node.core.cbf is cbf
+    finally:
+        node.destroy_node()
+
+
+@pytest.mark.parametrize("module", ["coverage_controller.nodes.controller_node", "sim_agents.sim_node"])
+def test_an_empty_agents_list_on_the_command_line_is_a_one_line_error(module: str) -> None:
+    """``-p agents:=[]`` reaches the node without a value (rcl cannot type an empty list): refused, not a crash."""
+    env = dict(os.environ, PYTHONPATH=str(ROOT), ROS_DOMAIN_ID=str(next(_DOMAINS) % 200 + 1))
+    proc = subprocess.run([sys.executable, "-m", module, "--ros-args", "-p", "agents:=[]"], capture_output=True,
+                          text=True, timeout=120, env=env)
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert proc.returncode == 2 and len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr
+    assert ": error: agents: must be" in lines[0], lines[0]

@@ -187,7 +187,7 @@ def parameter_names() -> set[str]:
 
 
 def _check_node_values(v: dict[str, Any]) -> None:
-    agents = list(v["agents"])
+    agents = list(v["agents"] or [])      # `-p agents:=[]` gives no value (rcl cannot type an empty list)
     if not agents or any(not a or not isinstance(a, str) for a in agents) or len(set(agents)) != len(agents):
         raise ConfigError("agents", f"must be a non-empty list of distinct namespaces, got {agents!r}")
     if v["pose_source"] not in ("odom", "pose"):
@@ -488,6 +488,8 @@ class ControllerNode(Node):
             return
         new = self._core_config(self._current_values())
         old = self.core.config
+        if new == old:
+            return      # the same values again (a `ros2 param load` of a dump): nothing to rebuild, no step delayed
         # Hot swap: the core keeps its maps and rebuilds its CBF filter.  Settings the core bakes in at
         # construction (rasters, detected map) are read-only parameters.
         self.loop.reconfigure(new)
