@@ -3,7 +3,7 @@
 The imports are read with ast from the package's modules (runtime: ``exec_depend``) and from the tests
 (``test_depend``), the standard library left out; each maps to its rosdep key (a ROS package is its own key).
 A Python package without a rosdep key is named in package.xml's ``no-rosdep-key:`` comment instead (a key
-that does not resolve would make ``rosdep install`` fail), and pinned in requirements.txt.
+that does not resolve would make ``rosdep install`` fail), pinned in requirements.txt and named in docs/ros.md.
 The reverse holds too: nothing is declared that nothing uses.
 """
 
@@ -98,12 +98,14 @@ def test_nothing_is_declared_that_nothing_uses() -> None:
     assert not stale, f"package.xml declares {stale}, which nothing imports"
 
 
-def test_packages_without_a_key_are_pinned() -> None:
+def test_packages_without_a_key_are_pinned_and_documented() -> None:
     _, no_key = manifest()
     assert no_key == {"osqp", "mcap", "lz4", "zstandard"}
     pinned = {re.split(r"[=<>\[ ]", ln.strip())[0].lower() for ln in
               (ROOT / "requirements.txt").read_text(encoding="utf-8").splitlines() if ln.strip()
               and not ln.startswith("#")}
+    docs = (ROOT / "docs" / "ros.md").read_text(encoding="utf-8")
     for name in no_key:
         assert name in pinned, f"{name} has no rosdep key and is not pinned in requirements.txt"
+        assert f"`{name}`" in docs, f"docs/ros.md does not say that {name} has no rosdep key"
         assert name in imports(runtime_files()), f"{name} is listed without a key but nothing imports it"

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import itertools
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -26,6 +27,7 @@ from rclpy.parameter_client import AsyncParameterClient
 from ros_support import spin_until, use_local_discovery
 
 from coverage_controller.interface.params import CONTROLLER_TABLE, Guard, hold_problem, loosening
+from coverage_controller.nodes import controller_node
 from coverage_controller.nodes.controller_node import ControllerNode, parameter_specs
 from sim_agents import sim_node
 from sim_agents.sim_node import SimAgentsNode
@@ -87,6 +89,16 @@ def test_guards_are_on_the_safety_settings_and_described() -> None:
     table = {s.name: s for s in CONTROLLER_TABLE}
     assert table["d_min"].descriptor().additional_constraints == "guarded: at run time it may only increase"
     assert sim_node.parameter_specs()["cmd_timeout"].guard is not None
+
+
+def test_docs_list_every_read_only_and_guarded_parameter() -> None:
+    """docs/ros.md names each read-only and each guarded parameter of the nodes, so the list cannot drift."""
+    text = (ROOT / "docs" / "ros.md").read_text(encoding="utf-8")
+    named = set(re.findall(r"`([a-z_]+(?:\.[a-z_]+)?)`", text))
+    for module in (controller_node, sim_node):
+        for spec in module.parameter_specs().values():
+            if spec.read_only or spec.guard is not None:
+                assert spec.name in named, f"docs/ros.md does not name {module.__name__}'s {spec.name}"
 
 
 def test_gamma_is_checked_against_the_command_hold() -> None:
