@@ -1,11 +1,12 @@
 """The ``sim_agents`` node: simulated agents with disk sensors among hidden target areas.
 
-Per agent namespace ``ns`` it publishes ``/<ns>/odom`` (nav_msgs/Odometry,
-pose in ``world_frame``, twist in ``<ns>/base_link``) and ``/<ns>/detection``
-(coverage_interfaces/Detection) and subscribes ``/<ns>/cmd_vel`` (Twist, or
-TwistStamped with ``cmd_vel_stamped``).  It also publishes ``/sim/ground_truth``
+Per agent namespace ``ns`` it publishes ``<ns>/odom`` (nav_msgs/Odometry,
+pose in ``world_frame``, twist in ``<ns>/base_link``) and ``<ns>/detection``
+(coverage_interfaces/Detection) and subscribes ``<ns>/cmd_vel`` (Twist, or
+TwistStamped with ``cmd_vel_stamped``).  It also publishes ``sim/ground_truth``
 (geometry_msgs/PoseArray of the true poses, for observers that measure a run)
-and, with ``publish_clock``, ``/clock``.
+and, with ``publish_clock``, ``/clock``.  The names are relative to the node's
+namespace, but ``/clock`` (:mod:`~coverage_controller.interface.names`).
 
 Dynamics and sensing are :class:`~sim_agents.world.World`'s; unicycle
 kinematics are the core's :class:`~coverage_controller.core.robot_model.RobotModel`'s.  With ``publish_clock`` the
@@ -16,7 +17,7 @@ advances as soon as every agent has sent a command since the last step (and
 the paced time has come).
 With ``hold_until_matched`` time stands still (poses and detections are still
 published) until every agent's ``cmd_vel`` has a publisher, its ``odom`` a
-subscriber, and ``/sim/ground_truth`` has
+subscriber, and ``sim/ground_truth`` has
 ``wait_for_observers`` subscribers, so a graph
 that comes up in pieces starts from the scenario's initial state.  A command
 older than ``cmd_timeout`` (simulated seconds) is replaced by zero.
@@ -47,13 +48,13 @@ from coverage_controller.interface.detection import detection_cdr
 from coverage_controller.interface.frames import base_link, clock_message, time_message
 from coverage_controller.interface.names import (
     CLOCK_TOPIC,
-    GROUND_TRUTH_TOPIC,
+    GROUND_TRUTH,
     ROBOT_QOS,
     STATUS_QOS_DEPTH,
     TRUTH_QOS,
-    agent_topic,
+    agent_name,
 )
-from coverage_controller.interface.params import EXECUTOR_PARAMETER, ParamSpec, declare
+from coverage_controller.interface.params import EXECUTOR_PARAMETER, Guard, ParamSpec, declare, loosening
 from coverage_controller.interface.pose import odometry_cdr, pose_array_cdr
 from coverage_controller.interface.runtime import spin_node, stream_events
 from coverage_controller.interface.twist import velocity_from_cdr
@@ -73,7 +74,8 @@ NODE_PARAMETERS: tuple[ParamSpec, ...] = (
               read_only=True),
     ParamSpec("real_time_factor", float, 1.0, "simulated seconds per wall second (with publish_clock)"),
     ParamSpec("publish_clock", bool, True, "own simulated time: step it and publish /clock", read_only=True),
-    ParamSpec("cmd_timeout", float, 0.5, "a command older than this (s) is replaced by zero"),
+    ParamSpec("cmd_timeout", float, 0.5, "a command older than this (s) is replaced by zero",
+              guard=Guard("higher", "how long a simulated robot keeps moving on its last command")),
     ParamSpec("robot_model", str, HOLONOMIC, "holonomic (cmd linear.x/y) or unicycle (linear.x, angular.z)",
               read_only=True),
     ParamSpec("max_angular_speed", float, 2.0, "unicycle turn-rate limit (rad/s)", read_only=True),
@@ -85,7 +87,7 @@ NODE_PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("hold_until_matched", bool, True, "keep time at 0 until every cmd_vel topic has a publisher and "
               "every odom topic a subscriber",
               read_only=True),
-    ParamSpec("wait_for_observers", int, 0, "also wait for this many subscribers of /sim/ground_truth",
+    ParamSpec("wait_for_observers", int, 0, "also wait for this many subscribers of sim/ground_truth",
               read_only=True),
     ParamSpec("lockstep", bool, False, "with publish_clock: advance only once every agent has sent a command "
               "since the last step (the controller must run at rate_hz); real_time_factor is then an upper bound",
@@ -123,10 +125,10 @@ class SimAgentsNode(Node):
         v = declare(self, NODE_PARAMETERS, defaults={
             "agents": list(scenario.agents.names), "rate_hz": 1.0 / sim.dt, "seed": sim.seed,
             "position_noise": sim.position_noise})
-        agents = [a.strip("/") for a in v["agents"]]
+        agents = [a.strip("/") for a in v["agents"] or []]     # `-p agents:=[]` gives no value
         if len(agents) != scenario.agents.n or len(set(agents)) != len(agents) or not all(agents):
             raise ConfigError("agents", f"must be {scenario.agents.n} distinct namespaces (one per agent of "
-                                        f"{scenario.name}), got {list(v['agents'])!r}")
+                                        f"{scenario.name}), got {agents!r}")
         for key in ("rate_hz", "real_time_factor", "cmd_timeout", "max_angular_speed", "lockstep_timeout"):
             if not (math.isfinite(v[key]) and v[key] > 0):
                 raise ConfigError(key, f"must be a positive finite number, got {v[key]!r}")
@@ -163,16 +165,16 @@ class SimAgentsNode(Node):
         cmd_type = TwistStamped if v["cmd_vel_stamped"] else Twist
         self._stamped = cmd_type is TwistStamped       # raw: read from the bytes (velocity_from_cdr)
         self._cmd_subs = [
-            self.create_subscription(cmd_type, agent_topic(ns, "cmd_vel"), partial(self._on_cmd, i), ROBOT_QOS,
+            self.create_subscription(cmd_type, agent_name(ns, "cmd_vel"), partial(self._on_cmd, i), ROBOT_QOS,
                                      event_callbacks=stream_events(i, publisher=False), raw=True)
             for i, ns in enumerate(agents)]
-        self.odom_pubs = [self.create_publisher(Odometry, agent_topic(ns, "odom"), ROBOT_QOS,
+        self.odom_pubs = [self.create_publisher(Odometry, agent_name(ns, "odom"), ROBOT_QOS,
                                                 event_callbacks=stream_events(i, publisher=True))
                           for i, ns in enumerate(agents)]
-        self.det_pubs = [self.create_publisher(Detection, agent_topic(ns, "detection"), ROBOT_QOS,
+        self.det_pubs = [self.create_publisher(Detection, agent_name(ns, "detection"), ROBOT_QOS,
                                                event_callbacks=stream_events(i, publisher=True))
                          for i, ns in enumerate(agents)]
-        self.truth_pub = self.create_publisher(PoseArray, GROUND_TRUTH_TOPIC, TRUTH_QOS)
+        self.truth_pub = self.create_publisher(PoseArray, GROUND_TRUTH, TRUTH_QOS)
         self._base_links = [base_link(ns) for ns in agents]
         self.clock_pub = self.create_publisher(ClockMsg, CLOCK_TOPIC, STATUS_QOS_DEPTH) if self.publish_clock else None
         self.add_on_set_parameters_callback(self._on_set_parameters)
@@ -199,7 +201,10 @@ class SimAgentsNode(Node):
             if p.name in positive and not (math.isfinite(p.value) and p.value > 0):
                 return SetParametersResult(successful=False,
                                            reason=f"{p.name}: must be a positive finite number, got {p.value!r}")
-        return SetParametersResult(successful=True)
+        specs = parameter_specs()
+        current = {p.name: self.get_parameter(p.name).value for p in params if p.name in specs}
+        reason = loosening(current, {p.name: p.value for p in params}, specs)
+        return SetParametersResult(successful=not reason, reason=reason)
 
     def _after_set_parameters(self, params: list[Parameter]) -> None:
         self.cmd_timeout = self.get_parameter("cmd_timeout").value

@@ -1,15 +1,16 @@
 """The central ``controller`` node: agents' poses and detections in, velocity commands out.
 
-Subscribes, per agent namespace ``ns``:
-  ``/<ns>/odom`` (nav_msgs/Odometry) or ``/<ns>/pose`` (geometry_msgs/PoseStamped), by ``pose_source``;
-  ``/<ns>/detection`` (coverage_interfaces/Detection).
+Every name is relative to the node's namespace (``/team1/agent_0/odom`` under ``/team1``) but
+``/diagnostics`` (:mod:`~coverage_controller.interface.names`).  Subscribes, per agent namespace ``ns``:
+  ``<ns>/odom`` (nav_msgs/Odometry) or ``<ns>/pose`` (geometry_msgs/PoseStamped), by ``pose_source``;
+  ``<ns>/detection`` (coverage_interfaces/Detection).
 Publishes:
-  ``/<ns>/cmd_vel`` (geometry_msgs/Twist, or TwistStamped with ``cmd_vel_stamped``);
-  ``/coverage/status`` (coverage_interfaces/CoverageStatus), every step;
-  ``/coverage/markers`` (visualization_msgs/MarkerArray) and ``/coverage/density``
+  ``<ns>/cmd_vel`` (geometry_msgs/Twist, or TwistStamped with ``cmd_vel_stamped``);
+  ``coverage/status`` (coverage_interfaces/CoverageStatus), every step;
+  ``coverage/markers`` (visualization_msgs/MarkerArray) and ``coverage/density``
   (nav_msgs/OccupancyGrid), at ``viz_rate_hz`` when enabled;
-  ``/diagnostics`` (diagnostic_msgs/DiagnosticArray): step time, the latency from the
-  latest odometry receipt to the last command publication, dropped-message counts.
+  ``/diagnostics`` (diagnostic_msgs/DiagnosticArray, status ``<node>: coverage step``): step time, the
+  latency from the latest odometry receipt to the last command publication, dropped-message counts.
 
 Subscription callbacks only convert and store; a timer at ``rate_hz`` on the
 node's clock (simulated time under ``use_sim_time``) runs the core's step.  The
@@ -82,22 +83,26 @@ from ..interface.detection import report_from_cdr
 from ..interface.frames import base_link
 from ..interface.names import (
     COMMAND_QOS,
-    DENSITY_TOPIC,
+    DENSITY,
     DIAGNOSTICS_TOPIC,
     INPUT_QOS,
-    MARKERS_TOPIC,
+    MARKERS,
+    STATUS,
     STATUS_QOS_DEPTH,
-    STATUS_TOPIC,
-    agent_topic,
+    agent_name,
+    diagnostic_name,
 )
 from ..interface.params import (
     CONTROLLER_TABLE,
     EXECUTOR_PARAMETER,
+    Guard,
     ParamSpec,
     config_from_values,
     controller_values,
     declare,
+    hold_problem,
     load_controller_view,
+    loosening,
     validate_update,
 )
 from ..interface.pose import pose_from_cdr
@@ -124,27 +129,34 @@ NODE_PARAMETERS: tuple[ParamSpec, ...] = (
               "through a look-ahead point)", read_only=True),
     ParamSpec("lookahead", float, 0.1, "look-ahead distance l (m) of the unicycle mapping; d_min given to the "
               "core is d_min + 2 l", read_only=True),
-    ParamSpec("max_angular_speed", float, 2.0, "unicycle angular speed limit (rad/s)"),
-    ParamSpec("pose_source", str, "odom", "odom: /<ns>/odom (nav_msgs/Odometry); pose: /<ns>/pose "
+    ParamSpec("max_angular_speed", float, 2.0, "unicycle angular speed limit (rad/s) the robots can follow",
+              guard=Guard("higher", "the turn-rate limit the robots can follow")),
+    ParamSpec("pose_source", str, "odom", "odom: <ns>/odom (nav_msgs/Odometry); pose: <ns>/pose "
               "(geometry_msgs/PoseStamped)", read_only=True),
-    ParamSpec("publish_markers", bool, True, "publish /coverage/markers (MarkerArray)"),
-    ParamSpec("publish_density", bool, True, "publish /coverage/density (OccupancyGrid)"),
+    ParamSpec("publish_markers", bool, True, "publish coverage/markers (MarkerArray)"),
+    ParamSpec("publish_density", bool, True, "publish coverage/density (OccupancyGrid)"),
     ParamSpec("viz_rate_hz", float, 2.0, "rate of the markers and the density grid (Hz)", read_only=True),
     ParamSpec("actuation_delay", float, -1.0, "seconds from a step until its command acts at the robots, during "
               "which they move under the previous one (every safety radius grows by max_speed x this); "
-              "negative: automatic, one control period plus the longest recent step time on the node's clock"),
+              "negative: automatic, one control period plus the longest recent step time on the node's clock",
+              guard=Guard("lower", "the safety radius grown by max_speed x the delay (an automatic delay counts "
+                                   "as its value now)")),
     ParamSpec("future_stamp_tolerance", float, 0.1, "a pose stamped up to this far (s) ahead of the controller's "
               "clock is taken at its stamp (clocks agree to within this); further ahead the receipt time is used "
-              "and the stamp counted as bad"),
+              "and the stamp counted as bad", guard=Guard("higher", "how far ahead of the clock a pose stamp is "
+                                                                    "believed")),
     ParamSpec("input_grace", float, 0.25, "under use_sim_time: wall seconds a due step waits for a new pose of "
               "every fresh agent before it runs on the poses it has (a simulated clock can run ahead of the "
               "messages of its time)"),
-    ParamSpec("wait_for_status_readers", int, 0, "before its first step, wait until /coverage/status has this "
+    ParamSpec("wait_for_status_readers", int, 0, "before its first step, wait until coverage/status has this "
               "many matched subscribers, seen from the publisher (a recorder: the recording has the first step)",
               range=(0, 1000), read_only=True),
     ParamSpec("wait_for_cmd_readers", int, 0, "before its first step, wait until every cmd_vel has this many "
               "matched subscribers, seen from the publishers (a simulator and a recorder: 2)", range=(0, 1000),
               read_only=True),
+    ParamSpec("allow_loosening", bool, False, "accept run-time parameter changes that loosen a guarded safety "
+              "setting (d_min down, gamma up, ...; each logged as a warning); read-only, so only the operator's "
+              "start-up configuration can allow it", read_only=True),
     EXECUTOR_PARAMETER,
 )
 
@@ -175,7 +187,7 @@ def parameter_names() -> set[str]:
 
 
 def _check_node_values(v: dict[str, Any]) -> None:
-    agents = list(v["agents"])
+    agents = list(v["agents"] or [])      # `-p agents:=[]` gives no value (rcl cannot type an empty list)
     if not agents or any(not a or not isinstance(a, str) for a in agents) or len(set(agents)) != len(agents):
         raise ConfigError("agents", f"must be a non-empty list of distinct namespaces, got {agents!r}")
     if v["pose_source"] not in ("odom", "pose"):
@@ -243,6 +255,8 @@ class ControllerNode(Node):
         self.viz_period: float = 1.0 / v["viz_rate_hz"]
         self.actuation_delay: float = v["actuation_delay"]
         self.input_grace: float = v["input_grace"]
+        self.allow_loosening: bool = v["allow_loosening"]
+        self._loosened = ""                                 # a loosening accepted (allow_loosening), to log once set
         counts = (v["wait_for_status_readers"], v["wait_for_cmd_readers"])
         self._readers_needed: tuple[int, int] | None = counts if any(counts) else None
         # the scenario's settings are the defaults of the parameters; overrides win
@@ -250,6 +264,9 @@ class ControllerNode(Node):
         values = declare(self, CONTROLLER_TABLE, defaults=controller_values(self._base))
         self.sim_time: bool = bool(self.get_parameter("use_sim_time").value)
         config = self._core_config(values)
+        # how long the robots hold each command: the start-up control period (what they were set up for); a
+        # faster rate at run time does not shorten it (hold_problem)
+        self.command_hold: float = config.period
         # a unicycle's turn-rate limit is two rows per agent inside the CBF-QP (clipping it afterwards would
         # move the look-ahead point off the filtered command and break its barrier)
         self.loop = ControlLoop(config, robot=self.robot, sim_time=self.sim_time,
@@ -279,18 +296,21 @@ class ControllerNode(Node):
         # raw subscriptions, read from their bytes (pose_from_cdr, report_from_cdr): rclpy's generated classes
         # took 37 us an Odometry, 400 messages a step at 200 agents
         for i, ns in enumerate(self.agents):
-            self.create_subscription(pose_type, agent_topic(ns, pose_topic), partial(self._on_pose, i), INPUT_QOS,
+            self.create_subscription(pose_type, agent_name(ns, pose_topic), partial(self._on_pose, i), INPUT_QOS,
                                      event_callbacks=stream_events(i, publisher=False), raw=True)
-            self.create_subscription(Detection, agent_topic(ns, "detection"), partial(self._on_detection, i),
+            self.create_subscription(Detection, agent_name(ns, "detection"), partial(self._on_detection, i),
                                      INPUT_QOS, event_callbacks=stream_events(i, publisher=False), raw=True)
-        self.cmd_pubs = [self.create_publisher(TwistStamped if self.stamped else Twist, agent_topic(ns, "cmd_vel"),
+        # relative names: the node's namespace moves the whole team; /diagnostics stays absolute (one aggregated
+        # topic per domain), the status on it named after this node
+        self.cmd_pubs = [self.create_publisher(TwistStamped if self.stamped else Twist, agent_name(ns, "cmd_vel"),
                                                COMMAND_QOS, event_callbacks=stream_events(i, publisher=True))
                          for i, ns in enumerate(self.agents)]
         self._base_links = [base_link(ns) for ns in self.agents]
-        self.status_pub = self.create_publisher(CoverageStatus, STATUS_TOPIC, STATUS_QOS_DEPTH)
-        self.markers_pub = self.create_publisher(MarkerArray, MARKERS_TOPIC, STATUS_QOS_DEPTH)
-        self.density_pub = self.create_publisher(OccupancyGrid, DENSITY_TOPIC, STATUS_QOS_DEPTH)
+        self.status_pub = self.create_publisher(CoverageStatus, STATUS, STATUS_QOS_DEPTH)
+        self.markers_pub = self.create_publisher(MarkerArray, MARKERS, STATUS_QOS_DEPTH)
+        self.density_pub = self.create_publisher(OccupancyGrid, DENSITY, STATUS_QOS_DEPTH)
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, STATUS_QOS_DEPTH)
+        self._diagnostic_name = diagnostic_name(self.get_fully_qualified_name())
 
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.add_post_set_parameters_callback(self._after_set_parameters)
@@ -403,15 +423,40 @@ class ControllerNode(Node):
         return {s.name: self.get_parameter(s.name).value for s in CONTROLLER_TABLE}
 
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
+        """Validate a set of changes (one, or an atomic set): every value, then the safety guard.
+
+        The guard (:func:`~.params.loosening`) compares each guarded value with the current one and refuses
+        a loosening (unless ``allow_loosening`` was given at start-up); every derived condition is checked
+        on the values the set leaves, against what the robots do: ``gamma`` against the longer of the new
+        period and the start-up command hold (:func:`~.params.hold_problem`).
+        """
         update = {p.name: p.value for p in params}
+        self._loosened = ""
         for key in ("max_angular_speed", "actuation_delay", "future_stamp_tolerance", "input_grace"):
             if key in update:
                 reason = _node_value_problem(key, update[key])
                 if reason:
                     return SetParametersResult(successful=False, reason=f"{key}: {reason}")
-        _, reason = validate_update(self._current_values(), update, base=self._base,
-                                    d_min_inflation=self.robot.d_min_inflation)
-        return SetParametersResult(successful=not reason, reason=reason)
+        if "use_sim_time" in update and update["use_sim_time"] != self.sim_time:
+            return SetParametersResult(successful=False, reason="use_sim_time: read-only once the controller runs "
+                                       "(its stamp policy and the QP's time limit were set for the clock it had)")
+        current = self._current_values()
+        config, reason = validate_update(current, update, base=self._base, d_min_inflation=self.robot.d_min_inflation)
+        if config is None:
+            return SetParametersResult(successful=False, reason=reason)
+        reason = hold_problem(config.gamma, config.period, self.command_hold)
+        if reason:
+            return SetParametersResult(successful=False, reason=reason)
+        specs = parameter_specs()
+        guarded = {k: self.get_parameter(k).value for k in update if k in specs and specs[k].guard is not None}
+        if "actuation_delay" in update:      # an automatic delay (negative) counts as the value it has now
+            guarded["actuation_delay"] = self._actuation_delay()
+            update = {**update, "actuation_delay": self._actuation_delay(update["actuation_delay"])}
+        reason = loosening(guarded, update, specs)
+        if reason and not self.allow_loosening:
+            return SetParametersResult(successful=False, reason=reason)
+        self._loosened = reason
+        return SetParametersResult(successful=True)
 
     def _core_config(self, values: dict[str, Any]) -> Any:
         """The core's configuration from the parameter values.
@@ -429,6 +474,9 @@ class ControllerNode(Node):
 
     def _after_set_parameters(self, params: list[Parameter]) -> None:
         names = {p.name for p in params}
+        if self._loosened:
+            self.get_logger().warn(f"allow_loosening is true, so this change was taken: {self._loosened}")
+            self._loosened = ""
         self.robot = replace(self.robot, max_angular_speed=self.get_parameter("max_angular_speed").value)
         self.loop.reconfigure(robot=self.robot,
                               future_stamp_tolerance=self.get_parameter("future_stamp_tolerance").value)
@@ -440,6 +488,8 @@ class ControllerNode(Node):
             return
         new = self._core_config(self._current_values())
         old = self.core.config
+        if new == old:
+            return      # the same values again (a `ros2 param load` of a dump): nothing to rebuild, no step delayed
         # Hot swap: the core keeps its maps and rebuilds its CBF filter.  Settings the core bakes in at
         # construction (rasters, detected map) are read-only parameters.
         self.loop.reconfigure(new)
@@ -483,9 +533,11 @@ class ControllerNode(Node):
         if self._due_wall is not None and time.perf_counter() - self._due_wall >= self.input_grace:
             self._step()
 
-    def _actuation_delay(self) -> float:
-        if self.actuation_delay >= 0:
-            return self.actuation_delay
+    def _actuation_delay(self, value: float | None = None) -> float:
+        """The delay a step adds (``value``: of that ``actuation_delay`` setting; default the current one)."""
+        setting = self.actuation_delay if value is None else value
+        if setting >= 0:
+            return setting
         return self.core.config.period + (max(self._compute) if self._compute else 0.0)
 
     # ------------------------------------------------------------------ the step
@@ -500,8 +552,8 @@ class ControllerNode(Node):
     def _check_inputs(self) -> None:
         if self._readers_needed is not None and not self._readers_matched():
             status, cmd = self._readers_needed
-            self.get_logger().warn(f"waiting for {status} subscribers of /coverage/status and {cmd} of every cmd_vel "
-                                   "(wait_for_status_readers, wait_for_cmd_readers): not commanding yet")
+            self.get_logger().warn(f"waiting for {status} subscribers of {self.status_pub.topic_name} and {cmd} of "
+                                   "every cmd_vel (wait_for_status_readers, wait_for_cmd_readers): not commanding yet")
         if self.sim_time and self.get_clock().now().nanoseconds == 0:
             self.get_logger().warn("use_sim_time is true but no /clock has arrived: not commanding")
             return
@@ -561,7 +613,7 @@ class ControllerNode(Node):
             bad_stamps=self.counts["bad_stamps"], pose_times=out.pose_times,
             detection_stamps_ns=out.detection_stamps_ns, actuation_delay_s=delay))
         self.diag_pub.publish(diagnostics_message(
-            name="coverage_controller", stamp=stamp, ok=bool(diag.qp_ok and state.active.all() and not _any(diag.held)),
+            name=self._diagnostic_name, stamp=stamp, ok=bool(diag.qp_ok and state.active.all() and not _any(diag.held)),
             message=diag.qp_status,
             values={"step": self.steps, "step_time_ms": diag.step_time_s * 1e3,
                     "node_step_time_ms": (wall_pub - wall0) * 1e3,
