@@ -4,8 +4,10 @@
 :class:`~.controller.CoverageController`: the stamp policy (which time a pose
 is taken at), the :class:`~.health.AgentTracker` (fresh, stale, dropped,
 missing agents), the latest report of each agent, the robot model (the point
-the core controls, the QP rows, the body-frame mapping) and the output guard.
-The controller node drives it from a timer, the headless runner from a
+the core controls, the QP rows, the body-frame mapping), the output guard and
+the :class:`~.health.PeerMonitor` (poses checked against the agent's own
+motion and its commands, reports against its pose: the rules of
+``docs/faults.md``).  The controller node drives it from a timer, the headless runner from a
 for-loop and ``covctl check`` from a bag, so a live run, a headless run and a
 re-run of a recording compute their commands with the same code.
 """
@@ -23,7 +25,7 @@ from .config import ControllerConfig
 from .controller import CoverageController, StepDiagnostics
 from .detected import SensorReport
 from .errors import ConfigError, StateError
-from .health import AgentTracker, TrackState
+from .health import AgentTracker, PeerChecks, PeerMonitor, PoseCheck, TrackState
 from .robot_model import RobotModel
 
 __all__ = ["ControlLoop", "LoopStep", "PoseVerdict", "StampPolicy"]
@@ -81,19 +83,26 @@ class PoseVerdict:
     Attributes
     ----------
     accepted : bool
-        False: stamped before the agent's previous pose (refused).
     time : float
         The time it was taken at.
     previous : float
         The agent's previous pose time (-inf: none).
     note : str
         :meth:`StampPolicy.take`'s note.
+    refused : str
+        Why it was refused: ``""`` (accepted), ``"older"`` (stamped before
+        the agent's previous pose) or ``"implausible"`` (farther from it than
+        the agent could have moved: :attr:`check`).
+    check : PoseCheck or None
+        The consistency check (None when refused as older).
     """
 
     accepted: bool
     time: float
     previous: float
     note: str
+    refused: str = ""
+    check: PoseCheck | None = None
 
 
 @dataclass(frozen=True)
@@ -123,6 +132,11 @@ class LoopStep:
         Rows the output guard zeroed or clamped.
     error : str
         ``""``, or why the step failed (one line).
+    refused_reports : tuple of (int, float, float)
+        ``(agent, distance, allowed)`` of each report dropped because its
+        origin lies farther from the agent's tracked pose than it could be.
+    hold : str
+        ``""``, or why every agent was held still this step (the caller's ``hold``).
     """
 
     t: float
@@ -137,6 +151,8 @@ class LoopStep:
     non_finite: np.ndarray
     clamped: np.ndarray
     error: str = ""
+    refused_reports: tuple[tuple[int, float, float], ...] = ()
+    hold: str = ""
 
 
 class ControlLoop:
@@ -153,20 +169,24 @@ class ControlLoop:
         The clock is simulated time (stamp policy).
     future_stamp_tolerance : float
         Seconds (stamp policy).
+    checks : PeerChecks, optional
+        The tolerances of the peer checks (default :class:`PeerChecks`).
 
     Attributes
     ----------
     controller : CoverageController
     tracker : AgentTracker
+    monitor : PeerMonitor
     yaws : (N,) float
         Heading of each agent's latest accepted pose.
     counts : collections.Counter
-        ``refused_poses`` (stamped before the previous one), ``unstamped``, ``future_stamps``,
-        ``late_poses``, ``clock_jumps``, ``step_errors``, ``non_finite_outputs``, ``clamped_outputs``.
+        ``refused_poses`` (stamped before the previous one), ``implausible_poses``, ``reanchored_poses``,
+        ``implausible_reports``, ``unstamped``, ``future_stamps``, ``late_poses``, ``clock_jumps``,
+        ``step_errors``, ``non_finite_outputs``, ``clamped_outputs``.
     """
 
     def __init__(self, config: ControllerConfig, *, robot: RobotModel | None = None, sim_time: bool = True,
-                 future_stamp_tolerance: float = 0.1) -> None:
+                 future_stamp_tolerance: float = 0.1, checks: PeerChecks | None = None) -> None:
         self.robot = robot if robot is not None else RobotModel()
         self.controller = CoverageController(config, extra_rows=self.robot.extra_rows)
         self.n = config.n_agents
@@ -174,6 +194,7 @@ class ControlLoop:
                                     dropout_timeout=config.dropout_timeout, max_speed=config.max_speed)
         self.stamps = StampPolicy(sim_time=sim_time, future_tolerance=float(future_stamp_tolerance),
                                   stale_timeout=config.stale_timeout)
+        self.monitor = PeerMonitor(self.n, max_speed=config.max_speed, period=config.period, checks=checks)
         self.yaws = np.zeros(self.n)
         self.counts: Counter[str] = Counter()
         self._reports: dict[int, tuple[SensorReport, int]] = {}
@@ -189,7 +210,7 @@ class ControlLoop:
         return self._last_now
 
     def reconfigure(self, config: ControllerConfig | None = None, *, robot: RobotModel | None = None,
-                    future_stamp_tolerance: float | None = None) -> None:
+                    future_stamp_tolerance: float | None = None, checks: PeerChecks | None = None) -> None:
         """Take new settings at run time, keeping the maps and the agents' state.
 
         Raises
@@ -206,6 +227,9 @@ class ControlLoop:
             self.controller.reconfigure(config)
             self.tracker.stale_timeout, self.tracker.dropout_timeout = config.stale_timeout, config.dropout_timeout
             self.stamps = replace(self.stamps, stale_timeout=config.stale_timeout)
+            self.monitor.period = config.period
+        if checks is not None:
+            self.monitor.checks = checks
         if future_stamp_tolerance is not None:
             self.stamps = replace(self.stamps, future_tolerance=float(future_stamp_tolerance))
 
@@ -222,6 +246,7 @@ class ControlLoop:
         if jumped:
             self.counts["clock_jumps"] += 1
             self.tracker.rebase(now - self.tracker.stale_timeout - CLOCK_JUMP_S)
+            self.monitor.rebase()
         self._last_now = now
         return jumped
 
@@ -235,16 +260,30 @@ class ControlLoop:
         elif note == "late":
             self.counts["late_poses"] += 1
         previous = float(self.tracker.stamp[agent])
-        return PoseVerdict(accepted=self.pose_at(agent, pose, t), time=t, previous=previous, note=note)
+        refused, check = self._take(agent, pose, t)
+        return PoseVerdict(accepted=not refused, time=t, previous=previous, note=note, refused=refused, check=check)
 
     def pose_at(self, agent: int, pose: Sequence[float] | np.ndarray, t: float) -> bool:
-        """Take a pose ``(x, y, yaw)`` at time ``t`` (already decided); False if older than the agent's last."""
+        """Take a pose ``(x, y, yaw)`` at time ``t`` (already decided); False if refused (older than the agent's
+        last, or farther from it than the agent could have moved)."""
+        return not self._take(agent, pose, t)[0]
+
+    def _take(self, agent: int, pose: Sequence[float] | np.ndarray, t: float) -> tuple[str, PoseCheck | None]:
         xyyaw = np.asarray(pose, dtype=float).reshape(3)
-        if not self.tracker.seen(agent, t, self.robot.core_points(xyyaw)[0]):
+        if t < self.tracker.stamp[agent]:
+            self.tracker.rejected_backwards += 1
             self.counts["refused_poses"] += 1
-            return False
+            return "older", None
+        check = self.monitor.check_pose(agent, t, xyyaw[:2])
+        if not check.accepted:
+            self.counts["implausible_poses"] += 1
+            return "implausible", check
+        self.counts["reanchored_poses"] += int(check.reanchored)
+        point = self.robot.core_points(xyyaw)[0]
+        self.tracker.seen(agent, t, point)
+        self.monitor.accepted(agent, t, xyyaw, point)
         self.yaws[agent] = xyyaw[2]
-        return True
+        return "", check
 
     def report(self, agent: int, report: SensorReport, stamp_ns: int) -> None:
         """Keep ``report`` (header stamp ``stamp_ns``) for the next step; it replaces an unfolded one of the agent.
@@ -264,7 +303,45 @@ class ControlLoop:
 
     # ------------------------------------------------------------------ the step
 
-    def step(self, now: float, *, actuation_delay: float = 0.0) -> LoopStep:
+    def _held_state(self, state: TrackState, now: float, hold: str) -> TrackState:
+        """The tracker's state with the monitor's inconsistent and uncontrolled agents held (and all, on ``hold``)."""
+        known = np.all(np.isfinite(state.positions), axis=1)
+        inconsistent = self.monitor.inconsistent(now) & known
+        uncontrolled = self.monitor.uncontrolled & known
+        if not (inconsistent.any() or uncontrolled.any() or hold):
+            return state
+        active = state.active & ~inconsistent & ~uncontrolled
+        if hold:
+            active[:] = False
+        extra = state.extra_radius.copy()
+        # an agent that does not follow its commands may move at full speed until the next step
+        extra[uncontrolled] += self.config.max_speed * self.config.period
+        return replace(state, active=active, extra_radius=extra,
+                       inconsistent=tuple(np.flatnonzero(inconsistent).tolist()),
+                       uncontrolled=tuple(np.flatnonzero(uncontrolled).tolist()))
+
+    def _checked_reports(self) -> tuple[tuple[SensorReport, ...], np.ndarray, tuple[tuple[int, float, float], ...]]:
+        """The reports to fold now: those of agents with a pose, whose origin fits it; the others' wait."""
+        folded = np.zeros(self.n, dtype=np.int64)
+        reports = []
+        refused = []
+        waiting: dict[int, tuple[SensorReport, int]] = {}
+        body_t = self.monitor.body_t
+        for i, (r, stamp_ns) in self._reports.items():
+            if not np.isfinite(body_t[i]):
+                waiting[i] = (r, stamp_ns)           # no pose yet to check it against: kept for a later step
+                continue
+            ok, distance, allowed = self.monitor.report_check(i, r.origin, stamp_ns * 1e-9)
+            if not ok:
+                self.counts["implausible_reports"] += 1
+                refused.append((i, distance, allowed))
+                continue
+            folded[i] = stamp_ns
+            reports.append(r)
+        self._reports = waiting
+        return tuple(reports), folded, tuple(refused)
+
+    def step(self, now: float, *, actuation_delay: float = 0.0, hold: str = "") -> LoopStep:
         """One control step at time ``now``.
 
         Parameters
@@ -275,6 +352,10 @@ class ControlLoop:
             Seconds until a command computed now acts at the robots (every
             known agent's safety radius grows by ``max_speed`` times this);
             0 when a command acts at once (headless, lockstep).
+        hold : str
+            Non-empty: every agent is held still this step (a fixed obstacle,
+            zero command), e.g. while the clock is not trusted; the reports
+            are folded all the same.
 
         Returns
         -------
@@ -283,13 +364,10 @@ class ControlLoop:
             says why in ``error``; it never raises.
         """
         self.note_clock(now)
-        state = self.tracker.state(now, actuation_delay=actuation_delay)
+        self.monitor.follow(now)
+        state = self._held_state(self.tracker.state(now, actuation_delay=actuation_delay), now, hold)
         pose_times = self.tracker.stamp.copy()
-        folded = np.zeros(self.n, dtype=np.int64)
-        for i, (_, stamp_ns) in self._reports.items():
-            folded[i] = stamp_ns
-        reports = tuple(r for r, _ in self._reports.values())
-        self._reports = {}
+        reports, folded, refused = self._checked_reports()
         zero = np.zeros((self.n, 3))
         try:
             u, diag = self.controller.step(state.positions, reports, now, active=state.active,
@@ -298,23 +376,27 @@ class ControlLoop:
         except StateError as exc:
             # raised while checking the positions, before the reports were folded: keep what they saw
             self.controller.observe(reports)
-            return self._failed(now, state, reports, pose_times, folded, actuation_delay, zero, exc)
+            return self._failed(now, state, reports, pose_times, folded, actuation_delay, zero, exc, refused, hold)
         except Exception as exc:  # noqa: BLE001 - the last line before the robots: a failed step stops them, says why
-            return self._failed(now, state, reports, pose_times, folded, actuation_delay, zero, exc)
+            return self._failed(now, state, reports, pose_times, folded, actuation_delay, zero, exc, refused, hold)
         u[~state.active] = 0.0
         guarded = self.robot.guard(self.robot.to_body(u, self.yaws), max_speed=self.config.max_speed)
         self.counts["non_finite_outputs"] += int(guarded.non_finite.sum())
         self.counts["clamped_outputs"] += int(guarded.clamped.sum())
+        self.monitor.commanded(now, np.where(guarded.non_finite[:, None], 0.0, u))
         return LoopStep(t=float(now), velocities=guarded.velocities, commands=u, diagnostics=diag, state=state,
                         reports=reports, pose_times=pose_times, detection_stamps_ns=folded,
                         actuation_delay=float(actuation_delay), non_finite=guarded.non_finite,
-                        clamped=guarded.clamped)
+                        clamped=guarded.clamped, refused_reports=refused, hold=hold)
 
     def _failed(self, now: float, state: TrackState, reports: tuple[SensorReport, ...], pose_times: np.ndarray,
-                folded: np.ndarray, delay: float, zero: np.ndarray, exc: BaseException) -> LoopStep:
+                folded: np.ndarray, delay: float, zero: np.ndarray, exc: BaseException,
+                refused: tuple[tuple[int, float, float], ...], hold: str) -> LoopStep:
         self.counts["step_errors"] += 1
         none = np.zeros(self.n, dtype=bool)
+        self.monitor.commanded(now, np.zeros((self.n, 2)))
         return LoopStep(t=float(now), velocities=zero, commands=np.zeros((self.n, 2)), diagnostics=None,
                         state=state, reports=reports, pose_times=pose_times, detection_stamps_ns=folded,
                         actuation_delay=float(delay), non_finite=none, clamped=none.copy(),
-                        error=f"{type(exc).__name__}: {' '.join(str(exc).split())}")
+                        error=f"{type(exc).__name__}: {' '.join(str(exc).split())}", refused_reports=refused,
+                        hold=hold)
