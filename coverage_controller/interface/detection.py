@@ -3,7 +3,9 @@
 A detection is refused with a one-line reason when its header or origin is
 unusable; garbage regions (fewer than 3 points, non-finite coordinates, no
 area) are dropped and counted.  The limits below keep a flood of vertices
-from stalling the control step.
+from stalling the control step, and they are checked on the bytes before
+anything else is read (:func:`detection_problem`): a refusal costs a few
+microseconds whatever the message holds.
 """
 
 from __future__ import annotations
@@ -24,8 +26,8 @@ from .frames import COORDINATE_LIMIT, Reason, header, header_stamp_ns, nanosecon
 if TYPE_CHECKING:  # the generated package exists only once coverage_interfaces is built
     from coverage_interfaces.msg import Detection
 
-__all__ = ["MAX_RADIUS_FACTOR", "MAX_REGIONS", "MAX_REGION_POINTS", "detection_cdr", "detection_to_report",
-           "report_from_cdr", "report_to_detection"]
+__all__ = ["MAX_DETECTION_BYTES", "MAX_RADIUS_FACTOR", "MAX_REGIONS", "MAX_REGION_POINTS", "detection_cdr",
+           "detection_problem", "detection_to_report", "report_from_cdr", "report_to_detection"]
 
 #: a detection may carry at most this many regions, each of at most this many points (a flood of vertices
 #: would stall the control step); more is refused (regions) or dropped (points of one region)
@@ -34,15 +36,52 @@ MAX_REGION_POINTS = 4096
 #: a reported footprint radius above this multiple of the configured one is refused: a report claims what its
 #: footprint holds, and an absurd footprint would clear the whole detected map
 MAX_RADIUS_FACTOR = 4.0
+#: the largest detection that can be valid: MAX_REGIONS regions of MAX_REGION_POINTS points (12 bytes each),
+#: and 4 kB of header, agent name and fixed fields; larger bytes are refused unread
+MAX_DETECTION_BYTES = 4096 + MAX_REGIONS * (4 + 12 * MAX_REGION_POINTS)
 
 _ORIGIN_RADIUS = struct.Struct("<4d")
+
+
+def detection_problem(data: bytes, *, expected_agent: str | None = None,
+                      expected_frame: str | None = None) -> Reason:
+    """Why the bytes of a ``coverage_interfaces/Detection`` are refused before they are decoded, or None.
+
+    Reads only the size, the header, the agent name and the number of
+    regions (a few microseconds: a 40 kB detection of 1,000 regions took
+    9.6 ms to decode before it was refused).  None also when the bytes are
+    not of the plain layout: :func:`report_from_cdr` then decides.
+    """
+    if len(data) > MAX_DETECTION_BYTES:
+        return f"{len(data)} bytes (at most {MAX_DETECTION_BYTES})"
+    try:
+        body = _cdr.body(data)
+        _sec, _nanosec, frame_id, off = _cdr.header_fields(body)
+        agent, off = _cdr.string(body, off)
+        off = (off + 1 + 7) & ~7
+        (k,) = _cdr.U32.unpack_from(body, off + 32)
+    except _cdr.FAST_ERRORS:
+        return None
+    return _header_problem(agent, frame_id, expected_agent, expected_frame) or (
+        f"{k} regions (at most {MAX_REGIONS})" if k > MAX_REGIONS else None)
+
+
+def _header_problem(agent: str, frame_id: str, expected_agent: str | None, expected_frame: str | None) -> Reason:
+    if expected_agent is not None and agent != expected_agent:
+        return f"agent {agent!r} on the topic of {expected_agent!r}"
+    if expected_frame is not None and frame_id != expected_frame:
+        return f"frame_id {frame_id!r} is not the world frame {expected_frame!r}"
+    return None
 
 
 def report_from_cdr(data: bytes, *, agent_index: int, expected_agent: str | None = None,
                     expected_frame: str | None = None, default_radius: float = 0.0
                     ) -> tuple[SensorReport | None, int | None, Reason, int]:
     """:func:`detection_to_report` of the bytes of a ``coverage_interfaces/Detection``: ``(report, stamp_ns,
-    reason, dropped_polygons)``; the stamp is None when the bytes are no detection."""
+    reason, dropped_polygons)``; the stamp is None when the bytes are no detection (or are refused unread:
+    :func:`detection_problem`)."""
+    if len(data) > MAX_DETECTION_BYTES:
+        return None, None, f"{len(data)} bytes (at most {MAX_DETECTION_BYTES})", 0
     try:
         body = _cdr.body(data)
         sec, nanosec, frame_id, off = _cdr.header_fields(body)
@@ -54,8 +93,11 @@ def report_from_cdr(data: bytes, *, agent_index: int, expected_agent: str | None
         off += 32
         (k,) = _cdr.U32.unpack_from(body, off)
         off += 4
-        if k > MAX_REGIONS:
-            raise _cdr.Odd("regions")
+        early = _header_problem(agent, frame_id, expected_agent, expected_frame)
+        if early is not None or k > MAX_REGIONS:
+            # refused before a region is read (a full decode of 1,000 regions took 9.6 ms)
+            claimed = 0 if early else min(int(k), (len(body) - off) // 4)     # each region takes 4 bytes at least
+            return None, stamp_ns, early or f"{k} regions (at most {MAX_REGIONS})", claimed
         regions = []
         for _ in range(k):
             (m,) = _cdr.U32.unpack_from(body, off)
@@ -141,10 +183,9 @@ def _report(*, agent_index: int, agent: str, frame_id: str, detected: bool, ox: 
             sensor_radius: float, regions: Sequence[Any], points: Any, expected_agent: str | None,
             expected_frame: str | None, default_radius: float) -> tuple[SensorReport | None, Reason, int]:
     """:func:`detection_to_report` on a detection's values; ``points(region)`` gives a region's ``(n, 2)``."""
-    if expected_agent is not None and agent != expected_agent:
-        return None, f"agent {agent!r} on the topic of {expected_agent!r}", 0
-    if expected_frame is not None and frame_id != expected_frame:
-        return None, f"frame_id {frame_id!r} is not the world frame {expected_frame!r}", 0
+    early = _header_problem(agent, frame_id, expected_agent, expected_frame)
+    if early is not None:
+        return None, early, 0
     if not (math.isfinite(ox) and math.isfinite(oy)):
         return None, "origin is not finite", 0
     if abs(ox) > COORDINATE_LIMIT or abs(oy) > COORDINATE_LIMIT:

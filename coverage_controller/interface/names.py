@@ -18,7 +18,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 __all__ = [
     "CLOCK_TOPIC", "COMMAND_QOS", "CONTROLLER_NODE", "DENSITY_TOPIC", "DIAGNOSTICS_TOPIC", "GROUND_TRUTH_TOPIC",
-    "INPUT_QOS", "KIND_ORDER", "MARKERS_TOPIC", "MSGTYPES", "PARAMETERS_PREFIX", "ROBOT_QOS", "RUN_METADATA",
+    "INPUT_QOS", "KIND_ORDER", "MARKERS_TOPIC", "MSGTYPES", "PARAMETERS_PREFIX", "RECORDING_LOSSES", "ROBOT_QOS",
+    "RUN_METADATA",
     "SCENARIO_ATTACHMENT", "STATUS_QOS_DEPTH", "STATUS_TOPIC", "TRUTH_QOS", "TWIST_STAMPED", "agent_topic",
     "compatible_qos", "message_class", "split_agent_topic", "topic_kind",
 ]
@@ -38,6 +39,9 @@ SCENARIO_ATTACHMENT = "scenario.yaml"
 RUN_METADATA = "coverage_run"
 #: prefix of the bag's metadata records of a node's parameters (``parameters:/controller``), values JSON
 PARAMETERS_PREFIX = "parameters:"
+#: the bag's metadata record of what the recorder could not record, per topic (values JSON: ``sequence_gaps``,
+#: ``sample_lost``, ``write_failures``), written when it closes the bag
+RECORDING_LOSSES = "recording_losses"
 CONTROLLER_NODE = "/controller"
 
 # --------------------------------------------------------------------------- QoS

@@ -27,8 +27,11 @@ from .frames import (
     yaw_to_quaternion,
 )
 
-__all__ = ["odometry_cdr", "odometry_message", "odometry_to_pose", "pose_array_cdr", "pose_array_message",
-           "pose_array_to_poses", "pose_from_cdr", "pose_stamped_to_pose"]
+__all__ = ["MAX_POSE_BYTES", "odometry_cdr", "odometry_message", "odometry_to_pose", "pose_array_cdr",
+           "pose_array_message", "pose_array_to_poses", "pose_from_cdr", "pose_stamped_to_pose"]
+
+#: a pose message larger than this is refused unread (an Odometry is about 750 bytes with its frame names)
+MAX_POSE_BYTES = 65536
 
 _POSE7 = struct.Struct("<7d")
 _ODOM_TAIL = struct.Struct("<7d36d6d36d")
@@ -38,7 +41,9 @@ def pose_from_cdr(data: bytes, *, msg_type: type, expected_frame: str | None = N
                   ) -> tuple[np.ndarray | None, float | None, Reason]:
     """``(x, y, yaw)``, the stamp (:func:`message_stamp`: seconds, None when zero) and ``None``, or
     ``(None, None, reason)``, of the bytes of a ``nav_msgs/Odometry`` or ``geometry_msgs/PoseStamped``
-    (``msg_type``)."""
+    (``msg_type``); bytes larger than :data:`MAX_POSE_BYTES` are refused unread."""
+    if len(data) > MAX_POSE_BYTES:
+        return None, None, f"{len(data)} bytes (at most {MAX_POSE_BYTES})"
     try:
         body = _cdr.body(data)
         sec, nanosec, frame_id, off = _cdr.header_fields(body)

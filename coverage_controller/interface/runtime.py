@@ -3,7 +3,9 @@
 :func:`spin_node` is the ``main()`` of every node (Jazzy's init/spin/shutdown
 pattern, SIGINT and SIGTERM handled alike, a last word while the context is
 still valid, one-line errors); :func:`stream_events` keeps rclpy's default QoS
-event handlers on the first agent's streams only.
+event handlers on the first agent's streams only; :func:`guard_clock` keeps a
+``/clock`` message that rclpy's time source cannot take (a negative time)
+from killing a node that runs on simulated time.
 """
 
 from __future__ import annotations
@@ -22,12 +24,62 @@ from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.experimental.events_executor import EventsExecutor
 from rclpy.signals import SignalHandlerOptions
+from rclpy.time_source import TimeSource
 from rclpy.utilities import try_shutdown
 
 from ..core.errors import ConfigError, CoverageError
 from .params import EXECUTOR_PARAMETER, EXECUTORS
 
-__all__ = ["spin_node", "stream_events"]
+__all__ = ["clock_problem", "guard_clock", "spin_node", "stream_events"]
+
+
+def clock_problem(msg: Any) -> str | None:
+    """Why rclpy's time source cannot take a ``rosgraph_msgs/Clock`` message, or None.
+
+    ``TimeSource.clock_callback`` builds ``rclpy.time.Time.from_msg(msg.clock)``,
+    which raises ``ValueError: Seconds value must not be negative`` for a
+    negative ``sec``, from inside the executor's spin: the node exits.
+    """
+    sec, nanosec = int(msg.clock.sec), int(msg.clock.nanosec)
+    if sec < 0:
+        return f"/clock at a negative time ({sec + nanosec * 1e-9:.3f} s)"
+    return None
+
+
+def guard_clock(node: Any, on_refused: Callable[[str], None] | None = None) -> None:
+    """Put a check in front of the node's time source: a ``/clock`` it cannot take is refused, not fatal.
+
+    Under ``use_sim_time`` rclpy's :class:`~rclpy.time_source.TimeSource`
+    subscribes ``/clock`` with its ``clock_callback``; a message
+    :func:`clock_problem` names (a negative time) is dropped here and
+    ``on_refused(reason)`` is called (default: a throttled warning), every
+    other message goes to the time source unchanged.  Idempotent, and
+    applied again whenever parameters change (``use_sim_time`` set at run
+    time creates the subscription then).  No rclpy code is changed: the
+    subscription's ``callback`` is rclpy's public, settable attribute.
+    """
+    report = on_refused if on_refused is not None else (
+        lambda why: node.get_logger().warn(f"refused {why}: the node's clock keeps its time",
+                                           throttle_duration_sec=5.0))
+
+    def wrap(_params: Any = None) -> None:
+        for sub in node.subscriptions:
+            cb = sub.callback
+            if not isinstance(getattr(cb, "__self__", None), TimeSource):
+                continue                       # not the time source's /clock subscription (or guarded already)
+
+            def checked(msg: Any, take: Callable[[Any], None] = cb) -> None:
+                why = clock_problem(msg)
+                if why is None:
+                    take(msg)
+                else:
+                    report(why)
+            sub.callback = checked
+
+    wrap()
+    if not getattr(node, "_coverage_clock_guarded", False):
+        node._coverage_clock_guarded = True
+        node.add_post_set_parameters_callback(wrap)
 
 
 def stream_events(index: int, *, publisher: bool) -> Any:
@@ -112,6 +164,7 @@ def spin_node(make_node: Callable[[], Any], *, prog: str, args: Sequence[str] | 
         except (CoverageError, ParameterException, ValueError, OSError) as exc:
             print(f"{prog}: error: {' '.join(str(exc).split())}", file=sys.stderr)
             return 2
+        guard_clock(node)                       # a node that guarded its clock itself keeps its handler
         executor.add_node(node)
         if isinstance(executor, SingleThreadedExecutor):
             wake.append(node.create_guard_condition(lambda: None).trigger)

@@ -40,13 +40,16 @@ def status_message(diag: StepDiagnostics, *, agents: Sequence[str], step: int, s
                    input_latency_s: float = math.nan, qp_fallbacks: int = 0, dropped_messages: int = 0,
                    bad_stamps: int = 0, pose_times: Sequence[float] | None = None,
                    detection_stamps_ns: Sequence[int] | None = None,
-                   actuation_delay_s: float = math.nan) -> CoverageStatus:
+                   actuation_delay_s: float = math.nan, inconsistent: Sequence[str] = (),
+                   uncontrolled: Sequence[str] = (), hold: str = "", executor_lag_s: float = math.nan,
+                   overload: str = "") -> CoverageStatus:
     """``coverage_interfaces/CoverageStatus`` of one step's diagnostics.
 
     ``step_time_s`` and ``input_latency_s`` are the node's (wall seconds); the counters are cumulative and
     saturate at 2^32 - 1.  ``pose_times`` ((N,) float seconds, non-finite = no pose) and
     ``detection_stamps_ns`` ((N,) int, 0 = none folded) name the inputs the step consumed; both are left
-    empty when not given.
+    empty when not given.  ``inconsistent``, ``uncontrolled``, ``hold``, ``executor_lag_s`` and ``overload``
+    say what the other nodes got wrong (docs/faults.md).
     """
     from coverage_interfaces.msg import CoverageStatus
 
@@ -64,6 +67,8 @@ def status_message(diag: StepDiagnostics, *, agents: Sequence[str], step: int, s
         assignment=[int(a) for a in diag.assignment], qp_status=str(diag.qp_status),
         qp_solve_time_s=float(diag.qp_solve_time_s), qp_iterations=max(int(diag.qp_iterations), 0),
         min_pairwise_distance=float(diag.min_distance), stale_agents=list(stale), missing_agents=list(missing),
+        inconsistent_agents=list(inconsistent), uncontrolled_agents=list(uncontrolled), hold=str(hold),
+        executor_lag_s=float(executor_lag_s), overload=str(overload),
     )
 
 
@@ -80,7 +85,8 @@ def status_values(msg: CoverageStatus) -> dict[str, Any]:
         ``missing_agents`` (lists of str), the node's counters, and the inputs the step consumed:
         ``pose_times`` ((N,) float s, NaN = none) and ``detection_stamps_ns`` ((N,) int, 0 = none), both empty
         when not named, and
-        ``actuation_delay_s`` (NaN when not named).
+        ``actuation_delay_s`` (NaN when not named); the peer faults ``inconsistent_agents``,
+        ``uncontrolled_agents`` (lists of str), ``hold`` and ``overload`` (str), ``executor_lag_s`` (float).
     """
     return {
         "stamp_ns": header_stamp_ns(msg), "step": int(msg.step), "cost": float(msg.cost), "agents": list(msg.agents),
@@ -102,6 +108,8 @@ def status_values(msg: CoverageStatus) -> dict[str, Any]:
         "detection_stamps_ns": np.array([int(t.sec) * 1_000_000_000 + int(t.nanosec)
                                          for t in msg.detection_stamps], dtype=np.int64),
         "actuation_delay_s": float(msg.actuation_delay_s),
+        "inconsistent_agents": list(msg.inconsistent_agents), "uncontrolled_agents": list(msg.uncontrolled_agents),
+        "hold": str(msg.hold), "executor_lag_s": float(msg.executor_lag_s), "overload": str(msg.overload),
     }
 
 

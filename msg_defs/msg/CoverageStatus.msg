@@ -25,3 +25,12 @@ float64[] pose_times                        # per agent: the time (s, the contro
                                             # is taken at (its header stamp, or its receipt time); NaN = no pose yet
 builtin_interfaces/Time[] detection_stamps  # per agent: header stamp of the detection folded in this step; zero = none
 float64 actuation_delay_s                   # delay added to every pose's age in this step's safety margin (s)
+# What the other nodes on the graph got wrong (docs/faults.md):
+string[] inconsistent_agents      # a pose farther from the last than the agent could have moved (a second pose
+                                  # source?) was refused: held still as a fixed obstacle until consistent again
+string[] uncontrolled_agents      # not following their commands (a foreign cmd_vel, a stuck wheel): zero command,
+                                  # an obstacle that may move at full speed; the others take the whole barrier
+string hold                       # "" or why every agent was sent zero this step (e.g. a /clock not trusted)
+float64 executor_lag_s            # how late the controller handled its inputs at the latest check (wall s); above
+                                  # a control period it is falling behind
+string overload                   # "" or what makes it fall behind: the busiest input since the previous check
