@@ -366,3 +366,73 @@ def test_recorder_refuses_bad_parameters_in_one_line(tmp_path, graph):
         assert proc.returncode == 2
         lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
         assert len(lines) == 1 and lines[0].startswith("recorder: error: ") and words in lines[0], proc.stderr
+
+
+def test_recorder_counts_what_a_flood_beside_a_publisher_keeps_from_it(tmp_path, graph):
+    """A flood of small detections beside a 20 Hz publisher of the same topic overflows the recorder's queue: what
+    never reached it is counted from the publishers' sequence numbers, logged at close and stored in the bag.
+
+    With two publishers the count is exact when each one's first message reaches the recorder (it then does not
+    depend on how their interleaved numbers are told apart), as here; otherwise it is a lower bound."""
+    from coverage_interfaces.msg import Detection
+    from nav_msgs.msg import Odometry
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    from coverage_controller.core.detected import SensorReport
+
+    domain, env = graph(40)
+    bag_dir, log = tmp_path / "bag", tmp_path / "recorder.log"
+    proc = _start_recorder(bag_dir, env, log, queue_depth=10)
+    g = Graph(domain)
+    h = Graph(domain, name="rt_flood")                     # the flood: another participant, as another process
+    try:
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        steady = g.node.create_publisher(Detection, "/p0/detection", qos)
+        flood = h.node.create_publisher(Detection, "/p0/detection", qos)
+        odom = g.node.create_publisher(Odometry, "/p1/odom", _qos())
+        g.spin_until(lambda: steady.get_subscription_count() >= 1 and flood.get_subscription_count() >= 1
+                     and odom.get_subscription_count() >= 1, what="the recorder process")
+        msg = report_to_detection(SensorReport(agent=0, origin=(1.0, 1.0), radius=1.0, detected=False),
+                                  agent="p0", stamp=time_message(1.0), frame_id="world")
+        # the 20 Hz publisher runs first (a simulator), then the flood joins: each one's first message arrives
+        for k in range(3):
+            steady.publish(msg)
+            odom.publish(_odom(k))
+            assert _acked([steady, odom])
+        n_flood, n_steady = 20000, 3
+        flood.publish(msg)
+        assert _acked([flood])
+        for k in range(1, n_flood):
+            flood.publish(msg)
+            if k % 200 == 0:                               # the 20 Hz publisher, in between
+                steady.publish(msg)
+                odom.publish(_odom(n_steady))
+                n_steady += 1
+        # the last message of each publisher arrives (slowly, acknowledged): every gap before it is known
+        for pub in (flood, steady):
+            pub.publish(msg)
+            assert _acked([pub])
+        n_flood, n_steady = n_flood + 1, n_steady + 1
+        assert _acked([odom])
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=60) == 0, log.read_text()
+    finally:
+        _stop(proc)
+        g.close()
+        h.close()
+    text = log.read_text()
+    with BagReader(bag_dir) as bag:
+        in_bag = bag.topics["/p0/detection"].count
+        losses = {t: json.loads(v) for t, v in bag.metadata().metadata["recording_losses"].items()}
+    published = n_flood + n_steady
+    print(f"\nflood: {published} published on /p0/detection, {in_bag} in the bag, counted missing "
+          f"{losses['/p0/detection']}")
+    assert in_bag < published
+    assert in_bag + losses["/p0/detection"]["sequence_gaps"] == published
+    # the odometry beside it, one publisher: what is in the bag and what is counted missing make up every message
+    odom_in_bag = len(_odom_indices(bag_dir, "/p1/odom"))
+    assert odom_in_bag + losses.get("/p1/odom", {}).get("sequence_gaps", 0) == n_steady - 1
+    closing = [ln for ln in text.splitlines() if "closed" in ln][-1]
+    total = published - in_bag + n_steady - 1 - odom_in_bag
+    assert f"{total} messages not recorded: /p0/detection {published - in_bag} (" in closing, closing
+    assert "sequence gaps" in closing and "none lost" not in text

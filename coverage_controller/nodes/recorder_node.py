@@ -47,6 +47,17 @@ receives (the storage file is cut at the failed write; ``covctl bag
 recover`` keeps what comes before).  It keeps running and counting, and
 exits 0 on SIGINT/SIGTERM: it is a separate process, and the controller
 never waits for it.
+
+What it could not record
+------------------------
+A subscription that falls behind a publisher (a flood) loses messages in
+its own keep-last queue before the node takes them, and DDS says nothing
+of it (measured: 5,000 messages published reliable, 60 taken, no
+sample-lost event).  The node counts, per topic, the gaps in the
+publishers' sequence numbers (rclpy's message info of a raw subscription,
+:class:`SequenceGaps`) and the middleware's sample-lost events, logs them
+in its summaries and when it closes, and stores them in the bag's
+``recording_losses`` metadata record.
 """
 
 from __future__ import annotations
@@ -64,6 +75,7 @@ from typing import Any
 
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
+from rclpy.event_handler import QoSMessageLostInfo, SubscriptionEventCallbacks
 from rclpy.exceptions import InvalidHandle
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -81,6 +93,7 @@ from ..interface.names import (
     MARKERS_TOPIC,
     MSGTYPES,
     PARAMETERS_PREFIX,
+    RECORDING_LOSSES,
     RUN_METADATA,
     SCENARIO_ATTACHMENT,
     STATUS_TOPIC,
@@ -94,7 +107,7 @@ from ..interface.runtime import spin_node, stream_events
 from ..scenarios import parse_scenario
 from ..scenarios import scenario_text as read_scenario
 
-__all__ = ["NODE_PARAMETERS", "RecorderNode", "main", "parameter_names", "recorder_command",
+__all__ = ["NODE_PARAMETERS", "RecorderNode", "SequenceGaps", "main", "parameter_names", "recorder_command",
            "recorder_parameters"]
 
 _STRING_ARRAYS = {
@@ -105,6 +118,10 @@ _STRING_ARRAYS = {
 _CAPTURE_DEFAULT = ["/controller", "/sim_agents"]
 #: How often the open chunk is closed and handed to the OS: what a SIGKILL loses at most (plus a chunk in flight).
 FLUSH_PERIOD_S = 0.25
+#: Topics with a sample-lost event handler at most: the single-threaded executor re-enters every handler in
+#: Python at each wait (measured, 600 topics: 149-158 us per message taken without, 186-201 us with; 120 topics:
+#: no difference within the noise).  The global topics come first; sequence gaps are counted on every topic.
+LOST_EVENT_TOPICS = 120
 
 NODE_PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("bag_dir", str, "", "bag directory to create (must not exist, or be empty)", read_only=True),
@@ -264,6 +281,51 @@ def _qos_key(q: QoSProfile) -> tuple[str, str]:
     return _policy_name(q.reliability), _policy_name(q.durability)
 
 
+class SequenceGaps:
+    """Messages of one topic that never reached the node, from the publishers' sequence numbers.
+
+    Every publisher numbers its messages 1, 2, 3, ... (rclpy gives the
+    number in a raw subscription's message info, without the publisher's
+    identity).  Each message continues the stream whose last number is the
+    closest below its own; one not above any stream's last starts a stream (a
+    new or restarted publisher).  The count is then the sum over the streams
+    of their span less what was received, which does not depend on how
+    interleaved numbers are told apart, only on where the streams start: it is
+    exact with one publisher, and with several when the first message of
+    each reaches the node (a flood that joins a running simulator); when a
+    publisher's first messages are lost too it is a lower bound.  Numbers
+    skipped after a stream's last received message are not known.
+
+    Attributes
+    ----------
+    missing : int
+        Sequence numbers skipped so far.
+    """
+
+    #: streams kept at most (publishers that come and go: the least recently continued is forgotten)
+    MAX_STREAMS = 16
+
+    def __init__(self) -> None:
+        self.missing = 0
+        self._last: list[int] = []
+
+    def add(self, seq: int | None) -> None:
+        """Take one received message's publication sequence number (None: the middleware gives none)."""
+        if seq is None or seq <= 0:
+            return
+        best = -1
+        for k, last in enumerate(self._last):
+            if last < seq and (best < 0 or last > self._last[best]):
+                best = k
+        if best < 0:
+            if len(self._last) >= self.MAX_STREAMS:
+                self._last.pop(0)
+            self._last.append(seq)
+            return
+        self.missing += seq - self._last.pop(best) - 1
+        self._last.append(seq)                     # the most recently continued stream last
+
+
 @dataclass
 class _Sub:
     topic: str
@@ -351,6 +413,11 @@ class RecorderNode(Node):
         self.written = 0                 # handed to the writer without an error
         self.flushed = 0                 # of those, covered by the last successful flush (on disk after a kill)
         self.lost: Counter[str] = Counter()
+        self.gaps: dict[str, SequenceGaps] = {}      # per topic: sequence numbers that never arrived
+        self.sample_lost: Counter[str] = Counter()   # per topic: the middleware's sample-lost events
+        # topics with a sample-lost handler (the global ones are kept a place before the agents' fill the rest)
+        self._lost_watch: set[str] = {STATUS_TOPIC, CLOCK_TOPIC, DIAGNOSTICS_TOPIC, GROUND_TRUTH_TOPIC, MARKERS_TOPIC,
+                                      DENSITY_TOPIC}
         self.failed = ""                 # the first write error; after it nothing more is written
         self._since_flush: Counter[str] = Counter()
         self._subs: dict[str, _Sub] = {}
@@ -404,13 +471,20 @@ class RecorderNode(Node):
         executor re-enters every handler in Python at each wait (600 agent subscriptions at 200 agents),
         and a QoS or type mismatch of a kind of agent topic shows on the first agent's.  A topic that is
         not an agent's counts as the first agent's; one of a namespace not in ``agents`` as another's.
+        The first :data:`LOST_EVENT_TOPICS` topics have a sample-lost handler too (every topic has its
+        sequence gaps counted).
         """
         split = split_agent_topic(topic)
         if split is None or not self.agents:
             index = 0
         else:
             index = self.agents.index(split[0]) if split[0] in self.agents else -1
-        return stream_events(index, publisher=False)
+        events = stream_events(index, publisher=False)
+        if topic not in self._lost_watch and len(self._lost_watch) >= LOST_EVENT_TOPICS:
+            return events
+        self._lost_watch.add(topic)
+        return SubscriptionEventCallbacks(message_lost=partial(self._on_sample_lost, topic),
+                                          use_default_callbacks=events.use_default_callbacks)
 
     def _subscribe(self, topic: str, msgtype: str, qos: QoSProfile | None = None) -> None:
         qos = qos or _adapted_qos(self.get_publishers_info_by_topic(topic), self.depth)
@@ -513,8 +587,15 @@ class RecorderNode(Node):
 
     # ------------------------------------------------------------------ messages
 
+    def _on_sample_lost(self, topic: str, info: QoSMessageLostInfo) -> None:
+        self.sample_lost[topic] += int(info.total_count_change)
+
     def _on_message(self, topic: str, raw: bytes, info: dict[str, Any]) -> None:
         self.received += 1
+        gaps = self.gaps.get(topic)
+        if gaps is None:
+            gaps = self.gaps[topic] = SequenceGaps()
+        gaps.add(info.get("publication_sequence_number"))
         if self.failed:
             self._lose(topic)
             return
@@ -581,10 +662,40 @@ class RecorderNode(Node):
             self._warned.add(key)
             self.get_logger().warn(text)
 
+    def losses(self) -> dict[str, dict[str, int]]:
+        """Per topic with a loss: ``sequence_gaps`` (never reached the node), ``sample_lost`` (the middleware's
+        events) and ``write_failures`` (reached it, not written)."""
+        out: dict[str, dict[str, int]] = {}
+        for topic in sorted({*self.gaps, *self.sample_lost, *self.lost}):
+            gaps = self.gaps[topic].missing if topic in self.gaps else 0
+            row = {"sequence_gaps": gaps, "sample_lost": int(self.sample_lost[topic]),
+                   "write_failures": int(self.lost[topic])}
+            if any(row.values()):
+                out[topic] = row
+        return out
+
+    @staticmethod
+    def _not_recorded(row: Mapping[str, int]) -> int:
+        """Messages of a topic not in the bag: those that never arrived (the sequence gaps, or the middleware's
+        sample-lost count where it is higher: both count the same messages) and those not written."""
+        return max(row["sequence_gaps"], row["sample_lost"]) + row["write_failures"]
+
+    def _loss_text(self) -> str:
+        """``"6858 messages not recorded: /agent_1/detection 6858 (6858 sequence gaps)"`` ("" when none)."""
+        rows = self.losses()
+        if not rows:
+            return ""
+        total = sum(self._not_recorded(r) for r in rows.values())
+        worst = sorted(rows.items(), key=lambda kv: -self._not_recorded(kv[1]))[:3]
+        parts = [f"{t} {self._not_recorded(r)} (" + ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in r.items()
+                                                               if v) + ")" for t, r in worst]
+        more = f", and {len(rows) - 3} more topics" if len(rows) > 3 else ""
+        return f"{total} messages not recorded: {'; '.join(parts)}{more}"
+
     def _log_stats(self) -> None:
-        lost = sum(self.lost.values())
+        lost = self._loss_text()
         self.get_logger().info(f"{self.written} messages on {sum(s.in_bag for s in self._subs.values())} topics"
-                               + (f", {lost} messages lost" if lost else ""))
+                               + (f"; {lost}" if lost else ""))
 
     # ------------------------------------------------------------------ stopping
 
@@ -614,6 +725,12 @@ class RecorderNode(Node):
         self._subs.clear()
         if self.bag.closed:
             return
+        rows = self.losses()
+        if rows and not self.failed:
+            try:
+                self.bag.write_metadata(RECORDING_LOSSES, {t: json.dumps(r) for t, r in rows.items()})
+            except (BagError, OSError) as exc:
+                self.get_logger().error(f"cannot store what was not recorded in the bag: {exc}")
         try:
             self.bag.close()
         except (BagError, OSError) as exc:
@@ -623,9 +740,9 @@ class RecorderNode(Node):
                                     f"{self.written} messages written, {sum(self.lost.values())} messages lost; "
                                     f"run: covctl bag recover {self.bag_dir}")
             return
-        lost = sum(self.lost.values())
-        self.get_logger().info(f"closed {self.bag_dir}: {self.written} messages"
-                               + (f", {lost} messages lost (write failures)" if lost else ", none lost"))
+        lost = self._loss_text()
+        self.get_logger().info(f"closed {self.bag_dir}: {self.written} messages" + (f"; {lost}" if lost else
+                                                                                   ", none lost"))
 
 
 # --------------------------------------------------------------------------- main
