@@ -85,7 +85,10 @@ class FakeAgents:
 
 
 def make_controller(context: Context, **overrides) -> tuple[ControllerNode, SingleThreadedExecutor]:
-    params = {"scenario": "paper_two_areas", "agents": AGENTS, "publish_markers": False, "publish_density": False}
+    # the fake agents stand where they are told, whatever they are commanded: a robot that does not follow its
+    # commands, which the controller holds (follow_tolerance); the tests of that check switch it back on
+    params = {"scenario": "paper_two_areas", "agents": AGENTS, "publish_markers": False, "publish_density": False,
+              "follow_tolerance": math.inf}
     params.update(overrides)
     node = ControllerNode(context=context, parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
     ex = SingleThreadedExecutor(context=context)

@@ -113,7 +113,10 @@ class Peer:
 
 
 def make_controller(context: Context, **overrides) -> tuple[ControllerNode, SingleThreadedExecutor]:
-    params = {"scenario": "paper_two_areas", "agents": AGENTS, "publish_markers": False, "publish_density": False}
+    # the fake agents stand where they are told, whatever they are commanded: a robot that does not follow its
+    # commands, which the controller holds (follow_tolerance); the tests of that check switch it back on
+    params = {"scenario": "paper_two_areas", "agents": AGENTS, "publish_markers": False, "publish_density": False,
+              "follow_tolerance": math.inf}
     params.update(overrides)
     node = ControllerNode(context=context, parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
     ex = SingleThreadedExecutor(context=context)
@@ -350,7 +353,7 @@ def test_agents_closer_than_d_min_are_separated_with_an_error(rig, capfd) -> Non
 # --------------------------------------------------------------------------- 7: stamps and clocks
 
 
-def test_zero_future_backwards_and_old_stamps_are_handled_and_counted(rig) -> None:
+def test_zero_future_backwards_and_old_stamps_are_handled_and_counted(rig, capfd) -> None:
     node, ex, peer = rig(stale_timeout=0.5)
     assert _run(node, ex, peer, lambda: bool(peer.status) and not peer.status[-1].missing_agents,
                 between=peer.tick)
@@ -369,21 +372,30 @@ def test_zero_future_backwards_and_old_stamps_are_handled_and_counted(rig) -> No
     peer.publish(only=["agent_2"], stamp=last - 0.2)
     assert _run(node, ex, peer, lambda: node.counts["bad_stamps"] >= b0 + 3)
     assert node.tracker.stamp[2] == last and any("stamped before its previous pose" in k for k in node.drops)
-    # 2 s old on arrival: kept, but the agent is stale (clock skew is warned about), zero command
+    # 2 s older than its previous pose: refused as older (not "the agent is stale"), counted as a bad stamp
+    n_old = node.drops["pose of agent_2: stamped before its previous pose"]
+    peer.publish(only=["agent_2"], stamp=node._now() - 2.0)
+    assert _run(node, ex, peer, lambda: node.drops["pose of agent_2: stamped before its previous pose"] > n_old)
+    assert node.counts["late_poses"] == 0
+    # silent for 1.5 s, then a pose 1 s old on arrival (newer than its last): kept, but the agent is stale (clock
+    # skew is warned about), zero command
+    t_silent = time.monotonic()
+    assert _run(node, ex, peer, lambda: time.monotonic() - t_silent > 1.5, between=lambda: peer.tick(only=AGENTS[:2]))
     last_tick = [-math.inf]
 
     def old_agent_2() -> None:
         if time.monotonic() - last_tick[0] >= 0.025:
             last_tick[0] = time.monotonic()
             peer.publish(only=AGENTS[:2])
-            peer.publish(only=["agent_2"], stamp=node._now() - 2.0)
+            peer.publish(only=["agent_2"], stamp=node._now() - 1.0)
 
-    assert _run(node, ex, peer, lambda: bool(peer.status) and peer.status[-1].stale_agents == ["agent_2"],
-                between=old_agent_2)
-    assert node.counts["late_poses"] > 0 and peer.status[-1].bad_stamps >= b0 + 3
+    assert _run(node, ex, peer, lambda: node.counts["late_poses"] > 0 and bool(peer.status)
+                and peer.status[-1].stale_agents == ["agent_2"], between=old_agent_2)
+    assert peer.status[-1].bad_stamps >= b0 + 4
     n0 = len(peer.cmds["agent_2"])
     assert _run(node, ex, peer, lambda: len(peer.cmds["agent_2"]) > n0 + 2, between=old_agent_2)
     assert np.all(peer.cmds["agent_2"][-1] == 0.0) and _all_finite(peer)
+    assert "arrives 1.0" in capfd.readouterr().err
 
 
 def test_clock_jumping_back_makes_every_agent_stale_until_fresh_poses_then_control_resumes(rig, capfd) -> None:
@@ -411,8 +423,11 @@ def test_clock_jumping_back_makes_every_agent_stale_until_fresh_poses_then_contr
     assert _run(node, ex, peer, lambda: node.counts["clock_jumps"] >= 1, between=lambda: tick(poses=False))
     state = node.tracker.state(node._now())
     assert not state.active.any() and len(state.stale) == 3
-    # fresh poses of the new timeline: every agent back, commanded again
-    assert _run(node, ex, peer, lambda: node.steps > steps + 5 and bool(peer.status)
+    # fresh poses of the new timeline and a clock that has run on for consistent_after: every agent commanded again
+    held = "clock: the clock jumped back"
+    assert _run(node, ex, peer, lambda: bool(peer.status) and peer.status[-1].hold.startswith(held), between=tick)
+    assert all(np.all(peer.cmds[a][-1] == 0.0) for a in AGENTS)
+    assert _run(node, ex, peer, lambda: node.steps > steps + 5 and bool(peer.status) and not peer.status[-1].hold
                 and not peer.status[-1].stale_agents and peer.status[-1].header.stamp.sec < 5, between=tick)
     assert any(np.linalg.norm(peer.cmds[a][-1]) > 0 for a in AGENTS) and _all_finite(peer)
     assert "the clock jumped back from" in capfd.readouterr().err

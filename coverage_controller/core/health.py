@@ -246,6 +246,8 @@ class PeerMonitor:
         self._cand_t = np.full(self.n, -np.inf)
         self._jump_t = np.full(self.n, -np.inf)       # time of the last implausible pose
         self._rebased = np.zeros(self.n, dtype=bool)  # the clock went back since the last accepted pose
+        #: publishers of each agent's pose topic as the caller last saw them (a stream is taken over only with one)
+        self.sources = np.ones(self.n, dtype=np.int64)
         # following: the core point at the last accepted pose, and at the last evaluation
         self._point = np.full((self.n, 2), np.nan)
         self._point_t = np.full(self.n, -np.inf)
@@ -266,7 +268,10 @@ class PeerMonitor:
 
         An implausible pose is refused and marks the agent inconsistent; it
         starts (or continues) a candidate stream, which replaces the
-        accepted one once that has been silent for ``consistent_after``.
+        accepted one once that has been silent for ``consistent_after`` and
+        the topic has one publisher (:attr:`sources`): with two, the silent
+        one may only be starved by the other in a keep-last queue, and the
+        agent stays held where it was last seen.
         """
         last_t = float(self.body_t[agent])
         if not np.isfinite(last_t) or self._rebased[agent]:
@@ -287,7 +292,7 @@ class PeerMonitor:
                    + c.pose_jump_tolerance)
         self._cand[agent] = (x, y)
         self._cand_t[agent] = t
-        if follows and elapsed >= c.consistent_after:
+        if follows and elapsed >= c.consistent_after and self.sources[agent] <= 1:
             self._cand_t[agent] = -np.inf
             return PoseCheck(True, jump, allowed, elapsed, reanchored=True)
         return PoseCheck(False, jump, allowed, elapsed)

@@ -47,11 +47,23 @@ counted as bad; a stamp older than the agent's last is refused and counted; a
 stamp older than ``stale_timeout`` on arrival is kept (the agent is stale) and warned about
 (clock skew).  A clock that jumps back (a restarted simulation) makes every agent stale until
 its next pose: poses of the old timeline are of unknown age.
+
+The other nodes on the graph (``docs/faults.md``): the loop's peer checks refuse a pose farther
+than the agent could have moved and hold agents that do not follow their commands; every
+``graph_check_period`` the node counts the publishers of each agent's topics and names a second
+one.  A ``/clock`` that goes back or to a negative time (which rclpy's time source cannot take:
+refused in front of it, :func:`~coverage_controller.interface.runtime.guard_clock`) holds every
+agent still until the clock has run on for ``consistent_after``.  A detection is checked on its
+bytes when it arrives (size, header, number of regions) and decoded at the step, the newest of
+each agent only.  A wall-clock probe measures how late the node handles its inputs; above five
+control periods (and 0.25 s) it says which topic it was busy with.  With ``state_file`` the detected and
+explored maps are written every ``checkpoint_period`` and read back when the node starts.
 """
 
 from __future__ import annotations
 
 import math
+import re
 import sys
 import time
 from collections import Counter, deque
@@ -72,13 +84,14 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from visualization_msgs.msg import MarkerArray
 
+from ..core.checkpoint import load_maps, save_maps
 from ..core.controller import CoverageController, StepDiagnostics
-from ..core.errors import ConfigError
+from ..core.errors import ConfigError, StateError
 from ..core.geometry import closest_pair
-from ..core.health import AgentTracker, TrackState
-from ..core.loop import ControlLoop
+from ..core.health import AgentTracker, PeerChecks, TrackState
+from ..core.loop import ControlLoop, LoopStep, PoseVerdict
 from ..core.robot_model import HOLONOMIC, RobotModel
-from ..interface.detection import report_from_cdr
+from ..interface.detection import detection_problem, report_from_cdr
 from ..interface.frames import base_link
 from ..interface.names import (
     COMMAND_QOS,
@@ -101,12 +114,13 @@ from ..interface.params import (
     validate_update,
 )
 from ..interface.pose import pose_from_cdr
-from ..interface.runtime import spin_node, stream_events
+from ..interface.runtime import guard_clock, spin_node, stream_events
 from ..interface.status import diagnostics_message, status_message
 from ..interface.twist import twist_cdr
 from ..interface.viz import coverage_markers, density_grid
 
-__all__ = ["ControllerNode", "NODE_PARAMETERS", "SCENARIO_PARAMETER", "main", "parameter_names", "parameter_specs"]
+__all__ = ["ControllerNode", "NODE_PARAMETERS", "PEER_PARAMETERS", "SCENARIO_PARAMETER", "main", "parameter_names",
+           "parameter_specs"]
 
 SCENARIO_PARAMETER = ParamSpec(
     "scenario", str, "paper_two_areas",
@@ -148,6 +162,31 @@ NODE_PARAMETERS: tuple[ParamSpec, ...] = (
     EXECUTOR_PARAMETER,
 )
 
+#: the peer checks (docs/faults.md): read-only, a change at run time would loosen a safety check unguarded
+PEER_PARAMETERS: tuple[ParamSpec, ...] = (
+    ParamSpec("pose_jump_tolerance", float, PeerChecks.pose_jump_tolerance, "a pose farther than max_speed x "
+              "elapsed + this (m) from the agent's last one is refused as implausible and holds the agent "
+              "(inf: no check)", read_only=True),
+    ParamSpec("consistent_after", float, PeerChecks.consistent_after, "seconds an agent held for an inconsistent "
+              "pose stream or for not following its commands, or every agent after a /clock fault, must be free "
+              "of the fault before it is commanded again", read_only=True),
+    ParamSpec("follow_window", float, PeerChecks.follow_window, "time constant (s) of the residual between the "
+              "displacement an agent was commanded and the one its poses show", read_only=True),
+    ParamSpec("follow_tolerance", float, PeerChecks.follow_tolerance, "residual (m) beyond which an agent is not "
+              "following its commands (a foreign cmd_vel, a stuck wheel): zero command, an obstacle that may move "
+              "at max_speed (inf: no check)", read_only=True),
+    ParamSpec("detection_tolerance", float, PeerChecks.detection_tolerance, "a detection whose origin is farther "
+              "than max_speed x |pose time - stamp| + this (m) from the agent's tracked pose is dropped "
+              "(inf: no check)", read_only=True),
+    ParamSpec("graph_check_period", float, 1.0, "how often (wall s) the publishers of every agent's pose, "
+              "detection and cmd_vel topics are counted (a second one is named in a warning); 0: never",
+              read_only=True),
+    ParamSpec("state_file", str, "", "write the detected and explored maps to this file every checkpoint_period "
+              "and resume from it on start (empty: no checkpoint)", read_only=True),
+    ParamSpec("checkpoint_period", float, 1.0, "seconds (wall) between checkpoints of a changed map",
+              read_only=True),
+)
+
 
 #: the step timer polls this many times per control period (the deadline's resolution); steps themselves run
 #: on a complete pose set or at the deadline
@@ -157,7 +196,16 @@ MIN_INTERVAL = 0.8
 #: the counters published on /diagnostics
 _COUNTERS = ("dropped_messages", "dropped_polygons", "bad_stamps", "late_poses", "clock_jumps", "qp_fallbacks",
              "qp_held_steps", "step_errors", "too_close_steps", "outside_steps", "non_finite_outputs",
-             "clamped_outputs")
+             "clamped_outputs", "implausible_poses", "implausible_reports", "uncontrolled_steps",
+             "inconsistent_steps", "clock_refused", "held_steps", "behind_checks", "superseded_detections")
+#: a wall-clock probe of the executor runs this many times per control period
+LAG_PROBES_PER_PERIOD = 1
+#: the probe warns when it runs later than this many control periods (and BEHIND_MIN_S): five missed steps;
+#: on the shared 2-core machine, scheduling alone delayed it by up to 0.17 s in the in-process tests
+BEHIND_PERIODS = 5
+BEHIND_MIN_S = 0.25
+#: at most this many agent topics are counted per graph check (round robin: a check costs the same at 200 agents)
+GRAPH_TOPICS_PER_CHECK = 60
 
 
 def _any(mask: np.ndarray | None) -> bool:
@@ -166,7 +214,7 @@ def _any(mask: np.ndarray | None) -> bool:
 
 def parameter_specs() -> dict[str, ParamSpec]:
     """Every parameter the node declares (besides rclpy's own ``use_sim_time``), by name."""
-    return {s.name: s for s in (SCENARIO_PARAMETER, *NODE_PARAMETERS, *CONTROLLER_TABLE)}
+    return {s.name: s for s in (SCENARIO_PARAMETER, *NODE_PARAMETERS, *PEER_PARAMETERS, *CONTROLLER_TABLE)}
 
 
 def parameter_names() -> set[str]:
@@ -187,6 +235,44 @@ def _check_node_values(v: dict[str, Any]) -> None:
         reason = _node_value_problem(key, v[key])
         if reason:
             raise ConfigError(key, reason)
+
+
+def _peer_checks(v: dict[str, Any]) -> PeerChecks:
+    """The loop's :class:`PeerChecks` of the node's parameters (ConfigError naming a bad one)."""
+    for key in ("graph_check_period", "checkpoint_period"):
+        if not (math.isfinite(v[key]) and v[key] >= 0):
+            raise ConfigError(key, f"must be a non-negative finite number of seconds, got {v[key]!r}")
+    return PeerChecks(pose_jump_tolerance=v["pose_jump_tolerance"], consistent_after=v["consistent_after"],
+                      follow_window=v["follow_window"], follow_tolerance=v["follow_tolerance"],
+                      detection_tolerance=v["detection_tolerance"])
+
+
+class Throttle:
+    """One throttle per cause: a line per ``period_s`` per key, with the count of those held back since.
+
+    rclpy's ``throttle_duration_sec`` throttles a call site: one shared
+    5 s throttle hid 129 empty-frame drops behind other warnings.
+    """
+
+    def __init__(self, log: Any) -> None:
+        self._log = log
+        self._last: dict[str, float] = {}
+        self._held: Counter[str] = Counter()
+
+    def __call__(self, key: str, text: str, *, period_s: float = 5.0, level: str = "warn") -> bool:
+        now = time.monotonic()
+        if now - self._last.get(key, -math.inf) < period_s:
+            self._held[key] += 1
+            return False
+        self._last[key] = now
+        held = self._held.pop(key, 0)
+        getattr(self._log, level)(text + (f" ({held} more since the last such line)" if held else ""))
+        return True
+
+
+def _cause(text: str) -> str:
+    """A throttle key: the text with its numbers taken out (one key per kind of message, not per value)."""
+    return re.sub(r"[-+]?\d+(\.\d+)?(e[-+]?\d+)?", "#", text)
 
 
 def _node_value_problem(key: str, value: Any) -> str:
@@ -219,7 +305,10 @@ class ControllerNode(Node):
     counts : collections.Counter
         Cumulative event counts: ``dropped_messages``, ``dropped_polygons``, ``bad_stamps``,
         ``late_poses``, ``clock_jumps``, ``qp_fallbacks``, ``qp_held_steps``, ``step_errors``, ``too_close_steps``,
-        ``outside_steps``, ``non_finite_outputs``, ``clamped_outputs``.
+        ``outside_steps``, ``non_finite_outputs``, ``clamped_outputs``; and the peer faults
+        (docs/faults.md): ``implausible_poses``, ``implausible_reports``, ``uncontrolled_steps``,
+        ``inconsistent_steps``, ``clock_refused``, ``held_steps``, ``behind_checks``,
+        ``superseded_detections``.
     drops : collections.Counter
         Refused messages by one-line reason (``"pose of agent_1: position is not finite"``).
     step_wall : collections.deque
@@ -232,6 +321,8 @@ class ControllerNode(Node):
         view = load_controller_view(scenario_name)
         v = declare(self, NODE_PARAMETERS, defaults={"agents": list(view.agents.names)})
         _check_node_values(v)
+        peer = declare(self, PEER_PARAMETERS)
+        checks = _peer_checks(peer)
         self.agents: list[str] = [a.strip("/") for a in v["agents"]]
         self.n = len(self.agents)
         self.world_frame: str = v["world_frame"]
@@ -253,9 +344,12 @@ class ControllerNode(Node):
         # a unicycle's turn-rate limit is two rows per agent inside the CBF-QP (clipping it afterwards would
         # move the look-ahead point off the filtered command and break its barrier)
         self.loop = ControlLoop(config, robot=self.robot, sim_time=self.sim_time,
-                                future_stamp_tolerance=v["future_stamp_tolerance"])
+                                future_stamp_tolerance=v["future_stamp_tolerance"], checks=checks)
         self._workspace = shapely.Polygon(config.workspace)
         shapely.prepare(self._workspace)
+        self._say = Throttle(self.get_logger())
+        self.state_file: str = peer["state_file"]
+        self._resume()
 
         # ---- state written by the callbacks (convert, then hand to the loop)
         self._pose_wall = np.full(self.n, np.nan)          # perf_counter() of the latest pose callback
@@ -266,14 +360,30 @@ class ControllerNode(Node):
         self.last_latency_ms = math.nan
         self.step_wall: deque[float] = deque(maxlen=4096)
         self._compute: deque[float] = deque(maxlen=20)     # node-clock duration of recent steps (s)
+        self._step_wall_s: deque[float] = deque(maxlen=20)  # wall duration of recent steps (s)
         self._last_viz = -math.inf
         self._last_step_t = -math.inf                      # node clock at the last step
         self._due_wall: float | None = None                # perf_counter() since a sim-time step waits for poses
         self._stale_prev: tuple[int, ...] = ()
         self._stale_logged: dict[tuple[int, bool], float] = {}   # (agent, went stale): monotonic time last logged
+        # ---- the other nodes (docs/faults.md)
+        self._det_raw: dict[int, bytes] = {}               # newest checked detection bytes of each agent, decoded
+        self._held_prev: dict[str, tuple[int, ...]] = {"inconsistent": (), "uncontrolled": ()}   # at the step
+        self._refused_report_t: dict[int, float] = {}      # agent -> monotonic time its refused report was warned
+        self._hold_until = -math.inf                       # node clock until which every agent is held (a /clock)
+        self._hold_why = ""
+        self._arrivals = np.zeros((2, self.n), dtype=np.int64)   # messages per (pose, detection) x agent
+        self._lag = 0.0                                    # wall seconds the latest probe ran late
+        self._overload = ""
+        self._overload_wall = -math.inf                    # monotonic time the last overload was seen
+        self._probe_wall = math.nan                        # monotonic time of the last probe (none yet)
+        self._named_publishers: dict[str, tuple[str, ...]] = {}  # topic -> the publishers last named (graph check)
+        self._graph_next = 0                               # round-robin position of the graph check
+        self._saved_version = -1                           # map version of the last checkpoint
 
         pose_type, pose_topic = (Odometry, "odom") if v["pose_source"] == "odom" else (PoseStamped, "pose")
         self._pose_type = pose_type
+        self._pose_kind = pose_topic
         from coverage_interfaces.msg import CoverageStatus, Detection
 
         # raw subscriptions, read from their bytes (pose_from_cdr, report_from_cdr): rclpy's generated classes
@@ -294,8 +404,19 @@ class ControllerNode(Node):
 
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.add_post_set_parameters_callback(self._after_set_parameters)
+        # a /clock rclpy's time source cannot take (a negative time) is refused in front of it and holds the agents
+        guard_clock(self, self._on_clock_refused)
         self._timer = self.create_timer(config.period / POLLS_PER_PERIOD, self._poll)
-        self._wall_timer = self.create_timer(2.0, self._check_inputs, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._wall_timer = self.create_timer(2.0, self._check_inputs, clock=steady)
+        self._probe_period = config.period / LAG_PROBES_PER_PERIOD
+        self._probe = self.create_timer(self._probe_period, self._check_lag, clock=steady)
+        self._topics = [(i, kind, agent_topic(ns, kind)) for i, ns in enumerate(self.agents)
+                        for kind in (pose_topic, "detection", "cmd_vel")]
+        if peer["graph_check_period"] > 0:
+            self._graph_timer = self.create_timer(peer["graph_check_period"], self._check_graph, clock=steady)
+        if self.state_file and peer["checkpoint_period"] > 0:
+            self._checkpoint_timer = self.create_timer(peer["checkpoint_period"], self._checkpoint, clock=steady)
         if self.sim_time:   # the simulated clock stands still while a step waits for its poses: grace on the wall
             self._grace_timer = self.create_timer(config.period / POLLS_PER_PERIOD, self._grace_over,
                                                   clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -319,47 +440,106 @@ class ControllerNode(Node):
     def _now(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
 
-    def _drop(self, what: str, *, bad_stamp: bool = False) -> None:
+    def _drop(self, what: str, *, bad_stamp: bool = False, detail: str = "") -> None:
+        """Count a refused message under ``what`` (its kind of reason) and warn, one throttle per kind."""
         self.drops[what] += 1
         self.counts["dropped_messages"] += 1
         if bad_stamp:
             self.counts["bad_stamps"] += 1
-        self.get_logger().warn(f"dropped {what} ({self.counts['dropped_messages']} dropped so far)",
-                               throttle_duration_sec=5.0)
+        self._say(_cause(what), f"dropped {what}{detail} ({self.counts['dropped_messages']} dropped so far)")
 
     def _note_clock(self, now: float) -> None:
-        """Detect a clock that went back (a restarted simulation, a reset bag): every agent stale until its next
-        pose (the loop ages the old timeline's poses past stale_timeout)."""
+        """Detect a clock that went back (a restarted simulation, a reset bag, a stray /clock): every agent stale
+        until its next pose (the loop ages the old timeline's poses past stale_timeout) and held still until
+        the clock has run on for consistent_after."""
         last = self.loop.last_clock
         if self.loop.note_clock(now):
-            self.get_logger().warn(
-                f"the clock jumped back from {last:.3f} s to {now:.3f} s: every agent is stale (zero "
-                f"command) until its next pose ({self.loop.counts['clock_jumps']} jumps so far)")
             self.counts["clock_jumps"] += 1
             self._new_pose[:] = False
             self._last_step_t = -math.inf
             self._last_viz = -math.inf
+            self._start_hold(f"the clock jumped back from {last:.3f} s to {now:.3f} s", now,
+                             f"({self.loop.counts['clock_jumps']} jumps so far)")
+
+    def _start_hold(self, why: str, now: float, tally: str = "") -> None:
+        """Hold every agent still until the node's clock reads ``now + consistent_after``; warn once a fault."""
+        first = not self._hold_why
+        self._hold_until = max(self._hold_until if not first else -math.inf,
+                               now + self.loop.monitor.checks.consistent_after)
+        self._hold_why = f"clock: {why}"
+        if first:
+            clocks = self.count_publishers("/clock")
+            self.get_logger().warn(
+                f"{why}: every agent held still (zero command) until the clock has run on for "
+                f"{self.loop.monitor.checks.consistent_after:g} s and their poses are fresh"
+                f"{f'; {clocks} publishers on /clock' if clocks > 1 else ''} {tally}".rstrip())
+
+    def _on_clock_refused(self, why: str) -> None:
+        """A /clock message rclpy's time source cannot take was refused (:func:`guard_clock`): hold the agents."""
+        self.counts["clock_refused"] += 1
+        self._start_hold(f"refused {why} (the time source cannot take it; the clock stays at {self._now():.3f} s)",
+                         self._now(), f"({self.counts['clock_refused']} refused so far)")
+
+    def _hold_reason(self, t: float) -> str:
+        """Why this step holds every agent ("" when it does not); says once when a hold ends."""
+        if not self._hold_why:
+            return ""
+        if t < self._hold_until:
+            return self._hold_why
+        self.get_logger().info(f"the clock has run on for {self.loop.monitor.checks.consistent_after:g} s since "
+                               "its last fault: commanding again")
+        self._hold_why = ""
+        return ""
 
     def _log_stamp(self, i: int, note: str, stamp: float | None, now: float) -> None:
         """Count and warn about a pose whose stamp the loop's stamp policy did not take as it is."""
         if note in ("unstamped", "future"):
             self.counts["bad_stamps"] += 1
         if note == "unstamped":
-            self.get_logger().warn(f"pose of {self.agents[i]} has a zero (unset) stamp: using the receipt time "
-                                   f"({self.counts['bad_stamps']} bad stamps so far)", throttle_duration_sec=5.0)
+            self._say(f"unstamped:{i}", f"pose of {self.agents[i]} has a zero (unset) stamp: using the receipt time "
+                                        f"({self.counts['bad_stamps']} bad stamps so far)")
         elif note == "future" and stamp is not None:
-            self.get_logger().warn(
-                f"pose of {self.agents[i]} is stamped {stamp - now:.3f} s in the future: clocks not "
-                f"synchronised? using the receipt time ({self.counts['bad_stamps']} bad stamps so far)",
-                throttle_duration_sec=5.0)
+            self._say(f"future:{i}",
+                      f"pose of {self.agents[i]} is stamped {stamp - now:.3f} s in the future: clocks not "
+                      f"synchronised? using the receipt time ({self.counts['bad_stamps']} bad stamps so far)")
         elif note == "late" and stamp is not None:
             self.counts["late_poses"] += 1
-            self.get_logger().warn(
-                f"pose of {self.agents[i]} arrives {now - stamp:.3f} s old (stale_timeout "
-                f"{self.tracker.stale_timeout:g} s): the agent is stale; clock skew or use_sim_time mismatch?",
-                throttle_duration_sec=5.0)
+            self._say(f"late:{i}",
+                      f"pose of {self.agents[i]} arrives {now - stamp:.3f} s old (stale_timeout "
+                      f"{self.tracker.stale_timeout:g} s): the agent is stale; clock skew or use_sim_time mismatch?")
+
+    def _publisher_hint(self, i: int, kind: str) -> str:
+        """``"; 2 publishers on /agent_3/odom: /a, /b"`` when an agent's topic has more than one publisher."""
+        topic = agent_topic(self.agents[i], kind)
+        count = self.count_publishers(topic)
+        if kind == self._pose_kind:
+            self.loop.monitor.sources[i] = count
+        if count <= 1:
+            return ""
+        names = self._publisher_names(topic)
+        return f"; {len(names)} publishers on {topic}: {', '.join(names)}"
+
+    def _publisher_names(self, topic: str) -> tuple[str, ...]:
+        return tuple(sorted(f"{p.node_namespace.rstrip('/')}/{p.node_name}"
+                            for p in self.get_publishers_info_by_topic(topic)))
+
+    def _refused_pose(self, i: int, verdict: PoseVerdict) -> None:
+        agent = self.agents[i]
+        if verdict.refused == "older":
+            self._drop(f"pose of {agent}: stamped before its previous pose", bad_stamp=True,
+                       detail=f" ({verdict.previous - verdict.time:.3f} s before it"
+                              f"{self._publisher_hint(i, self._pose_kind)})")
+            return
+        c = verdict.check
+        assert c is not None
+        self.counts["implausible_poses"] += 1
+        self._drop(f"pose of {agent}: farther from its last pose than it can have moved",
+                   detail=f" ({c.jump:.2f} m in {c.elapsed:.3f} s, at most {c.allowed:.2f} m"
+                          f"{self._publisher_hint(i, self._pose_kind)}): {agent} held still as an obstacle until "
+                          f"its poses are consistent for {self.loop.monitor.checks.consistent_after:g} s")
 
     def _on_pose(self, i: int, data: bytes) -> None:
+        self._arrivals[0, i] += 1
         pose, stamp, why = pose_from_cdr(data, msg_type=self._pose_type, expected_frame=self.world_frame)
         if pose is None:
             self._drop(f"pose of {self.agents[i]}: {why}")
@@ -368,10 +548,16 @@ class ControllerNode(Node):
         self._note_clock(now)
         # the loop keeps the point the core controls: the body, or a unicycle's look-ahead point
         verdict = self.loop.pose(i, pose, stamp, now)
-        self._log_stamp(i, verdict.note, stamp, now)
         if not verdict.accepted:
-            self._drop(f"pose of {self.agents[i]}: stamped before its previous pose", bad_stamp=True)
+            if verdict.note in ("unstamped", "future"):
+                self._log_stamp(i, verdict.note, stamp, now)
+            self._refused_pose(i, verdict)
             return
+        self._log_stamp(i, verdict.note, stamp, now)
+        if verdict.check is not None and verdict.check.reanchored:
+            self.get_logger().warn(
+                f"{self.agents[i]}: its poses now come from {verdict.check.jump:.2f} m away, and those of the old "
+                f"place stopped {verdict.check.elapsed:.2f} s ago: taken as its new place (relocalised?)")
         t_pose, previous = verdict.time, verdict.previous
         self._pose_wall[i] = time.perf_counter()
         # a pose of a time already had (a repeat) completes no pose set, nor one taken before the first /clock
@@ -385,17 +571,132 @@ class ControllerNode(Node):
             self._step()
 
     def _on_detection(self, i: int, data: bytes) -> None:
-        report, stamp_ns, why, bad = report_from_cdr(data, agent_index=i, expected_agent=self.agents[i],
-                                                        expected_frame=self.world_frame,
-                                                        default_radius=self.core.config.sensor_radius)
-        if bad:
-            self.drops[f"polygons of {self.agents[i]}"] += bad
-            self.counts["dropped_polygons"] += bad
-        if report is None:
+        """Check the bytes (size, header, number of regions: microseconds) and keep the newest of each agent; it is
+        decoded at the step (:meth:`_decode_detections`): a flood costs a dictionary update a message."""
+        self._arrivals[1, i] += 1
+        why = detection_problem(data, expected_agent=self.agents[i], expected_frame=self.world_frame)
+        if why is not None:
             self._drop(f"detection of {self.agents[i]}: {why}")
             return
-        # the loop keeps only the latest report of each agent until the step
-        self.loop.report(i, report, stamp_ns if stamp_ns else self.get_clock().now().nanoseconds)
+        if i in self._det_raw:
+            self.counts["superseded_detections"] += 1
+        self._det_raw[i] = data
+
+    def _decode_detections(self) -> None:
+        """Decode the newest detection of each agent that sent one, in the order they first arrived."""
+        raw, self._det_raw = self._det_raw, {}
+        for i, data in raw.items():
+            report, stamp_ns, why, bad = report_from_cdr(data, agent_index=i, expected_agent=self.agents[i],
+                                                            expected_frame=self.world_frame,
+                                                            default_radius=self.core.config.sensor_radius)
+            if bad:
+                self.drops[f"polygons of {self.agents[i]}"] += bad
+                self.counts["dropped_polygons"] += bad
+            if report is None:
+                self._drop(f"detection of {self.agents[i]}: {why}")
+                continue
+            # the loop keeps only the latest report of each agent until the step
+            self.loop.report(i, report, stamp_ns if stamp_ns else self.get_clock().now().nanoseconds)
+
+    # ------------------------------------------------------------------ the other nodes: graph, lag, checkpoint
+
+    def _check_graph(self) -> None:
+        """Count the publishers of a share of the agents' topics; name a second one (once per change)."""
+        n = len(self._topics)
+        own = f"{self.get_namespace().rstrip('/')}/{self.get_name()}"
+        for _ in range(min(n, GRAPH_TOPICS_PER_CHECK)):
+            i, kind, topic = self._topics[self._graph_next % n]
+            self._graph_next += 1
+            count = self.count_publishers(topic)
+            if kind == self._pose_kind:
+                self.loop.monitor.sources[i] = count
+            if count <= 1:
+                if self._named_publishers.pop(topic, None) is not None:
+                    self.get_logger().info(f"{topic} has one publisher again")
+                continue
+            names = self._publisher_names(topic)
+            if len(names) <= 1 or self._named_publishers.get(topic) == names:
+                continue
+            self._named_publishers[topic] = names
+            agent = self.agents[i]
+            if kind == "cmd_vel":
+                others = [nm for nm in names if nm != own] or list(names)
+                self.get_logger().warn(
+                    f"another publisher on {topic} besides this controller: {', '.join(others)} (a teleop or a "
+                    f"second controller?): {agent} is held as an uncontrolled obstacle whenever it does not "
+                    f"follow this controller's commands")
+            elif kind == "detection":
+                self.get_logger().warn(f"{len(names)} publishers on {topic}: {', '.join(names)}: every report is "
+                                       f"checked against {agent}'s tracked pose")
+            else:
+                self.get_logger().warn(
+                    f"{len(names)} publishers on {topic}: {', '.join(names)} (a second localisation?): a pose "
+                    f"farther than {agent} can have moved is refused and holds it")
+
+    def _check_lag(self) -> None:
+        """The wall-clock probe: how late the executor runs this timer; beyond BEHIND_PERIODS periods, say why."""
+        wall = time.monotonic()
+        gap = wall - self._probe_wall
+        self._probe_wall = wall
+        if math.isnan(gap):                                # the first probe: nothing to measure from yet
+            self._arrivals[:] = 0
+            return
+        self._lag = max(gap - self._probe_period, 0.0)
+        period = self.core.config.period
+        if self._lag <= max(BEHIND_PERIODS * period, BEHIND_MIN_S):
+            if self._overload and wall - self._overload_wall > 2.0:
+                self.get_logger().info(f"keeping up with the inputs again (was: {self._overload})")
+                self._overload = ""
+            self._arrivals[:] = 0
+            return
+        self.counts["behind_checks"] += 1
+        flat = self._arrivals.ravel()
+        order = np.argsort(flat)[::-1][:2]
+        kinds = (self._pose_kind, "detection")
+        name = [f"{agent_topic(self.agents[k % self.n], kinds[k // self.n])}" for k in order]
+        top = int(flat[order[0]]) if len(order) else 0
+        if top > max(3.0, 3.0 * gap / period):
+            cause = (f"busiest input {name[0]}: {top} messages in {gap:.2f} s"
+                     + (f" (next {name[1]}: {int(flat[order[1]])})" if len(order) > 1 else ""))
+        else:
+            steps = max(self._step_wall_s) * 1e3 if self._step_wall_s else math.nan
+            cause = (f"no input flood (at most {top} messages a topic in {gap:.2f} s); control steps took up to "
+                     f"{steps:.0f} ms (wall)")
+        self._overload, self._overload_wall = cause, wall
+        self._arrivals[:] = 0
+        self._say("behind", f"falling behind: the controller handled its inputs {self._lag:.2f} s late (control "
+                            f"period {period:g} s); {cause}")
+
+    def _resume(self) -> None:
+        """Read the checkpoint of ``state_file`` (if any) into the detected map."""
+        if not self.state_file:
+            return
+        m = self.core.map
+        try:
+            t = load_maps(self.state_file, m)
+        except FileNotFoundError:
+            self.get_logger().info(f"no checkpoint in {self.state_file} yet: starting with an empty map")
+            return
+        except StateError as exc:
+            self.get_logger().warn(f"not resuming: {exc}; starting with an empty map")
+            return
+        explored = int(np.count_nonzero(m.explored & m.coarse.inside))
+        self.get_logger().info(
+            f"resumed the maps of {self.state_file} (written at t = {t:.2f} s): {len(m.detected_index())} detected "
+            f"cells, {explored} of {int(np.count_nonzero(m.coarse.inside))} exploration cells explored")
+
+    def _checkpoint(self) -> None:
+        """Write the maps to ``state_file`` if they changed since the last checkpoint."""
+        m = self.core.map
+        key = hash((m.version, m.unexplored_area()))
+        if key == self._saved_version:
+            return
+        try:
+            save_maps(self.state_file, m, t=self._now())
+        except OSError as exc:
+            self._say("checkpoint", f"cannot write the checkpoint {self.state_file}: {exc}", level="error")
+            return
+        self._saved_version = key
 
     # ------------------------------------------------------------------ parameters
 
@@ -535,8 +836,10 @@ class ControllerNode(Node):
         delay = self._actuation_delay()
         self._new_pose[:] = False
         self._last_step_t = t
-        out = self.loop.step(t, actuation_delay=delay)
+        self._decode_detections()
+        out = self.loop.step(t, actuation_delay=delay, hold=self._hold_reason(t))
         self._publish_commands(out.velocities, stamp)     # commands first, everything else after
+        self._report_peers(out)
         if out.diagnostics is None:
             self.counts["step_errors"] += 1
             self.get_logger().error(f"controller step failed, every agent stopped: {out.error}",
@@ -548,6 +851,7 @@ class ControllerNode(Node):
         heard = self._pose_wall[np.isfinite(self._pose_wall)]
         self.last_latency_ms = (wall_pub - float(heard.max())) * 1e3 if len(heard) else math.nan
         self._compute.append(max(self._now() - t, 0.0))
+        self._step_wall_s.append(wall_pub - wall0)
         self.steps += 1
         self._report_events(state, diag)
         stale = [self.agents[i] for i in state.stale]
@@ -559,7 +863,10 @@ class ControllerNode(Node):
             qp_fallbacks=self.counts["qp_fallbacks"],
             dropped_messages=self.counts["dropped_messages"] + self.counts["dropped_polygons"],
             bad_stamps=self.counts["bad_stamps"], pose_times=out.pose_times,
-            detection_stamps_ns=out.detection_stamps_ns, actuation_delay_s=delay))
+            detection_stamps_ns=out.detection_stamps_ns, actuation_delay_s=delay,
+            inconsistent=[self.agents[i] for i in state.inconsistent],
+            uncontrolled=[self.agents[i] for i in state.uncontrolled], hold=out.hold, executor_lag_s=self._lag,
+            overload=self._overload))
         self.diag_pub.publish(diagnostics_message(
             name="coverage_controller", stamp=stamp, ok=bool(diag.qp_ok and state.active.all() and not _any(diag.held)),
             message=diag.qp_status,
@@ -568,6 +875,7 @@ class ControllerNode(Node):
                     "odom_to_cmd_latency_ms": self.last_latency_ms, "qp_solve_time_ms": diag.qp_solve_time_s * 1e3,
                     "actuation_delay_s": self._actuation_delay(),
                     "stale_agents": len(stale), "missing_agents": len(missing),
+                    "executor_lag_s": self._lag,
                     **{k: int(self.counts[k]) for k in _COUNTERS}}))
         if t - self._last_viz >= self.viz_period - 1e-9 or t < self._last_viz:
             self._last_viz = t
@@ -583,6 +891,47 @@ class ControllerNode(Node):
             self.counts["clamped_outputs"] += int(clamped.sum())
             self.get_logger().error(f"command beyond the speed limits for {int(clamped.sum())} agents: clamped "
                                     "(a bug: the CBF-QP keeps the limits)", throttle_duration_sec=1.0)
+
+    def _report_peers(self, out: LoopStep) -> None:
+        """Count and log (once per change, one throttle per cause) what the loop's peer checks held or refused."""
+        log = self.get_logger()
+        checks = self.loop.monitor.checks
+        for ref in out.refused_reports:
+            i, agent = ref.agent, self.agents[ref.agent]
+            self.counts["implausible_reports"] += 1
+            self.drops[f"detection of {agent}: origin farther from its pose than it can have moved"] += 1
+            self.counts["dropped_messages"] += 1
+            wall = time.monotonic()
+            if wall - self._refused_report_t.get(i, -math.inf) >= 10.0:
+                unset = " (left at 0, 0: a driver that never sets it?)" if ref.origin == (0.0, 0.0) else ""
+                log.warn(f"dropped a detection of {agent}: its origin ({ref.origin[0]:.2f}, {ref.origin[1]:.2f})"
+                         f"{unset} is {ref.distance:.2f} m from {agent}'s tracked pose (at most {ref.allowed:.2f} m)"
+                         f"{self._publisher_hint(i, 'detection')}")
+            self._refused_report_t[i] = wall
+        state = out.state
+        self.counts["inconsistent_steps"] += int(bool(state.inconsistent))
+        self.counts["uncontrolled_steps"] += int(bool(state.uncontrolled))
+        self.counts["held_steps"] += int(bool(out.hold))
+        for kind, now in (("inconsistent", state.inconsistent), ("uncontrolled", state.uncontrolled)):
+            before = self._held_prev[kind]
+            if now == before:
+                continue
+            went = sorted(set(now) - set(before))
+            back = sorted(set(before) - set(now))
+            self._held_prev[kind] = now
+            if went and kind == "uncontrolled":
+                for i in went:
+                    r = float(np.hypot(*self.loop.monitor.residual[i]))
+                    log.warn(f"{self.agents[i]} is not following its commands ({r:.2f} m off what it was commanded "
+                             f"over about {checks.follow_window:g} s{self._publisher_hint(i, 'cmd_vel')}): zero "
+                             f"command, an obstacle that may move at {self.core.config.max_speed:g} m/s, until it "
+                             f"follows for {checks.consistent_after:g} s")
+            elif went:
+                names = ", ".join(self.agents[i] for i in went)
+                log.warn(f"held still as obstacles, their poses inconsistent: {names}")
+            if back:
+                what = "following its commands again" if kind == "uncontrolled" else "poses consistent again"
+                log.info(f"{what}: {', '.join(self.agents[i] for i in back)}")
 
     def _report_events(self, state: TrackState, diag: StepDiagnostics) -> None:
         """Log (throttled) and count what users must hear about: fallbacks, stale agents, near misses, escapes."""
@@ -603,11 +952,15 @@ class ControllerNode(Node):
             changed = set(state.stale) ^ set(self._stale_prev)
             named = {i for i in changed if wall - self._stale_logged.get((i, i in state.stale), -math.inf) >= 1.0}
             went = sorted(named & set(state.stale))
-            back = sorted(named - set(state.stale))
+            lost = sorted((named - set(state.stale)) & set(state.dropped))
+            back = sorted(named - set(state.stale) - set(state.dropped))
             parts = []
             if went:
                 parts.append(f"stale (no pose for {cfg.stale_timeout:g} s): {', '.join(self.agents[i] for i in went)}"
                              " - zero command, held as a growing obstacle")
+            if lost:
+                parts.append(f"dropped (no pose for {cfg.dropout_timeout:g} s): "
+                             f"{', '.join(self.agents[i] for i in lost)} - its obstacle stops growing")
             if back:
                 parts.append(f"fresh again: {', '.join(self.agents[i] for i in back)}")
             if parts:
@@ -661,8 +1014,10 @@ class ControllerNode(Node):
                 return
 
     def on_shutdown(self, executor: Any = None) -> None:
-        """Last word before the context goes: stop every agent."""
+        """Last word before the context goes: stop every agent (and write the last checkpoint)."""
         self.stop_agents()
+        if self.state_file:
+            self._checkpoint()
 
 
 def main(args: Sequence[str] | None = None) -> int:
