@@ -11,16 +11,21 @@ from __future__ import annotations
 
 import json
 from collections.abc import Mapping
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 from typing import Any
 
 import numpy as np
 
 from ..core.config import ControllerConfig, ScenarioConfig
+from ..core.health import PeerChecks
 from ..core.robot_model import HOLONOMIC, RobotModel
 from ..interface.params import CONTROLLER_TABLE, config_from_values, controller_values
 
-__all__ = ["ControllerSetup", "controller_parameters", "headless_controller_parameters", "json_values"]
+__all__ = ["ControllerSetup", "PEER_CHECK_NAMES", "controller_parameters", "headless_controller_parameters",
+           "json_values"]
+
+#: the controller node's parameters that are :class:`PeerChecks` fields (same names)
+PEER_CHECK_NAMES = tuple(f.name for f in fields(PeerChecks))
 
 
 def json_values(values: Mapping[str, Any]) -> dict[str, str]:
@@ -46,7 +51,8 @@ def headless_controller_parameters(scenario: ScenarioConfig) -> dict[str, Any]:
     return {"scenario": scenario.name, "agents": list(scenario.agents.names), "world_frame": "world",
             "cmd_vel_stamped": False, "robot_model": robot.kind, "lookahead": robot.lookahead,
             "max_angular_speed": robot.max_angular_speed, "pose_source": "odom", "use_sim_time": True,
-            "actuation_delay": 0.0, "future_stamp_tolerance": 0.1, **controller_values(ctl)}
+            "actuation_delay": 0.0, "future_stamp_tolerance": 0.1,
+            **{k: getattr(PeerChecks(), k) for k in PEER_CHECK_NAMES}, **controller_values(ctl)}
 
 
 @dataclass(frozen=True)
@@ -71,6 +77,8 @@ class ControllerSetup:
         control period plus the longest of its recent step times).
     source : str
         Where the parameters came from (``bag`` or ``scenario defaults``).
+    checks : PeerChecks
+        The node's peer checks (its defaults for a bag of a controller without them).
     """
 
     config: ControllerConfig
@@ -82,6 +90,7 @@ class ControllerSetup:
     future_stamp_tolerance: float
     actuation_delay: float
     source: str
+    checks: PeerChecks = PeerChecks()
 
 
 def controller_parameters(scenario: ScenarioConfig, values: Mapping[str, Any] | None, *, n_agents: int
@@ -115,4 +124,5 @@ def controller_parameters(scenario: ScenarioConfig, values: Mapping[str, Any] | 
                            use_sim_time=bool(v.get("use_sim_time", True)),
                            future_stamp_tolerance=float(v.get("future_stamp_tolerance", 0.1)),
                            actuation_delay=float(v.get("actuation_delay", 0.0 if not values else -1.0)),
-                           source="bag" if values else "scenario defaults")
+                           source="bag" if values else "scenario defaults",
+                           checks=PeerChecks(**{k: float(v[k]) for k in PEER_CHECK_NAMES if k in v}))

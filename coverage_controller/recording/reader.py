@@ -90,6 +90,8 @@ class RecordedStep:
         The latest detection of each agent published since the previous
         step's outputs, in the order the agents first reported (the node
         keeps one report per agent until its step).
+    report_stamps_ns : list of int
+        The header stamp of each of ``reports`` (0: unstamped).
     velocities : (N, 3) float
         The recorded body-frame commands ``(vx, vy, wz)`` (NaN where the bag
         has none for this step).
@@ -119,6 +121,7 @@ class RecordedStep:
     step_time_ms: float = math.nan
     diagnostics: dict[str, str] = field(default_factory=dict)
     named_inputs: bool = False
+    report_stamps_ns: list[int] = field(default_factory=list)
 
 
 @dataclass
@@ -381,8 +384,9 @@ class _NamedInputs:
         return None
 
     def apply(self, status: Mapping[str, Any], pose: np.ndarray, pose_t: np.ndarray,
-              reports: list[SensorReport]) -> bool:
-        """Replace the publish-order estimate by the named inputs, in place; True if every one was found."""
+              reports: list[SensorReport], stamps: list[int]) -> bool:
+        """Replace the publish-order estimate by the named inputs, in place (``stamps``: those of ``reports``);
+        True if every one was found."""
         ps, ds = status.get("pose_times"), status.get("detection_stamps_ns")
         if ps is None or ds is None or len(ps) != self.n or len(ds) != self.n:
             return False
@@ -403,9 +407,10 @@ class _NamedInputs:
                 complete = False             # taken at its receipt time, or not recorded: the estimate's pose
             else:
                 pose[i] = found[1]
-        estimate = {r.agent: r for r in reports}          # in the order the agents first reported
+        estimate = {r.agent: (r, ns) for r, ns in zip(reports, stamps)}   # in the order the agents first reported
         order = [*estimate, *(i for i in range(self.n) if i not in estimate)]
         reports.clear()
+        stamps.clear()
         for i in order:
             ns = int(ds[i])
             if ns <= 0:
@@ -413,9 +418,12 @@ class _NamedInputs:
             found = self.detections[i].get(ns)
             if found is None:
                 complete = False
-                found = estimate.get(i)
-            if found is not None:
+                if i in estimate:
+                    reports.append(estimate[i][0])
+                    stamps.append(estimate[i][1])
+            else:
                 reports.append(found)
+                stamps.append(ns)
         return complete
 
 
@@ -458,14 +466,15 @@ def _assemble_steps(events: list[_Event], n: int, *, stamped: bool, has_clock: b
     pose = np.full((n, 3), np.nan)
     pose_t = np.full(n, -np.inf)
     clock = 0.0
-    pending: dict[int, SensorReport] = {}
+    pending: dict[int, tuple[SensorReport, int]] = {}
     inputs = iter(e for e in events if (e.kind in ("odom", "pose", "detection") and e.agent >= 0)
                   or e.kind == "clock")
     nxt = next(inputs, None)
     for k, st in enumerate(statuses):
         while nxt is not None and nxt.key < bounds[k]:
             if nxt.kind == "detection":
-                pending[nxt.agent] = nxt.value[0]    # an agent keeps its first place, with its latest report
+                # an agent keeps its first place, with its latest report
+                pending[nxt.agent] = (nxt.value[0], int(nxt.value[1] or 0))
             elif nxt.kind == "clock":
                 clock = max(clock, nxt.value * 1e-9)
             else:
@@ -486,11 +495,14 @@ def _assemble_steps(events: list[_Event], n: int, *, stamped: bool, has_clock: b
             step_ms = float(diag.get("step_time_ms", "nan"))
         except ValueError:
             step_ms = math.nan
-        step_pose, step_t, reports = pose.copy(), pose_t.copy(), [] if waiting else list(pending.values())
-        exact = not waiting and named.apply(s, step_pose, step_t, reports)
+        step_pose, step_t = pose.copy(), pose_t.copy()
+        reports = [] if waiting else [r for r, _ in pending.values()]
+        report_ns = [] if waiting else [ns for _, ns in pending.values()]
+        exact = not waiting and named.apply(s, step_pose, step_t, reports, report_ns)
         steps.append(RecordedStep(t=s["stamp_ns"] * 1e-9, step=int(s["step"]), waiting=waiting, poses=step_pose,
                                   pose_times=step_t, reports=reports, velocities=vel, stale=list(s["stale_agents"]),
-                                  status=s, step_time_ms=step_ms, diagnostics=diag, named_inputs=exact))
+                                  status=s, step_time_ms=step_ms, diagnostics=diag, named_inputs=exact,
+                                  report_stamps_ns=report_ns))
         if not waiting:
             pending = {}
     return steps

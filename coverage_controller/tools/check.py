@@ -193,12 +193,12 @@ def check_recorded(rec: RecordedRun, *, tolerance: float = 1e-9,
     setup = rec.setup
     cfg = setup.config
     loop = ControlLoop(cfg, robot=setup.robot, sim_time=setup.use_sim_time,
-                       future_stamp_tolerance=setup.future_stamp_tolerance)
+                       future_stamp_tolerance=setup.future_stamp_tolerance, checks=setup.checks)
     tracker = loop.tracker
     report = CheckReport(path=rec.path, mode=rec.mode, agents=len(rec.agents), tolerance=tolerance,
                          parameters=setup.source, dropped=dict(rec.dropped))
     diffs: list[float] = []
-    pending: list[SensorReport] = []
+    pending: list[tuple[SensorReport, int]] = []
     # The node's actuation delay: fixed, or the period plus its longest recent step; the value it publishes
     # in a step's /diagnostics already counts that step, so a step uses the one of the step before.
     delay = setup.actuation_delay if setup.actuation_delay >= 0 else cfg.period
@@ -206,7 +206,7 @@ def check_recorded(rec: RecordedRun, *, tolerance: float = 1e-9,
     starting = True
     total = sum(1 for s in rec.steps if not s.waiting)
     for s in rec.steps:
-        pending.extend(s.reports)
+        pending.extend(zip(s.reports, s.report_stamps_ns or [0] * len(s.reports)))
         if s.waiting:
             continue
         if last_step is not None and s.step > last_step + 1:
@@ -232,11 +232,13 @@ def check_recorded(rec: RecordedRun, *, tolerance: float = 1e-9,
                      else s.t)
             if taken >= tracker.stamp[i]:
                 loop.pose_at(int(i), s.poses[i], taken)
-        for r in pending:
+        for r, stamp_ns in pending:
             if r.agent not in unheard:
-                loop.report(r.agent, r, 0)
+                # an unstamped report: the node takes it at its clock, about the step's time
+                loop.report(r.agent, r, stamp_ns if stamp_ns > 0 else int(round(s.t * 1e9)))
         pending = []
-        out = loop.step(s.t, actuation_delay=delay)
+        # a step the node held (a /clock it did not trust) is held here too
+        out = loop.step(s.t, actuation_delay=delay, hold=str(s.status.get("hold", "")))
         if out.diagnostics is None:
             report.steps_skipped += 1          # the loop could not step (an agent without a usable pose)
             continue
