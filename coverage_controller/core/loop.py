@@ -28,7 +28,7 @@ from .errors import ConfigError, StateError
 from .health import AgentTracker, PeerChecks, PeerMonitor, PoseCheck, TrackState
 from .robot_model import RobotModel
 
-__all__ = ["ControlLoop", "LoopStep", "PoseVerdict", "StampPolicy"]
+__all__ = ["ControlLoop", "LoopStep", "PoseVerdict", "RefusedReport", "StampPolicy"]
 
 #: a clock reading this far (s) below the previous one is a jump back
 CLOCK_JUMP_S = 1e-6
@@ -106,6 +106,24 @@ class PoseVerdict:
 
 
 @dataclass(frozen=True)
+class RefusedReport:
+    """A report dropped because its origin lies farther from the agent's tracked pose than it can be.
+
+    Attributes
+    ----------
+    agent : int
+    origin : (float, float)
+    distance, allowed : float
+        Metres from the tracked position, and the most it could be.
+    """
+
+    agent: int
+    origin: tuple[float, float]
+    distance: float
+    allowed: float
+
+
+@dataclass(frozen=True)
 class LoopStep:
     """One step of the loop: what it consumed and what goes on the wire.
 
@@ -132,9 +150,9 @@ class LoopStep:
         Rows the output guard zeroed or clamped.
     error : str
         ``""``, or why the step failed (one line).
-    refused_reports : tuple of (int, float, float)
-        ``(agent, distance, allowed)`` of each report dropped because its
-        origin lies farther from the agent's tracked pose than it could be.
+    refused_reports : tuple of RefusedReport
+        The reports dropped because their origin lies farther from the
+        agent's tracked pose than it could be.
     hold : str
         ``""``, or why every agent was held still this step (the caller's ``hold``).
     """
@@ -151,7 +169,7 @@ class LoopStep:
     non_finite: np.ndarray
     clamped: np.ndarray
     error: str = ""
-    refused_reports: tuple[tuple[int, float, float], ...] = ()
+    refused_reports: tuple[RefusedReport, ...] = ()
     hold: str = ""
 
 
@@ -320,7 +338,7 @@ class ControlLoop:
                        inconsistent=tuple(np.flatnonzero(inconsistent).tolist()),
                        uncontrolled=tuple(np.flatnonzero(uncontrolled).tolist()))
 
-    def _checked_reports(self) -> tuple[tuple[SensorReport, ...], np.ndarray, tuple[tuple[int, float, float], ...]]:
+    def _checked_reports(self) -> tuple[tuple[SensorReport, ...], np.ndarray, tuple[RefusedReport, ...]]:
         """The reports to fold now: those of agents with a pose, whose origin fits it; the others' wait."""
         folded = np.zeros(self.n, dtype=np.int64)
         reports = []
@@ -334,7 +352,7 @@ class ControlLoop:
             ok, distance, allowed = self.monitor.report_check(i, r.origin, stamp_ns * 1e-9)
             if not ok:
                 self.counts["implausible_reports"] += 1
-                refused.append((i, distance, allowed))
+                refused.append(RefusedReport(i, (float(r.origin[0]), float(r.origin[1])), distance, allowed))
                 continue
             folded[i] = stamp_ns
             reports.append(r)
@@ -391,7 +409,7 @@ class ControlLoop:
 
     def _failed(self, now: float, state: TrackState, reports: tuple[SensorReport, ...], pose_times: np.ndarray,
                 folded: np.ndarray, delay: float, zero: np.ndarray, exc: BaseException,
-                refused: tuple[tuple[int, float, float], ...], hold: str) -> LoopStep:
+                refused: tuple[RefusedReport, ...], hold: str) -> LoopStep:
         self.counts["step_errors"] += 1
         none = np.zeros(self.n, dtype=bool)
         self.monitor.commanded(now, np.zeros((self.n, 2)))

@@ -146,7 +146,7 @@ def test_a_report_of_another_place_or_an_unset_origin_is_refused_and_one_of_the_
     loop.report(2, _report(2, (0.0, 0.0)), int(1.0e9))        # origin left at (0, 0)
     loop.report(0, _report(0, (4.1, 5.0)), int(1.0e9))        # where agent_0 is (within the tolerance)
     out = loop.step(1.0)
-    refused = {a: (d, allowed) for a, d, allowed in out.refused_reports}
+    refused = {r.agent: (r.distance, r.allowed) for r in out.refused_reports}
     assert set(refused) == {1, 2}
     assert refused[1][0] == pytest.approx(3.5) and refused[1][1] == pytest.approx(0.3)
     assert refused[2][0] == pytest.approx(math.hypot(6.0, 5.0))
