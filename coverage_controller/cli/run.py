@@ -8,7 +8,7 @@ from pathlib import Path
 
 from ..results import compute_metrics
 from ..scenarios import load_scenario, scenario_text
-from ..tools.graph import run_graph
+from ..tools.graph import GraphError, run_graph
 from .common import Staging, default_out, domain_id, positive_float, print_summary, progress_printer
 from .outputs import report_figures, write_results
 
@@ -45,11 +45,23 @@ def run(args: argparse.Namespace) -> int:
             print(file=sys.stderr)
         metrics = compute_metrics(data, seed=scenario.simulation.seed, scenario_source=source, mode="graph", **info)
         failed = write_results(staging, data, metrics)
-    except BaseException:
-        # a node that died, a stalled graph, Ctrl-C: the logs, the bag and whatever else exists stay
+    except BaseException as exc:
+        # a node that died, a stalled graph, Ctrl-C: the logs, the bag, and the metrics of what was measured
+        # until then (metrics.json says "failed") stay
+        wrote = ""
+        if isinstance(exc, GraphError) and exc.partial is not None:
+            data, info = exc.partial
+            try:
+                metrics = compute_metrics(data, seed=scenario.simulation.seed, scenario_source=source,
+                                          mode="graph", **info)
+                write_results(staging, data, metrics)
+                wrote = f"; metrics.json and run.npz of the {data.t[-1] if len(data.t) else 0:.1f} s measured"
+            except (OSError, ValueError) as werr:     # the logs and the bag are kept all the same
+                wrote = f"; the metrics of what was measured could not be written: {werr}"
         kept = staging.keep()
         if kept is not None:
-            print(f"kept what the run left (logs/, bag/) in {kept}/", file=sys.stderr)
+            left = ", ".join(sorted(f"{p.name}/" if p.is_dir() else p.name for p in kept.iterdir()))
+            print(f"kept what the run left ({left}{wrote}) in {kept}/", file=sys.stderr)
         raise
     staging.close()
     print_summary(metrics, "odom_to_cmd_latency_ms_p50")

@@ -34,7 +34,7 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -76,7 +76,7 @@ from ..nodes.recorder_node import recorder_parameters
 from ..results import RunData, Snapshot
 from ..scenarios import load_scenario, scenario_text
 
-__all__ = ["GraphError", "ProcessSpec", "pick_domain_id", "run_graph"]
+__all__ = ["GraphControl", "GraphError", "ProcessSpec", "pick_domain_id", "run_graph"]
 
 _REPO = Path(__file__).resolve().parents[2]
 _DDS_KEYS = ("ROS_AUTOMATIC_DISCOVERY_RANGE", "RMW_IMPLEMENTATION", "FASTRTPS_DEFAULT_PROFILES_FILE",
@@ -84,7 +84,18 @@ _DDS_KEYS = ("ROS_AUTOMATIC_DISCOVERY_RANGE", "RMW_IMPLEMENTATION", "FASTRTPS_DE
 
 
 class GraphError(CoverageError):
-    """The live graph did not come up, a node died, or it stalled (one line)."""
+    """The live graph did not come up, a node died, or it stalled (one line).
+
+    Attributes
+    ----------
+    partial : (RunData, dict) or None
+        What the observer had measured until then, as :func:`run_graph` returns it (``info`` says
+        ``failed``); None when it had nothing.
+    """
+
+    def __init__(self, message: str, partial: tuple[RunData, dict[str, Any]] | None = None) -> None:
+        super().__init__(message)
+        self.partial = partial
 
 
 @dataclass(frozen=True)
@@ -122,9 +133,12 @@ def pick_domain_id(seed: int | None = None) -> int:
 
 
 class _Child:
-    def __init__(self, spec: ProcessSpec, *, env: dict[str, str], log_dir: Path) -> None:
+    def __init__(self, spec: ProcessSpec, *, env: dict[str, str], log_dir: Path, generation: int = 0) -> None:
         self.spec = spec
-        self.log_path = log_dir / f"{spec.name}.log"
+        self.env = env
+        self.generation = generation
+        # a restarted node writes a log of its own: the first one's is evidence too
+        self.log_path = log_dir / (f"{spec.name}.log" if not generation else f"{spec.name}.{generation}.log")
         self._log = self.log_path.open("wb")
         self.proc = subprocess.Popen(spec.argv(), env=env, stdin=subprocess.DEVNULL, stdout=self._log,
                                      stderr=subprocess.STDOUT, start_new_session=True)
@@ -133,9 +147,18 @@ class _Child:
         return self.proc.poll() is None
 
     def last_line(self) -> str:
-        self._log.flush()
+        if not self._log.closed:
+            self._log.flush()
         lines = [ln for ln in self.log_path.read_text(encoding="utf-8", errors="replace").splitlines() if ln.strip()]
         return lines[-1].strip() if lines else "(no output)"
+
+    def kill(self) -> int:
+        """SIGKILL (a crash), wait; the exit status."""
+        if self.proc.poll() is None:
+            self.proc.kill()
+        code = self.proc.wait(timeout=30)
+        self._log.close()
+        return code
 
     def stop(self, *, timeout_s: float) -> int:
         """SIGINT, wait; SIGTERM, wait; SIGKILL.  Returns the exit status."""
@@ -149,6 +172,41 @@ class _Child:
                 continue
         self._log.close()
         return self.proc.returncode if self.proc.returncode is not None else -9
+
+
+class GraphControl:
+    """What a ``during`` hook of :func:`run_graph` may do to the running graph (a crash, a restart).
+
+    Attributes
+    ----------
+    events : list of str
+        What it did, one line each (``"t = 20.00 s: killed controller (exit -9)"``), kept in the run's info.
+    """
+
+    def __init__(self, children: list[_Child], log_dir: Path) -> None:
+        self._children = children
+        self._log_dir = log_dir
+        self.events: list[str] = []
+
+    def _child(self, name: str) -> _Child:
+        for c in self._children:
+            if c.spec.name == name:
+                return c
+        raise GraphError(f"no node {name!r} in the graph")
+
+    def kill(self, name: str, t: float) -> None:
+        """SIGKILL node ``name`` (a crash; the run then ends with a GraphError naming it)."""
+        code = self._child(name).kill()
+        self.events.append(f"t = {t:.2f} s: killed {name} (exit {code})")
+
+    def kill_and_restart(self, name: str, t: float) -> None:
+        """SIGKILL node ``name`` and start it again with the same command line (a log of its own)."""
+        old = self._child(name)
+        code = old.kill()
+        new = _Child(old.spec, env=old.env, log_dir=self._log_dir, generation=old.generation + 1)
+        self._children[self._children.index(old)] = new
+        self.events.append(f"t = {t:.2f} s: killed {name} (exit {code}), restarted it (log "
+                           f"{self._log_dir.name}/{new.log_path.name})")
 
 
 class Observer:
@@ -244,7 +302,8 @@ def run_graph(scenario_name: str, *, log_dir: Path, duration: float | None = Non
               progress: Callable[[float, float, int, int, float], None] | None = None,
               extra: Sequence[ProcessSpec] = (), bag_dir: Path | None = None,
               startup_timeout_s: float = 60.0, stall_timeout_s: float = 30.0,
-              stop_timeout_s: float = 10.0) -> tuple[RunData, dict[str, Any]]:
+              stop_timeout_s: float = 10.0, controller_parameters: Mapping[str, Any] | None = None,
+              during: Callable[[float, GraphControl], None] | None = None) -> tuple[RunData, dict[str, Any]]:
     """Run a scenario on the live graph and measure it.
 
     Parameters
@@ -273,17 +332,24 @@ def run_graph(scenario_name: str, *, log_dir: Path, duration: float | None = Non
         time begins and stopped last, so the bag holds the whole run).
     startup_timeout_s, stall_timeout_s, stop_timeout_s : float
         Wall-clock bounds: graph matching, longest gap between samples, each stop signal.
+    controller_parameters : mapping, optional
+        More ``controller`` parameters (e.g. ``state_file``).
+    during : callable, optional
+        ``during(t, control)`` after every ground-truth sample (simulated time ``t``): a fault
+        campaign's hook to crash and restart a node (:class:`GraphControl`).
 
     Returns
     -------
     run : RunData
     info : dict
-        ``domain_id``, ``wall_time_s``, latency and rate figures, the children's exit codes.
+        ``domain_id``, ``wall_time_s``, latency and rate figures, the children's exit codes, and the
+        ``events`` of ``during``.
 
     Raises
     ------
     GraphError
-        The graph did not come up, a child exited, or the run stalled.
+        The graph did not come up, a child exited, or the run stalled; what was measured until then is
+        its ``partial``.
     """
     scenario = load_scenario(scenario_name).with_overrides(duration=duration)
     text, _ = scenario_text(scenario_name)
@@ -313,7 +379,7 @@ def run_graph(scenario_name: str, *, log_dir: Path, duration: float | None = Non
             "scenario": name_arg, "use_sim_time": True, "robot_model": robot_model,
             "actuation_delay": 0.0 if stepped else -1.0,
             "wait_for_status_readers": 1 if bag_dir is not None else 0,
-            "wait_for_cmd_readers": 2 if bag_dir is not None else 1}),
+            "wait_for_cmd_readers": 2 if bag_dir is not None else 1, **(controller_parameters or {})}),
         *extra,
     ]
     if bag_dir is not None:      # first in the list: stopped last, after the simulator
@@ -325,13 +391,17 @@ def run_graph(scenario_name: str, *, log_dir: Path, duration: float | None = Non
     rclpy.init(context=ctx, domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
     children: list[_Child] = []
     observer = None
+    control: GraphControl | None = None
     wall0 = time.perf_counter()
     codes: dict[str, int] = {}
+    matched_s = math.nan
+    failure: GraphError | None = None
     try:
         observer = Observer(context=ctx, agents=agents, robot_model=robot_model)
         executor = SingleThreadedExecutor(context=ctx)
         executor.add_node(observer.node)
         children = [_Child(spec, env=env, log_dir=log_dir) for spec in children_specs]
+        control = GraphControl(children, log_dir)
 
         def check_children() -> None:
             for c in children:
@@ -351,6 +421,8 @@ def run_graph(scenario_name: str, *, log_dir: Path, duration: float | None = Non
         truth = shapely.union_all([shapely.Polygon(tg) for tg in scenario.targets])
         while not observer.t or observer.t[-1] < end_t - 1e-9:
             executor.spin_once(timeout_sec=0.05)
+            if during is not None and observer.t:
+                during(observer.t[-1], control)
             check_children()
             if len(observer.t) != last_count:
                 last_count, last_change = len(observer.t), time.monotonic()
@@ -362,6 +434,8 @@ def run_graph(scenario_name: str, *, log_dir: Path, duration: float | None = Non
                 now = observer.poses[-1][:, :2]
                 progress(observer.t[-1], end_t, int(sensing(now, scenario.agents.sensor_radius, truth).sum()),
                          len(agents), min_pairwise_distance(now))
+    except GraphError as exc:
+        failure = exc
     finally:
         for c in reversed(children):  # extras, then the controller (its zero commands reach the sim), then the sim
             codes[c.spec.name] = c.stop(timeout_s=stop_timeout_s)
@@ -369,7 +443,41 @@ def run_graph(scenario_name: str, *, log_dir: Path, duration: float | None = Non
             observer.destroy()
         rclpy.try_shutdown(context=ctx)
     wall = time.perf_counter() - wall0
+    info = {
+        "domain_id": domain, "real_time_factor": float(real_time_factor), "robot_model": robot_model,
+        "lockstep": stepped, "wall_time_s": round(wall, 3),
+        "graph_matched_after_s": round(matched_s, 3) if math.isfinite(matched_s) else None,
+        "exit_codes": codes, "events": list(control.events) if control is not None else [],
+    }
+    if failure is not None:
+        # what was measured until the failure is the run's evidence too: the caller writes it beside the logs
+        partial = None
+        if observer is not None and observer.t:
+            partial = (_measured(observer, scenario, text, end_t=observer.t[-1]),
+                       {**info, **_rates(observer), "failed": str(failure)})
+        raise GraphError(str(failure), partial) from None
+    assert observer is not None
+    return _measured(observer, scenario, text, end_t=end_t), {**info, **_rates(observer)}
 
+
+def _rates(observer: Observer) -> dict[str, Any]:
+    """The controller's step count, its rate in simulated time and the odometry-to-command latency."""
+    t = np.asarray(observer.t)
+    lat = np.asarray(observer.latency_ms)
+    return {
+        "controller_steps": observer.status_count,
+        "controller_rate_hz_sim": round(observer.status_count / max(float(t[-1] - t[0]), 1e-9), 3) if len(t) > 1
+        else None,
+        "odom_to_cmd_latency_ms_p50": float(np.percentile(lat, 50)) if len(lat) else None,
+        "odom_to_cmd_latency_ms_p99": float(np.percentile(lat, 99)) if len(lat) else None,
+    }
+
+
+def _measured(observer: Observer, scenario: Any, text: str, *, end_t: float) -> RunData:
+    """The observer's samples up to ``end_t`` as a :class:`RunData` (sensing from the true positions)."""
+    sim_cfg = scenario.simulation
+    agents = list(scenario.agents.names)
+    truth = shapely.union_all([shapely.Polygon(tg) for tg in scenario.targets])
     t = np.asarray(observer.t)
     keep = t <= end_t + 1e-9
     t = t[keep]
@@ -387,7 +495,7 @@ def run_graph(scenario_name: str, *, log_dir: Path, duration: float | None = Non
         snapshots.append(Snapshot(t=float(t[k]), positions=positions[k].copy(), density=grid.astype(np.float32),
                                   origin=np.asarray(origin), resolution=float(res)))
     dt = float(np.median(np.diff(t))) if len(t) > 1 else sim_cfg.dt
-    run = RunData(
+    return RunData(
         scenario=scenario.name, scenario_text=text, workspace=np.asarray(scenario.workspace),
         targets=[np.asarray(tg) for tg in scenario.targets], d_min=scenario.controller.d_min,
         sensor_radius=scenario.agents.sensor_radius, dt=dt, t=t, positions=positions,
@@ -396,16 +504,3 @@ def run_graph(scenario_name: str, *, log_dir: Path, duration: float | None = Non
         cost=np.asarray(observer.cost)[keep], qp_ok=np.asarray(observer.qp_ok, dtype=bool)[keep],
         step_ms=np.asarray(observer.step_ms), snapshots=snapshots,
     )
-    lat = np.asarray(observer.latency_ms)
-    info = {
-        "domain_id": domain, "real_time_factor": float(real_time_factor), "robot_model": robot_model,
-        "lockstep": stepped,
-        "wall_time_s": round(wall, 3), "graph_matched_after_s": round(matched_s, 3),
-        "controller_steps": observer.status_count,
-        "controller_rate_hz_sim": round(observer.status_count / max(float(t[-1] - t[0]), 1e-9), 3) if len(t) > 1
-        else None,
-        "odom_to_cmd_latency_ms_p50": float(np.percentile(lat, 50)) if len(lat) else None,
-        "odom_to_cmd_latency_ms_p99": float(np.percentile(lat, 99)) if len(lat) else None,
-        "exit_codes": codes,
-    }
-    return run, info
