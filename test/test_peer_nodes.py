@@ -339,3 +339,47 @@ def test_a_restarted_controller_resumes_the_checkpointed_map(rig, ctx, tmp_path,
     finally:
         ex2.shutdown()
         again.destroy_node()
+
+
+# --------------------------------------------------------------------------- logs
+
+
+def test_each_cause_of_a_drop_has_its_own_throttle(rig, capfd) -> None:
+    """One shared 5 s throttle hid 129 empty-frame drops behind other warnings: every cause is said now."""
+    node, ex, robots = rig(follow_tolerance=math.inf)
+    execs = [ex, robots.executor]
+    assert spin_until(execs, _running(node, robots), between=robots.tick)
+    bad = [odometry_cdr(position=(math.nan, 1.0), yaw=0.0, velocity=(0.0, 0.0, 0.0), stamp=time_message(robots.t),
+                        frame_id="world", child_frame_id="agent_0/base_link"),
+           odometry_cdr(position=(1.0, 1.0), yaw=0.0, velocity=(0.0, 0.0, 0.0), stamp=time_message(robots.t),
+                        frame_id="", child_frame_id="agent_2/base_link")]
+    for k in range(20):                                   # alternately, well within one throttle period
+        seen = node.counts["dropped_messages"]
+        robots.odom[AGENTS[0] if k % 2 == 0 else AGENTS[2]].publish(bad[k % 2])
+        assert spin_until(execs, lambda seen=seen: node.counts["dropped_messages"] > seen)
+    err = capfd.readouterr().err
+    assert err.count("dropped pose of agent_0: position is not finite") == 1
+    assert err.count("dropped pose of agent_2: frame_id '' is not the world frame 'world'") == 1
+    assert node.drops["pose of agent_2: frame_id '' is not the world frame 'world'"] == 10
+
+
+def test_falling_behind_names_the_busiest_input_in_the_log_and_the_status(rig, capfd) -> None:
+    """The probe's arithmetic, driven by hand: a probe that runs 0.5 s late after 8,420 detections of agent_1
+    (the executor was busy with them) is warned about with the topic and the count, and the status says so."""
+    node, ex, robots = rig(follow_tolerance=math.inf)
+    execs = [ex, robots.executor]
+    assert spin_until(execs, _running(node, robots), between=robots.tick)
+    node._arrivals[:] = 0
+    node._arrivals[1, 1] = 8420                            # detections of agent_1 since the last probe
+    node._arrivals[0, 0] = 12
+    node._probe_wall = time.monotonic() - 0.55             # the last probe ran 0.55 s ago (period 0.05 s)
+    node._check_lag()
+    assert node._lag == pytest.approx(0.5, abs=0.05) and node.counts["behind_checks"] == 1
+    assert node._overload.startswith("busiest input /agent_1/detection: 8420 messages in 0.5")
+    assert "(next /agent_0/odom: 12)" in node._overload
+    n = len(robots.status)
+    assert spin_until(execs, lambda: len(robots.status) > n + 1, between=robots.tick)
+    # the cause stays in the status for 2 s after it was last seen; executor_lag_s is the latest probe's
+    assert robots.status[-1].overload == node._overload and robots.status[-1].executor_lag_s >= 0.0
+    err = capfd.readouterr().err
+    assert "falling behind: the controller handled its inputs 0.5" in err and "/agent_1/detection: 8420" in err

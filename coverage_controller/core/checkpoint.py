@@ -33,8 +33,9 @@ def _geometry(raster: Raster) -> np.ndarray:
                      float(raster.shape[0]), float(raster.shape[1])])
 
 
-def save_maps(path: str | Path, detected_map: DetectedMap, *, t: float) -> None:
-    """Write the map's ``detected`` and ``explored`` rasters (and the time ``t``, s) to ``path`` atomically.
+def save_maps(path: str | Path, detected_map: DetectedMap, *, t: float, scenario: str = "") -> None:
+    """Write the map's ``detected`` and ``explored`` rasters (and the time ``t``, s, and the scenario's name) to
+    ``path`` atomically.
 
     Raises
     ------
@@ -44,15 +45,17 @@ def save_maps(path: str | Path, detected_map: DetectedMap, *, t: float) -> None:
     path = Path(path)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     with tmp.open("wb") as f:
-        np.savez(f, format=np.array(_FORMAT), t=np.array(float(t)),
+        np.savez(f, format=np.array(_FORMAT), t=np.array(float(t)), scenario=np.array(str(scenario)),
                  fine=_geometry(detected_map.fine), coarse=_geometry(detected_map.coarse),
                  detected=np.packbits(detected_map.detected.ravel()),
                  explored=np.packbits(detected_map.explored.ravel()))
     os.replace(tmp, path)
 
 
-def load_maps(path: str | Path, detected_map: DetectedMap) -> float:
+def load_maps(path: str | Path, detected_map: DetectedMap, *, scenario: str = "") -> float:
     """Set the map's ``detected`` and ``explored`` rasters from a file of :func:`save_maps`; returns its time.
+
+    A checkpoint of another scenario (its name, when both are given) is refused like one of other rasters.
 
     Raises
     ------
@@ -67,6 +70,9 @@ def load_maps(path: str | Path, detected_map: DetectedMap) -> float:
         with np.load(path, allow_pickle=False) as z:
             if int(z["format"]) != _FORMAT:
                 raise StateError(f"{path}: checkpoint format {int(z['format'])}, expected {_FORMAT}")
+            theirs = str(z["scenario"])
+            if scenario and theirs and theirs != scenario:
+                raise StateError(f"{path}: a checkpoint of scenario {theirs!r}, not {scenario!r}")
             for name, raster in (("fine", detected_map.fine), ("coarse", detected_map.coarse)):
                 if not np.allclose(z[name], _geometry(raster), rtol=0.0, atol=1e-9):
                     raise StateError(f"{path}: the {name} raster of the checkpoint is not this controller's "

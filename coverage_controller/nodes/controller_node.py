@@ -319,6 +319,7 @@ class ControllerNode(Node):
         super().__init__(node_name, **kwargs)
         scenario_name = declare(self, [SCENARIO_PARAMETER])["scenario"]
         view = load_controller_view(scenario_name)
+        self._scenario_name: str = view.name
         v = declare(self, NODE_PARAMETERS, defaults={"agents": list(view.agents.names)})
         _check_node_values(v)
         peer = declare(self, PEER_PARAMETERS)
@@ -673,7 +674,7 @@ class ControllerNode(Node):
             return
         m = self.core.map
         try:
-            t = load_maps(self.state_file, m)
+            t = load_maps(self.state_file, m, scenario=self._scenario_name)
         except FileNotFoundError:
             self.get_logger().info(f"no checkpoint in {self.state_file} yet: starting with an empty map")
             return
@@ -692,7 +693,7 @@ class ControllerNode(Node):
         if key == self._saved_version:
             return
         try:
-            save_maps(self.state_file, m, t=self._now())
+            save_maps(self.state_file, m, t=self._now(), scenario=self._scenario_name)
         except OSError as exc:
             self._say("checkpoint", f"cannot write the checkpoint {self.state_file}: {exc}", level="error")
             return
