@@ -248,7 +248,8 @@ class CoverageController:
 
     def step(self, positions: np.ndarray, reports: Iterable[SensorReport] = (), t: float = 0.0, *,
              active: np.ndarray | None = None, extra_radius: np.ndarray | None = None,
-             agent_rows: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, StepDiagnostics]:
+             agent_rows: tuple[np.ndarray, np.ndarray] | None = None,
+             nominal: np.ndarray | None = None) -> tuple[np.ndarray, StepDiagnostics]:
         """One control step.
 
         Parameters
@@ -272,6 +273,10 @@ class CoverageController:
         agent_rows : ((N, R, 2), (N, R)) float, optional
             The per-agent rows ``a . u_i <= b`` (``R = extra_rows``) for this
             step, e.g. :func:`~.robot_model.turn_rate_rows` of the headings.
+        nominal : (N, 2) float, optional
+            Where finite, the nominal command of an active agent instead of
+            the goal-seeking one (an evasion: :meth:`~.loop.ControlLoop.step`);
+            the CBF-QP filters it as any.
 
         Returns
         -------
@@ -298,7 +303,7 @@ class CoverageController:
             self.timings = {}
             return self._finish(t0, t, pos_all, present, act, goal_all, mode_all, assign_all, extra_radius,
                                 agent_rows, cost=0.0, mass=np.zeros(self.n), centroid=np.full((self.n, 2), np.nan), k=0,
-                                quotas=np.zeros(0, dtype=int), explorers=0)
+                                quotas=np.zeros(0, dtype=int), explorers=0, nominal=nominal)
 
         # ---- clusters of the detected region and each agent's distance to them
         labels, k = self.map.clusters(cfg.allocation.merge_distance)
@@ -382,7 +387,7 @@ class CoverageController:
         centroid_all[idx] = cover.centroid
         return self._finish(t0, t, pos_all, present, act, goal_all, mode_all, assign_all, extra_radius,
                             agent_rows, cost=float(cover.cost.sum()), mass=mass_all, centroid=centroid_all, k=k,
-                            quotas=alloc.quotas, explorers=int(len(explorers)))
+                            quotas=alloc.quotas, explorers=int(len(explorers)), nominal=nominal)
 
     def _detected_cells(self, k: int, flat_labels: np.ndarray,
                         ca: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -403,11 +408,14 @@ class CoverageController:
                 goal: np.ndarray, mode: np.ndarray, assign: np.ndarray, extra_radius: np.ndarray | None,
                 agent_rows: tuple[np.ndarray, np.ndarray] | None, *,
                 cost: float, mass: np.ndarray, centroid: np.ndarray, k: int, quotas: np.ndarray,
-                explorers: int) -> tuple[np.ndarray, StepDiagnostics]:
+                explorers: int, nominal: np.ndarray | None = None) -> tuple[np.ndarray, StepDiagnostics]:
         """Nominal command through the CBF-QP, the fallback, and the diagnostics."""
         cfg = self.config
         u_nom = np.zeros((self.n, 2))
         u_nom[act] = -cfg.gain * (pos_all[act] - goal[act])
+        if nominal is not None:
+            given = act & np.all(np.isfinite(nominal), axis=1)
+            u_nom[given] = nominal[given]
         extra = np.zeros(self.n) if extra_radius is None else np.nan_to_num(
             np.asarray(extra_radius, dtype=float).reshape(self.n), nan=0.0, posinf=0.0)
         tq = time.perf_counter()

@@ -29,21 +29,29 @@ thresholds in :class:`PeerChecks`:
   consistent for ``consistent_after``;
 * **uncontrolled** (its observed displacement is not what it was commanded):
   zero command, out of the partition, a fixed obstacle in the CBF-QP whose
-  radius grows by ``max_speed * period`` (it may move at full speed while the
-  others take the whole barrier), until it has followed its (zero) command
-  for ``consistent_after``.
+  radius grows by ``max_speed * UNCONTROLLED_REACTION_S`` (it may move at full
+  speed, and what it does is seen that late) while the others take the whole
+  barrier, until it has followed its (zero) command for ``consistent_after``;
+  the agents in its path step out of it (:meth:`~.loop.ControlLoop.step`).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from .errors import ConfigError
 
-__all__ = ["AgentTracker", "PeerChecks", "PeerMonitor", "TrackState"]
+__all__ = ["AgentTracker", "PeerChecks", "PeerMonitor", "TrackState", "UNCONTROLLED_REACTION_S"]
+
+#: seconds an uncontrolled agent's obstacle radius allows it to move at full speed: about how late the residual
+#: shows what it does (0.25-0.47 s from a teleop's start to the warning, in the live campaign), so that the others
+#: keep that much away from an agent seen to disobey instead of closing in to d_min (measured with one control
+#: period, 0.05 s: a victim walked at 0.4 m/s towards a robot a teleop drove at it)
+UNCONTROLLED_REACTION_S = 0.5
 
 
 @dataclass(frozen=True)
@@ -168,6 +176,14 @@ class PeerChecks:
     detection_tolerance : float
         Metres beyond ``max_speed * |pose time - report stamp|`` a report's
         origin may lie from the agent's tracked position.
+    evade_horizon : float
+        Seconds ahead of a moving uncontrolled agent within which the
+        others step out of its path (0: they only keep the barrier).  A
+        robot driven straight at another as fast as that one can go cannot
+        be outrun along the line between them (the barrier's direction):
+        measured before this rule, a teleop at 0.5 m/s brought its victim to
+        0.478 m and 0.556 m (d_min 0.64).  3 s: the victim needs about
+        ``1.5 d_min / max_speed`` (1.9 s at 0.64 m and 0.5 m/s) to clear the path.
     """
 
     pose_jump_tolerance: float = 0.3
@@ -175,9 +191,11 @@ class PeerChecks:
     follow_window: float = 1.0
     follow_tolerance: float = 0.15
     detection_tolerance: float = 0.3
+    evade_horizon: float = 3.0
 
     def __post_init__(self) -> None:
-        for name in ("pose_jump_tolerance", "follow_tolerance", "detection_tolerance", "consistent_after"):
+        for name in ("pose_jump_tolerance", "follow_tolerance", "detection_tolerance", "consistent_after",
+                     "evade_horizon"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and value >= 0 and not math.isnan(value)):
                 raise ConfigError(name, f"must be a number >= 0 (inf: no check), got {value!r}")
@@ -186,9 +204,8 @@ class PeerChecks:
                                                f"{self.follow_window!r}")
 
 
-@dataclass(frozen=True)
-class PoseCheck:
-    """What :meth:`PeerMonitor.check_pose` made of a pose.
+class PoseCheck(NamedTuple):
+    """What :meth:`PeerMonitor.check_pose` made of a pose (a named tuple: one is made per pose received).
 
     Attributes
     ----------
@@ -212,8 +229,16 @@ class PoseCheck:
     reanchored: bool = False
 
 
+#: the check of an agent's first pose (or its first after the clock went back): nothing to compare it with
+_FIRST = PoseCheck(True)
+
+
 class PeerMonitor:
     """Checks each agent's poses against its own motion and its commands; says whom to hold.
+
+    The per-pose state is kept in Python lists (a pose is checked in about a
+    microsecond: 200 agents at 20 Hz are 4,000 a second); what a step needs
+    for all agents at once is turned into arrays there.
 
     Parameters
     ----------
@@ -225,45 +250,64 @@ class PeerMonitor:
 
     Attributes
     ----------
-    body, body_t : (N, 2), (N,) float
-        Position and time of each agent's last accepted pose (NaN, -inf: none).
     residual : (N, 2) float
         Observed minus commanded displacement, decaying with ``follow_window``.
+    velocity : (N, 2) float
+        Observed velocity of the controlled point, averaged over about :data:`VELOCITY_WINDOW_S`.
     uncontrolled : (N,) bool
+    sources : (N,) int
+        Publishers of each agent's pose topic as the caller last saw them (a stream is taken over only
+        with one).
     """
 
     #: seconds of command history kept (a pose interval longer than that re-starts the residual)
     HISTORY_S = 5.0
+    #: time constant (s) of the velocity estimate: short, an evasion needs the driver's new heading at once (with
+    #: the residual's 1 s the heading of a robot turned round by a teleop still pointed backwards 0.3 s later)
+    VELOCITY_WINDOW_S = 0.25
 
     def __init__(self, n_agents: int, *, max_speed: float, period: float, checks: PeerChecks | None = None) -> None:
-        self.n = int(n_agents)
+        n = self.n = int(n_agents)
         self.max_speed = float(max_speed)
         self.period = float(period)
         self.checks = checks if checks is not None else PeerChecks()
-        self.body = np.full((self.n, 2), np.nan)
-        self.body_t = np.full(self.n, -np.inf)
-        self._cand = np.full((self.n, 2), np.nan)
-        self._cand_t = np.full(self.n, -np.inf)
-        self._jump_t = np.full(self.n, -np.inf)       # time of the last implausible pose
-        self._rebased = np.zeros(self.n, dtype=bool)  # the clock went back since the last accepted pose
-        #: publishers of each agent's pose topic as the caller last saw them (a stream is taken over only with one)
-        self.sources = np.ones(self.n, dtype=np.int64)
-        # following: the core point at the last accepted pose, and at the last evaluation
-        self._point = np.full((self.n, 2), np.nan)
-        self._point_t = np.full(self.n, -np.inf)
-        self._eval = np.full((self.n, 2), np.nan)
-        self._eval_t = np.full(self.n, -np.inf)
-        self.residual = np.zeros((self.n, 2))
-        self.uncontrolled = np.zeros(self.n, dtype=bool)
-        self._follow_t = np.full(self.n, -np.inf)     # last time an uncontrolled agent's residual was high
+        inf, nan = -math.inf, math.nan
+        # the last accepted pose (body position), the candidate stream, the last implausible pose's time
+        self._bt, self._bx, self._by = [inf] * n, [nan] * n, [nan] * n
+        self._ct, self._cx, self._cy = [inf] * n, [nan] * n, [nan] * n
+        self._jt = [inf] * n
+        self._rebased = [False] * n                  # the clock went back since the last accepted pose
+        self.sources = np.ones(n, dtype=np.int64)
+        # following: the controlled point at the last accepted pose (lists), and at the last evaluation (arrays)
+        self._pt, self._px, self._py = [inf] * n, [nan] * n, [nan] * n
+        self._eval = np.full((n, 2), np.nan)
+        self._eval_t = np.full(n, -np.inf)
+        self.residual = np.zeros((n, 2))
+        self.velocity = np.zeros((n, 2))
+        self.uncontrolled = np.zeros(n, dtype=bool)
+        self._follow_t = np.full(n, -np.inf)         # last time an uncontrolled agent's residual was high
         # command history: times (K,), commands (K, N, 2), their integral up to each time (K, N, 2)
         self._t = np.zeros(0)
-        self._u = np.zeros((0, self.n, 2))
-        self._c = np.zeros((0, self.n, 2))
+        self._u = np.zeros((0, n, 2))
+        self._c = np.zeros((0, n, 2))
+
+    @property
+    def body(self) -> np.ndarray:
+        """(N, 2) float: each agent's last accepted body position (NaN: none)."""
+        return np.column_stack([self._bx, self._by])
+
+    @property
+    def body_t(self) -> np.ndarray:
+        """(N,) float: the time of each agent's last accepted pose (-inf: none)."""
+        return np.asarray(self._bt, dtype=float)
+
+    def known(self, agent: int) -> bool:
+        """Whether ``agent`` has an accepted pose."""
+        return self._bt[agent] > -math.inf
 
     # ------------------------------------------------------------------ poses
 
-    def check_pose(self, agent: int, t: float, xy: np.ndarray) -> PoseCheck:
+    def check_pose(self, agent: int, t: float, xy: Any) -> PoseCheck:
         """Whether a pose at body position ``xy`` (2,), time ``t``, is consistent with the agent's last one.
 
         An implausible pose is refused and marks the agent inconsistent; it
@@ -273,47 +317,43 @@ class PeerMonitor:
         one may only be starved by the other in a keep-last queue, and the
         agent stays held where it was last seen.
         """
-        last_t = float(self.body_t[agent])
-        if not np.isfinite(last_t) or self._rebased[agent]:
-            return PoseCheck(True)
+        last_t = self._bt[agent]
+        if last_t == -math.inf or self._rebased[agent]:
+            return _FIRST
         elapsed = max(t - last_t, 0.0)
         c = self.checks
         x, y = float(xy[0]), float(xy[1])
-        b = self.body[agent]
-        jump = math.hypot(x - float(b[0]), y - float(b[1]))
+        jump = math.hypot(x - self._bx[agent], y - self._by[agent])
         allowed = self.max_speed * elapsed + c.pose_jump_tolerance
         if jump <= allowed:
             return PoseCheck(True, jump, allowed, elapsed)
-        self._jump_t[agent] = max(float(self._jump_t[agent]), t)
-        ct = float(self._cand_t[agent])
-        cb = self._cand[agent]
-        follows = (np.isfinite(ct) and t >= ct
-                   and math.hypot(x - float(cb[0]), y - float(cb[1])) <= self.max_speed * (t - ct)
-                   + c.pose_jump_tolerance)
-        self._cand[agent] = (x, y)
-        self._cand_t[agent] = t
+        self._jt[agent] = max(self._jt[agent], t)
+        ct = self._ct[agent]
+        follows = (ct > -math.inf and t >= ct and math.hypot(x - self._cx[agent], y - self._cy[agent])
+                   <= self.max_speed * (t - ct) + c.pose_jump_tolerance)
+        self._ct[agent], self._cx[agent], self._cy[agent] = t, x, y
         if follows and elapsed >= c.consistent_after and self.sources[agent] <= 1:
-            self._cand_t[agent] = -np.inf
-            return PoseCheck(True, jump, allowed, elapsed, reanchored=True)
+            self._ct[agent] = -math.inf
+            return PoseCheck(True, jump, allowed, elapsed, True)
         return PoseCheck(False, jump, allowed, elapsed)
 
-    def accepted(self, agent: int, t: float, xy: np.ndarray, point: np.ndarray) -> None:
+    def accepted(self, agent: int, t: float, xy: Any, point: Any) -> None:
         """Record an accepted pose: body position ``xy`` (2,) and the controlled point ``point`` (2,)."""
-        self.body[agent] = xy[:2]
-        self.body_t[agent] = t
+        self._bt[agent], self._bx[agent], self._by[agent] = t, float(xy[0]), float(xy[1])
         self._rebased[agent] = False
-        self._point[agent] = point
-        self._point_t[agent] = t
+        self._pt[agent], self._px[agent], self._py[agent] = t, float(point[0]), float(point[1])
 
     def rebase(self) -> None:
         """The clock went back: the next pose of every agent starts its stream afresh (old times are meaningless)."""
-        self._rebased[:] = True
-        self._cand_t[:] = -np.inf
-        self._jump_t[:] = -np.inf
+        n = self.n
+        self._rebased = [True] * n
+        self._ct = [-math.inf] * n
+        self._jt = [-math.inf] * n
         self._eval_t[:] = -np.inf
         self._follow_t[:] = -np.inf
         self.uncontrolled[:] = False
         self.residual[:] = 0.0
+        self.velocity[:] = 0.0
         self._t, self._u, self._c = self._t[:0], self._u[:0], self._c[:0]
 
     # ------------------------------------------------------------------ commands
@@ -345,21 +385,29 @@ class PeerMonitor:
     def follow(self, now: float) -> None:
         """Update the residual of every agent with a pose since the last call, and the uncontrolled flags."""
         c = self.checks
-        new = self._point_t > self._eval_t
+        point_t = np.asarray(self._pt, dtype=float)
+        point = np.column_stack([self._px, self._py])
+        new = point_t > self._eval_t
         first = new & ~np.isfinite(self._eval_t)
         if len(self._t):
             first |= new & (self._eval_t < self._t[0])          # older than the history: start afresh
         upd = np.flatnonzero(new & ~first)
         if len(upd):
-            a, b = self._eval_t[upd], self._point_t[upd]
+            a, b = self._eval_t[upd], point_t[upd]
             commanded = self._integral(b, upd) - self._integral(a, upd)
-            observed = self._point[upd] - self._eval[upd]
+            observed = point[upd] - self._eval[upd]
             decay = np.exp(-(b - a) / c.follow_window)[:, None]
             self.residual[upd] = decay * self.residual[upd] + (observed - commanded)
+            dt = np.maximum(b - a, 1e-9)[:, None]
+            fast = np.exp(-(b - a) / self.VELOCITY_WINDOW_S)[:, None]
+            self.velocity[upd] = np.where(b[:, None] > a[:, None],
+                                          fast * self.velocity[upd] + (1.0 - fast) * observed / dt,
+                                          self.velocity[upd])
         start = np.flatnonzero(first)
         self.residual[start] = 0.0
-        self._eval[new] = self._point[new]
-        self._eval_t[new] = self._point_t[new]
+        self.velocity[start] = 0.0
+        self._eval[new] = point[new]
+        self._eval_t[new] = point_t[new]
         size = np.hypot(self.residual[:, 0], self.residual[:, 1])
         high = size > c.follow_tolerance
         self.uncontrolled |= high
@@ -370,12 +418,12 @@ class PeerMonitor:
 
     def inconsistent(self, now: float) -> np.ndarray:
         """(N,) bool: agents with an implausible pose less than ``consistent_after`` ago."""
-        return (now - self._jump_t) < self.checks.consistent_after
+        return (now - np.asarray(self._jt, dtype=float)) < self.checks.consistent_after
 
     def report_check(self, agent: int, origin: tuple[float, float], stamp: float) -> tuple[bool, float, float]:
         """Whether a report with footprint centre ``origin`` stamped ``stamp`` (s) fits the agent's tracked pose.
 
-        The agent must have a pose (:attr:`body_t` finite).
+        The agent must have a pose (:meth:`known`).
 
         Returns
         -------
@@ -384,8 +432,7 @@ class PeerMonitor:
             Metres from the tracked position, and the most it could be
             (``max_speed * |pose time - stamp| + detection_tolerance``).
         """
-        t = float(self.body_t[agent])
-        b = self.body[agent]
-        distance = math.hypot(float(origin[0]) - float(b[0]), float(origin[1]) - float(b[1]))
+        t = self._bt[agent]
+        distance = math.hypot(float(origin[0]) - self._bx[agent], float(origin[1]) - self._by[agent])
         allowed = self.max_speed * abs(t - stamp) + self.checks.detection_tolerance
         return distance <= allowed, distance, allowed

@@ -25,7 +25,7 @@ from .config import ControllerConfig
 from .controller import CoverageController, StepDiagnostics
 from .detected import SensorReport
 from .errors import ConfigError, StateError
-from .health import AgentTracker, PeerChecks, PeerMonitor, PoseCheck, TrackState
+from .health import UNCONTROLLED_REACTION_S, AgentTracker, PeerChecks, PeerMonitor, PoseCheck, TrackState
 from .robot_model import RobotModel
 
 __all__ = ["ControlLoop", "LoopStep", "PoseVerdict", "RefusedReport", "StampPolicy"]
@@ -332,11 +332,62 @@ class ControlLoop:
         if hold:
             active[:] = False
         extra = state.extra_radius.copy()
-        # an agent that does not follow its commands may move at full speed until the next step
-        extra[uncontrolled] += self.config.max_speed * self.config.period
+        # an agent that does not follow its commands may move at full speed, and what it does is seen late
+        extra[uncontrolled] += self.config.max_speed * max(self.config.period, UNCONTROLLED_REACTION_S)
         return replace(state, active=active, extra_radius=extra,
                        inconsistent=tuple(np.flatnonzero(inconsistent).tolist()),
                        uncontrolled=tuple(np.flatnonzero(uncontrolled).tolist()))
+
+    #: an uncontrolled agent slower than this (m/s) is not evaded (its path is not known well enough)
+    EVADE_MIN_SPEED = 0.1
+    #: half-width of the path from which agents evade, in d_min (one d_min clears it; the half more covers a turn of
+    #: the driver)
+    EVADE_WIDTH = 1.5
+
+    def _evasion(self, state: TrackState) -> np.ndarray | None:
+        """The nominal commands of the agents in the path of a moving uncontrolled agent (NaN for the others).
+
+        The barrier alone pushes a victim along the line of sight to its pursuer, and a pursuer as fast
+        as the victim's speed limit cannot be outrun there.  The victim's nominal command becomes the
+        classical escape instead: at its full speed ``w``, with the velocity relative to the pursuer's
+        (``v_j``, estimated from its poses) perpendicular to the line of sight, so that the distance
+        holds to first order; it keeps at least ``w / |v_j|`` of the distance it starts at against a
+        pursuer on a straight line (0.92 at 0.46 and 0.5 m/s).  Its side is away from where the pursuer
+        heads across the line of sight (on the line: towards the workspace's centre).  The CBF-QP
+        filters these commands as any.
+        """
+        h = self.monitor.checks.evade_horizon
+        if not state.uncontrolled or h <= 0:
+            return None
+        cfg = self.config
+        pos = state.positions
+        w = cfg.max_speed
+        out = np.full((self.n, 2), np.nan)
+        centre = np.mean(np.asarray(cfg.workspace, dtype=float), axis=0)
+        free = state.active & np.all(np.isfinite(pos), axis=1)
+        for j in state.uncontrolled:
+            v = self.monitor.velocity[j]
+            speed = float(np.hypot(v[0], v[1]))
+            if not speed > self.EVADE_MIN_SPEED:
+                continue
+            e = v / speed
+            r = pos - pos[j]
+            ahead, lateral = r @ e, r @ np.array([-e[1], e[0]])
+            reach = speed * min(h, 1e6) + cfg.d_min
+            hit = np.flatnonzero(free & (ahead > -cfg.d_min) & (ahead < reach)
+                                 & (np.abs(lateral) < self.EVADE_WIDTH * cfg.d_min))
+            for i in hit:
+                dist = float(np.hypot(*r[i]))
+                los = r[i] / dist if dist > 1e-9 else e
+                tangent = np.array([-los[1], los[0]])
+                across = float(v @ tangent)               # the pursuer's motion across the line of sight
+                if abs(across) > 0.05 * speed:
+                    tangent = -np.sign(across) * tangent
+                elif (centre - pos[i]) @ tangent < 0:
+                    tangent = -tangent
+                radial = min(float(v @ los), 0.95 * w)    # a little across the line always, never only along it
+                out[i] = radial * los + np.sqrt(max(w * w - radial * radial, 0.0)) * tangent
+        return out if np.isfinite(out).any() else None
 
     def _checked_reports(self) -> tuple[tuple[SensorReport, ...], np.ndarray, tuple[RefusedReport, ...]]:
         """The reports to fold now: those of agents with a pose, whose origin fits it; the others' wait."""
@@ -344,9 +395,8 @@ class ControlLoop:
         reports = []
         refused = []
         waiting: dict[int, tuple[SensorReport, int]] = {}
-        body_t = self.monitor.body_t
         for i, (r, stamp_ns) in self._reports.items():
-            if not np.isfinite(body_t[i]):
+            if not self.monitor.known(i):
                 waiting[i] = (r, stamp_ns)           # no pose yet to check it against: kept for a later step
                 continue
             ok, distance, allowed = self.monitor.report_check(i, r.origin, stamp_ns * 1e-9)
@@ -390,7 +440,7 @@ class ControlLoop:
         try:
             u, diag = self.controller.step(state.positions, reports, now, active=state.active,
                                            extra_radius=state.extra_radius,
-                                           agent_rows=self.robot.qp_rows(self.yaws))
+                                           agent_rows=self.robot.qp_rows(self.yaws), nominal=self._evasion(state))
         except StateError as exc:
             # raised while checking the positions, before the reports were folded: keep what they saw
             self.controller.observe(reports)

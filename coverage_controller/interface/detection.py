@@ -27,7 +27,7 @@ if TYPE_CHECKING:  # the generated package exists only once coverage_interfaces 
     from coverage_interfaces.msg import Detection
 
 __all__ = ["MAX_DETECTION_BYTES", "MAX_RADIUS_FACTOR", "MAX_REGIONS", "MAX_REGION_POINTS", "detection_cdr",
-           "detection_problem", "detection_to_report", "report_from_cdr", "report_to_detection"]
+           "detection_origin", "detection_problem", "detection_to_report", "report_from_cdr", "report_to_detection"]
 
 #: a detection may carry at most this many regions, each of at most this many points (a flood of vertices
 #: would stall the control step); more is refused (regions) or dropped (points of one region)
@@ -41,6 +41,20 @@ MAX_RADIUS_FACTOR = 4.0
 MAX_DETECTION_BYTES = 4096 + MAX_REGIONS * (4 + 12 * MAX_REGION_POINTS)
 
 _ORIGIN_RADIUS = struct.Struct("<4d")
+
+
+def detection_origin(data: bytes) -> tuple[int, tuple[float, float]] | None:
+    """``(stamp_ns, (x, y))`` of a detection's header stamp and footprint origin, read from the bytes (None when
+    they are not of the plain layout)."""
+    try:
+        body = _cdr.body(data)
+        sec, nanosec, _frame_id, off = _cdr.header_fields(body)
+        _agent, off = _cdr.string(body, off)
+        off = (off + 1 + 7) & ~7
+        ox, oy, _oz, _r = _ORIGIN_RADIUS.unpack_from(body, off)
+    except _cdr.FAST_ERRORS:
+        return None
+    return nanoseconds_of(sec, nanosec), (float(ox), float(oy))
 
 
 def detection_problem(data: bytes, *, expected_agent: str | None = None,

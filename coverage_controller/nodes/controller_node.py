@@ -89,9 +89,9 @@ from ..core.controller import CoverageController, StepDiagnostics
 from ..core.errors import ConfigError, StateError
 from ..core.geometry import closest_pair
 from ..core.health import AgentTracker, PeerChecks, TrackState
-from ..core.loop import ControlLoop, LoopStep, PoseVerdict
+from ..core.loop import ControlLoop, LoopStep, PoseVerdict, RefusedReport
 from ..core.robot_model import HOLONOMIC, RobotModel
-from ..interface.detection import detection_problem, report_from_cdr
+from ..interface.detection import detection_origin, detection_problem, report_from_cdr
 from ..interface.frames import base_link
 from ..interface.names import (
     COMMAND_QOS,
@@ -178,6 +178,8 @@ PEER_PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("detection_tolerance", float, PeerChecks.detection_tolerance, "a detection whose origin is farther "
               "than max_speed x |pose time - stamp| + this (m) from the agent's tracked pose is dropped "
               "(inf: no check)", read_only=True),
+    ParamSpec("evade_horizon", float, PeerChecks.evade_horizon, "seconds ahead of a moving uncontrolled agent "
+              "within which the others step out of its path (0: they only keep the barrier)", read_only=True),
     ParamSpec("graph_check_period", float, 1.0, "how often (wall s) the publishers of every agent's pose, "
               "detection and cmd_vel topics are counted (a second one is named in a warning); 0: never",
               read_only=True),
@@ -244,7 +246,7 @@ def _peer_checks(v: dict[str, Any]) -> PeerChecks:
             raise ConfigError(key, f"must be a non-negative finite number of seconds, got {v[key]!r}")
     return PeerChecks(pose_jump_tolerance=v["pose_jump_tolerance"], consistent_after=v["consistent_after"],
                       follow_window=v["follow_window"], follow_tolerance=v["follow_tolerance"],
-                      detection_tolerance=v["detection_tolerance"])
+                      detection_tolerance=v["detection_tolerance"], evade_horizon=v["evade_horizon"])
 
 
 class Throttle:
@@ -579,6 +581,16 @@ class ControllerNode(Node):
         if why is not None:
             self._drop(f"detection of {self.agents[i]}: {why}")
             return
+        # its origin checked against the agent's pose now (the loop checks the one it folds again): a report of
+        # another place must be said even when a newer one of the agent's own replaces it before the step
+        head = detection_origin(data)
+        if head is not None and self.loop.monitor.known(i):
+            stamp_ns, origin = head
+            ok, distance, allowed = self.loop.monitor.report_check(
+                i, origin, (stamp_ns if stamp_ns else self.get_clock().now().nanoseconds) * 1e-9)
+            if not ok:
+                self._refused_report(RefusedReport(i, origin, distance, allowed))
+                return
         if i in self._det_raw:
             self.counts["superseded_detections"] += 1
         self._det_raw[i] = data
@@ -898,17 +910,7 @@ class ControllerNode(Node):
         log = self.get_logger()
         checks = self.loop.monitor.checks
         for ref in out.refused_reports:
-            i, agent = ref.agent, self.agents[ref.agent]
-            self.counts["implausible_reports"] += 1
-            self.drops[f"detection of {agent}: origin farther from its pose than it can have moved"] += 1
-            self.counts["dropped_messages"] += 1
-            wall = time.monotonic()
-            if wall - self._refused_report_t.get(i, -math.inf) >= 10.0:
-                unset = " (left at 0, 0: a driver that never sets it?)" if ref.origin == (0.0, 0.0) else ""
-                log.warn(f"dropped a detection of {agent}: its origin ({ref.origin[0]:.2f}, {ref.origin[1]:.2f})"
-                         f"{unset} is {ref.distance:.2f} m from {agent}'s tracked pose (at most {ref.allowed:.2f} m)"
-                         f"{self._publisher_hint(i, 'detection')}")
-            self._refused_report_t[i] = wall
+            self._refused_report(ref)
         state = out.state
         self.counts["inconsistent_steps"] += int(bool(state.inconsistent))
         self.counts["uncontrolled_steps"] += int(bool(state.uncontrolled))
@@ -933,6 +935,21 @@ class ControllerNode(Node):
             if back:
                 what = "following its commands again" if kind == "uncontrolled" else "poses consistent again"
                 log.info(f"{what}: {', '.join(self.agents[i] for i in back)}")
+
+    def _refused_report(self, ref: RefusedReport) -> None:
+        """Count a report dropped for its origin; warn once per agent and episode (again after 10 s without one)."""
+        i, agent = ref.agent, self.agents[ref.agent]
+        self.counts["implausible_reports"] += 1
+        self.drops[f"detection of {agent}: origin farther from its pose than it can have moved"] += 1
+        self.counts["dropped_messages"] += 1
+        wall = time.monotonic()
+        if wall - self._refused_report_t.get(i, -math.inf) >= 10.0:
+            unset = " (left at 0, 0: a driver that never sets it?)" if ref.origin == (0.0, 0.0) else ""
+            self.get_logger().warn(
+                f"dropped a detection of {agent}: its origin ({ref.origin[0]:.2f}, {ref.origin[1]:.2f}){unset} is "
+                f"{ref.distance:.2f} m from {agent}'s tracked pose (at most {ref.allowed:.2f} m)"
+                f"{self._publisher_hint(i, 'detection')}")
+        self._refused_report_t[i] = wall
 
     def _report_events(self, state: TrackState, diag: StepDiagnostics) -> None:
         """Log (throttled) and count what users must hear about: fallbacks, stale agents, near misses, escapes."""

@@ -8,7 +8,7 @@ import pytest
 from coverage_controller.core.config import scenario_from_mapping
 from coverage_controller.core.detected import SensorReport
 from coverage_controller.core.errors import ConfigError
-from coverage_controller.core.health import PeerChecks
+from coverage_controller.core.health import UNCONTROLLED_REACTION_S, PeerChecks
 from coverage_controller.core.loop import ControlLoop
 
 BASE = {
@@ -106,7 +106,7 @@ def test_an_agent_driven_by_someone_else_is_uncontrolled_held_and_given_a_moving
             seen = k
     assert seen is not None and seen * DT <= 0.45, seen
     assert out.state.uncontrolled == (0,) and not out.state.active[0] and np.all(out.velocities[0] == 0.0)
-    assert out.state.extra_radius[0] == pytest.approx(cfg.max_speed * cfg.period)
+    assert out.state.extra_radius[0] == pytest.approx(cfg.max_speed * max(cfg.period, UNCONTROLLED_REACTION_S))
     # it stops (the teleop is switched off): it follows its zero command again, and rejoins
     back = None
     for k in range(200):
@@ -200,3 +200,36 @@ def test_inf_switches_a_check_off() -> None:
     assert loop.pose_at(0, (9.0, 9.0, 0.0), 0.05)
     loop.report(0, _report(0, (1.0, 1.0)), 0)
     assert not loop.step(0.05).refused_reports
+
+
+def _chases(horizon: float, trials: int = 10) -> np.ndarray:
+    """Closest approach of a pursuer driven at 0.5 m/s at its victim's start, 1 m away (the victim has room)."""
+    rng = np.random.default_rng(0)
+    closest = []
+    for _ in range(trials):
+        loop = _loop(evade_horizon=horizon)
+        c = rng.uniform(3, 7, 2)
+        a = rng.uniform(0, 2 * np.pi)
+        d = 0.5 * np.array([np.cos(a), np.sin(a)])
+        pos = np.array([c - d, c + d, rng.uniform(0.5, 9.5, 2)])
+        if min(np.linalg.norm(pos[2] - pos[0]), np.linalg.norm(pos[2] - pos[1])) < 1.0:
+            pos[2] = [9.5, 0.5]
+        t, vel, near = 0.0, None, np.inf
+        for k in range(240):
+            if k == 20:
+                vel = 0.5 * (pos[1] - pos[0]) / np.linalg.norm(pos[1] - pos[0])
+            out, pos = _drive(loop, pos, t, override={0: vel} if vel is not None else None)
+            t += DT
+            if vel is not None:
+                near = min(near, float(np.linalg.norm(pos[0] - pos[1])))
+        closest.append(near)
+    return np.array(closest)
+
+
+def test_agents_in_the_path_of_a_driven_robot_step_out_of_it() -> None:
+    """The barrier alone pushes the victim along the line to its pursuer, which an equally fast one cannot outrun;
+    stepping sideways out of its path keeps it clear (d_min 0.5 here)."""
+    barrier_only, evading = _chases(0.0), _chases(3.0)
+    print(f"\n10 chases: closest {barrier_only.min():.3f} m with the barrier alone, {evading.min():.3f} m evading")
+    assert evading.min() >= 0.5 - 0.05
+    assert barrier_only.min() < evading.min()
