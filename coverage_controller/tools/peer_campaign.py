@@ -198,6 +198,6 @@ def run_peer_campaign(*, runs: int, seed: int, out: Path, json_lines: bool, kind
     print(json.dumps(totals) if json_lines else
           f"total: {totals['runs']} live runs with a peer fault, {totals['violations']} d_min violations, "
           f"{totals['controller_exits']} controller exits, {totals['outputs_lost']} runs with outputs lost, "
-          f"{totals['not_said']} faults not named in a log, smallest margin {totals['min_margin_m']} m (outputs in "
-          f"{out}/)", file=stream, flush=True)
+          f"{totals['not_said']} faults not named in a log, smallest margin to d_min {totals['min_margin_m']} m "
+          f"(outputs in {out}/)", file=stream, flush=True)
     return totals
