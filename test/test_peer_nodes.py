@@ -31,7 +31,7 @@ from rosgraph_msgs.msg import Clock
 
 from coverage_controller.core.detected import SensorReport
 from coverage_controller.interface.detection import detection_cdr
-from coverage_controller.interface.frames import base_link, clock_message, time_message
+from coverage_controller.interface.frames import base_link, clock_message, stamp_to_seconds, time_message
 from coverage_controller.interface.names import COMMAND_QOS
 from coverage_controller.interface.pose import odometry_cdr
 from coverage_controller.interface.twist import twist_to_velocity
@@ -162,15 +162,17 @@ def test_a_negative_clock_is_refused_holds_every_agent_warns_once_and_control_re
     assert spin_until(execs, lambda: node.counts["clock_refused"] >= 1 and bool(robots.status)
                       and robots.status[-1].hold.startswith("clock: refused /clock at a negative time"),
                       between=rogue)
-    t_fault = robots.t
+    hold_until = node._hold_until                          # the node's clock at the refusal + consistent_after
     assert node.get_clock().now().nanoseconds > 0
     n0 = {a: len(robots.cmds[a]) for a in AGENTS}
     assert spin_until(execs, lambda: all(len(robots.cmds[a]) > n0[a] + 3 for a in AGENTS), between=robots.tick)
     assert all(np.all(c == 0.0) for a in AGENTS for c in robots.cmds[a][n0[a] + 1:])
-    # the clock runs on for consistent_after (1 s): commanded again
+    # the clock runs on for consistent_after (1 s): commanded again, from the first step at hold_until on
     assert spin_until(execs, lambda: bool(robots.status) and not robots.status[-1].hold
                       and any(np.linalg.norm(robots.cmds[a][-1]) > 0 for a in AGENTS), between=robots.tick)
-    assert robots.t - t_fault >= 1.0 - 0.05 - 1e-9         # the hold began at the clock before the status
+    refused_at = hold_until - 1.0                          # every step after that clock, and before hold_until, held
+    after = [m for m in robots.status if stamp_to_seconds(m.header.stamp) > refused_at + 1e-9]
+    assert after and all(bool(m.hold) == (stamp_to_seconds(m.header.stamp) < hold_until - 1e-9) for m in after)
     err = capfd.readouterr().err
     assert err.count("refused /clock at a negative time") == 1, err          # warned once for the episode
     assert "every agent held still (zero command) until the clock has run on for 1 s" in err

@@ -250,11 +250,12 @@ def test_nan_inf_zero_quaternion_and_garbage_polygons_are_dropped_and_counted(ri
         bad_poses.append(m)
     # bytes that are no Odometry: the controller's subscriptions are raw, decoded in RawDecoder
     bad_poses.append(serialize_message(bad_poses[0])[:40])
+    here = (5.0, 4.5)                      # agent_1's place (a report of another place is refused for that)
     bad_dets = [
-        _detection("agent_1", regions=[[(math.nan, 1.0), (2.0, math.inf), (0.0, 0.0)]]),    # non-finite only
-        _detection("agent_1", regions=[[(5.0, 4.5), (5.5, 4.5)]]),                          # two points
-        _detection("agent_1", regions=[]),                                                  # detected, no region
-        _detection("agent_1", regions=[[(5, 4), (6, 4), (6, 5)]], radius=1e9),              # absurd footprint
+        _detection("agent_1", regions=[[(math.nan, 1.0), (2.0, math.inf), (0.0, 0.0)]], origin=here),  # non-finite
+        _detection("agent_1", regions=[[(5.0, 4.5), (5.5, 4.5)]], origin=here),                # two points
+        _detection("agent_1", regions=[], origin=here),                                        # detected, no region
+        _detection("agent_1", regions=[[(5, 4), (6, 4), (6, 5)]], radius=1e9, origin=here),    # absurd footprint
         _detection("agent_1", regions=[[(5, 4), (6, 4), (6, 5)]], origin=(math.nan, 0.0)),
         b"\x00\x01\x00\x00",                                                                # an empty payload
     ]

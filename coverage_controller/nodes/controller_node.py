@@ -584,7 +584,7 @@ class ControllerNode(Node):
         # its origin checked against the agent's pose now (the loop checks the one it folds again): a report of
         # another place must be said even when a newer one of the agent's own replaces it before the step
         head = detection_origin(data)
-        if head is not None and self.loop.monitor.known(i):
+        if head is not None and math.isfinite(head[1][0]) and math.isfinite(head[1][1]) and self.loop.monitor.known(i):
             stamp_ns, origin = head
             ok, distance, allowed = self.loop.monitor.report_check(
                 i, origin, (stamp_ns if stamp_ns else self.get_clock().now().nanoseconds) * 1e-9)
