@@ -28,8 +28,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 __all__ = [
     "AGENT_KINDS", "CLOCK_TOPIC", "COMMAND_QOS", "CONTROLLER_NODE", "CONTROLLER_NODE_NAME", "DENSITY",
     "DENSITY_TOPIC", "DIAGNOSTICS_TOPIC", "GROUND_TRUTH", "GROUND_TRUTH_TOPIC", "INPUT_QOS", "KIND_ORDER",
-    "LEGACY_DIAGNOSTIC_NAME", "MARKERS", "MARKERS_TOPIC", "MSGTYPES", "PARAMETERS_PREFIX", "ROBOT_QOS",
-    "RUN_METADATA", "SCENARIO_ATTACHMENT", "STATUS", "STATUS_QOS_DEPTH", "STATUS_TOPIC", "TRUTH_QOS",
+    "LEGACY_DIAGNOSTIC_NAME", "MARKERS", "MARKERS_TOPIC", "MSGTYPES", "PARAMETERS_PREFIX", "RECORDING_LOSSES",
+    "ROBOT_QOS", "RUN_METADATA", "SCENARIO_ATTACHMENT", "STATUS", "STATUS_QOS_DEPTH", "STATUS_TOPIC", "TRUTH_QOS",
     "TWIST_STAMPED", "agent_name", "agent_topic", "compatible_qos", "diagnostic_name", "message_class",
     "namespace_of", "normalize_namespace", "qualify", "split_agent_topic", "topic_kind",
 ]
@@ -95,6 +95,9 @@ def diagnostic_name(node_fqn: str) -> str:
     """
     return f"{node_fqn.strip('/')}: coverage step"
 
+#: the bag's metadata record of what the recorder could not record, per topic (values JSON: ``sequence_gaps``,
+#: ``sample_lost``, ``write_failures``), written when it closes the bag
+RECORDING_LOSSES = "recording_losses"
 
 # --------------------------------------------------------------------------- QoS
 # The controller's per-agent subscriptions are best effort, keep-last 1.  A step uses the latest pose and the
