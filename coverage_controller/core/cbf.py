@@ -5,7 +5,8 @@ For all agents at once::
     min_u  sum_i ||u_i - u_nom_i||^2
     s.t.   dh_ij/dp_i u_i + dh_ij/dp_j u_j + gamma h_ij >= 0   (pairs i < j)
            a_m . u_i <= v cos(pi / M)                          (speed polygon)
-           n_e . u_i <= gamma (b_e - n_e . p_i)                (workspace edges)
+           n_e . u_i <= gamma (b_e - n_e . p_i)                (workspace edges, convex)
+          -g_s . u_i <= gamma (dist(p_i, s) - margin)          (boundary segments, non-convex)
 
 with ``h_ij = ||p_i - p_j||^2 - d^2``.  Each pair row is divided by
 ``2 ||p_i - p_j||`` so every row is in m/s.  The speed limit is a regular
@@ -56,7 +57,8 @@ import osqp
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
-from .config import CBFConfig
+from .config import CBFConfig, workspace_barrier
+from .workspace import Workspace
 
 __all__ = ["CBFFilter", "CBFResult", "pairs_within", "project_polygons", "status_name"]
 
@@ -332,7 +334,7 @@ def _worst(c: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 class CBFFilter:
-    """The CBF-QP for ``n_agents`` single integrators in a convex workspace.
+    """The CBF-QP for ``n_agents`` single integrators in a polygon workspace (convex or not).
 
     Parameters
     ----------
@@ -344,7 +346,9 @@ class CBFFilter:
     period : float
         Control period ``T`` (s); ``gamma * T <= 1`` is required.
     workspace : (V, 2) float
-        Convex polygon, counter-clockwise.
+        Simple polygon, counter-clockwise: kept by one half-plane row per edge
+        when convex, else by a row per boundary segment within reach
+        (``settings.workspace_barrier``, :meth:`_segment_rows`).
     settings : CBFConfig
     prune : bool
         Leave out pairs that cannot meet within one period (default); False
@@ -374,11 +378,14 @@ class CBFFilter:
         self._speed_dirs = np.column_stack([np.cos(ang), np.sin(ang)])
         self.v_in = self.vmax * math.cos(math.pi / m)
         ws = np.asarray(workspace, dtype=float)
+        self.workspace = Workspace(ws)
+        self.barrier = workspace_barrier(settings, self.workspace) if settings.boundary else "off"
+        self.boundary_margin = float(settings.boundary_margin)
         edges = np.roll(ws, -1, axis=0) - ws
         normals = np.column_stack([edges[:, 1], -edges[:, 0]])
         normals /= np.linalg.norm(normals, axis=1, keepdims=True)
-        self._edge_n = normals if settings.boundary else np.zeros((0, 2))
-        self._edge_b = np.einsum("ij,ij->i", normals, ws) if settings.boundary else np.zeros(0)
+        self._edge_n = normals if self.barrier == "edges" else np.zeros((0, 2))
+        self._edge_b = np.einsum("ij,ij->i", normals, ws) if self.barrier == "edges" else np.zeros(0)
         self.decompose = bool(settings.decompose)
         self._solver: osqp.OSQP | None = None        # the last OSQP problem solved (a new one every step)
         self._u: np.ndarray | None = None            # last step's accepted command, for warm_start
@@ -425,11 +432,62 @@ class CBFFilter:
             edge_u[fix] = np.inf
             parts_a.append(np.broadcast_to(self._edge_n, (n, len(self._edge_n), 2)))
             parts_b.append(edge_u)
+        elif self.barrier == "segments":
+            seg_a, seg_b = self._segment_rows(pos, fix, tol)
+            parts_a.append(seg_a)
+            parts_b.append(seg_b)
         if self.extra_rows:
             assert extra_dirs is not None and extra_bounds is not None
             parts_a.append(extra_dirs)
             parts_b.append(np.where(fix[:, None], np.inf, extra_bounds - tol))
         return np.concatenate(parts_a, axis=1), np.concatenate(parts_b, axis=1)
+
+    def _segment_rows(self, pos: np.ndarray, fix: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:
+        """The non-convex workspace's barrier rows ``a . u_i <= b``: (N, R, 2), (N, R), +inf padded.
+
+        For an agent inside, one row per boundary segment within reach: the
+        barrier ``h = dist(p, segment) - margin`` linearised at ``p``,
+        ``g . u >= -gamma h`` with ``g`` the unit vector from the segment's
+        nearest point to ``p`` (the gradient of the distance).  The distance
+        to a segment is convex, so ``h(p + T u) >= h(p) + T g . u >=
+        (1 - gamma T) h(p)`` along the whole straight step: with ``h >= 0``
+        at every segment the agent never meets the boundary, whatever the
+        polygon's shape.  A segment farther than ``margin + v / gamma`` has a
+        row the speed polygon implies (``|g . u| <= v``) and is left out, as
+        the pair rows beyond the pruning radius are.  An agent within the
+        margin is pushed away at up to half the inscribed speed, as the edge
+        barrier pushes an agent outside back in.  An agent outside (or on the
+        boundary) gets one row only: towards its nearest boundary point
+        (along that segment's inward normal when it is on it), at
+        ``min(gamma (d + margin), v_in / 2)``.
+        """
+        n = self.n
+        ws = self.workspace
+        dist, nearest = ws.segment_distances(pos)                      # (N, V), (N, V, 2)
+        inside = ws.contains(pos)
+        on = dist <= 1e-12
+        with np.errstate(invalid="ignore", divide="ignore"):
+            g = (pos[:, None, :] - nearest) / dist[..., None]        # away from the segment
+        g = np.where(on[..., None], ws.inward[None, :, :], g)
+        h = dist - self.boundary_margin
+        a = -g
+        b = np.maximum(self.gamma * h, -0.5 * self.v_in) - tol
+        use = inside[:, None] & (b < self.vmax)                        # within reach (else implied by speed)
+        out = np.flatnonzero(~inside)
+        if len(out):
+            k = np.argmin(dist[out], axis=1)
+            d = dist[out, k]
+            towards = np.where((d > 1e-12)[:, None], -g[out, k], ws.inward[k])   # into the workspace
+            a[out, k] = -towards
+            b[out, k] = -np.minimum(self.gamma * (d + self.boundary_margin), 0.5 * self.v_in) - tol
+            use[out, k] = True
+        use[fix] = False
+        r = int(use.sum(axis=1).max(initial=0))
+        order = np.argsort(~use, axis=1, kind="stable")[:, :r]            # each agent's rows first
+        keep = np.take_along_axis(use, order, axis=1)
+        rows_a = np.where(keep[..., None], np.take_along_axis(a, order[..., None], axis=1), 0.0)
+        rows_b = np.where(keep, np.take_along_axis(b, order, axis=1), np.inf)
+        return rows_a.reshape(n, r, 2), rows_b.reshape(n, r)
 
     def _assemble(self, pairs: np.ndarray, nrm: np.ndarray, agents: np.ndarray,
                   dirs: np.ndarray) -> sp.csc_matrix:

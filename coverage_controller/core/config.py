@@ -18,6 +18,7 @@ import numpy as np
 import shapely
 
 from .errors import ConfigError, ScenarioError
+from .workspace import Workspace, is_convex
 
 __all__ = [
     "AgentsConfig",
@@ -28,8 +29,10 @@ __all__ = [
     "ExplorationConfig",
     "ScenarioConfig",
     "SimulationConfig",
+    "WORKSPACE_BARRIERS",
     "controller_from_mapping",
     "scenario_from_mapping",
+    "workspace_barrier",
 ]
 
 
@@ -131,7 +134,21 @@ class CBFConfig:
         cos(pi/8) = 92.4 % of the speed limit in every direction; 16 sides
         made OSQP need about 3 times the iterations at N = 200).
     boundary : bool
-        Keep agents inside the (convex) workspace with a barrier per edge.
+        Keep agents inside the workspace with a barrier per edge or
+        boundary segment (``workspace_barrier``).
+    workspace_barrier : str
+        ``auto``: ``edges`` for a convex workspace, ``segments`` otherwise.
+        ``edges``: one half-plane row per edge (needs a convex workspace).
+        ``segments``: one row per boundary segment within reach, the
+        barrier ``dist(p, segment) - boundary_margin`` linearised at the
+        agent (a supporting half-plane: the distance to a segment is
+        convex), which keeps agents inside any simple polygon
+        (``docs/design.md``, "The workspace barrier").
+    boundary_margin : float
+        Metres the ``segments`` barrier keeps every agent from the
+        boundary: a guard for solver tolerance, and it keeps agents off the
+        boundary, where the inside test and the distance's gradient are
+        undefined.  The ``edges`` barrier has none (its rows are exact).
     eps_abs, eps_rel, max_iter : OSQP tolerances and iteration cap.
     time_limit_fraction : float
         OSQP's time limit as a fraction of the control period (0 = none).
@@ -216,6 +233,8 @@ class CBFConfig:
     margin: float = 1e-3
     speed_sides: int = 8
     boundary: bool = True
+    workspace_barrier: str = "auto"
+    boundary_margin: float = 1e-3
     eps_abs: float = 1e-6
     eps_rel: float = 1e-6
     max_iter: int = 20000
@@ -238,7 +257,7 @@ class ControllerConfig:
     Attributes
     ----------
     workspace : ((V, 2) float)
-        Convex workspace polygon, counter-clockwise, metres.
+        Workspace polygon (simple, convex or not), counter-clockwise, metres.
     n_agents : int
     sensor_radius, max_speed : float
         The agents' disk-sensor radius (m) and speed limit (m/s).
@@ -278,6 +297,12 @@ class ControllerConfig:
         Seconds after which an agent's pose is stale (zero command, fixed
         obstacle with a growing radius) and the agent is lost for good
         (the radius stops growing); see :mod:`.health`.
+    goal_clearance : float
+        In a non-convex workspace a goal (the centroid of a non-convex
+        part of a cell) may lie outside; it is moved to the nearest point
+        at least this far (m) inside.  0.05: one cell of the default fine
+        raster, the resolution the goals are computed at.  A convex
+        workspace holds every centroid of its points, so nothing moves.
     """
 
     workspace: tuple[tuple[float, float], ...]
@@ -293,6 +318,7 @@ class ControllerConfig:
     report_min_shift: float = 0.005
     stale_timeout: float = 0.5
     dropout_timeout: float = 2.0
+    goal_clearance: float = 0.05
     density: DensityConfig = field(default_factory=DensityConfig)
     exploration: ExplorationConfig = field(default_factory=ExplorationConfig)
     allocation: AllocationConfig = field(default_factory=AllocationConfig)
@@ -386,6 +412,7 @@ def validate_controller(cfg: ControllerConfig) -> None:
     _finite_positive(cfg.stale_timeout, "stale_timeout")
     _finite_positive(cfg.dropout_timeout, "dropout_timeout")
     _check(cfg.dropout_timeout >= cfg.stale_timeout, "dropout_timeout", "must be >= stale_timeout")
+    _finite_positive(cfg.goal_clearance, "goal_clearance", allow_zero=True)
     _check(isinstance(cfg.n_agents, int) and cfg.n_agents >= 1, "n_agents", f"must be >= 1, got {cfg.n_agents!r}")
     d = cfg.density
     _finite_positive(d.phi0, "density.phi0")
@@ -420,18 +447,28 @@ def validate_controller(cfg: ControllerConfig) -> None:
         _finite_positive(getattr(c, name), f"cbf.{name}")
     _check(isinstance(c.max_iter, int) and c.max_iter >= 1, "cbf.max_iter", "must be an integer >= 1")
     _check(0.0 <= c.time_limit_fraction <= 1.0, "cbf.time_limit_fraction", "must be in [0, 1]")
-    _validate_workspace(cfg.workspace, "workspace", ConfigError)
+    _check(c.workspace_barrier in WORKSPACE_BARRIERS, "cbf.workspace_barrier",
+           f"must be one of {', '.join(WORKSPACE_BARRIERS)}, got {c.workspace_barrier!r}")
+    _finite_positive(c.boundary_margin, "cbf.boundary_margin", allow_zero=True)
+    poly = _validate_workspace(cfg.workspace, "workspace", ConfigError)
+    _check(c.workspace_barrier != "edges" or is_convex(poly), "cbf.workspace_barrier",
+           "'edges' needs a convex workspace (its edges are half-planes); use 'segments' or 'auto'")
 
 
-def _validate_workspace(ws: Sequence[Sequence[float]], key: str, err: type[ConfigError]) -> None:
-    poly = _polygon(ws, key, err)
-    hull = poly.convex_hull
-    _check(
-        abs(hull.area - poly.area) <= 1e-9 * max(hull.area, 1.0),
-        key,
-        "must be convex (the boundary barrier uses its edges as half-planes)",
-        err,
-    )
+#: the values of ``cbf.workspace_barrier``
+WORKSPACE_BARRIERS = ("auto", "edges", "segments")
+
+
+def workspace_barrier(settings: CBFConfig, workspace: Workspace) -> str:
+    """The barrier that keeps agents in ``workspace``: ``edges`` or ``segments`` (``auto`` resolved)."""
+    if settings.workspace_barrier == "auto":
+        return "edges" if workspace.convex else "segments"
+    return settings.workspace_barrier
+
+
+def _validate_workspace(ws: Sequence[Sequence[float]], key: str, err: type[ConfigError]) -> shapely.Polygon:
+    """The workspace as a valid simple polygon (convex or not), or ``err`` naming ``key``."""
+    return _polygon(ws, key, err)
 
 
 def _polygon(points: Any, key: str, err: type[ConfigError]) -> shapely.Polygon:

@@ -39,6 +39,7 @@ from .errors import ConfigError, StateError
 from .geometry import min_pairwise_distance
 from .grid import Raster
 from .partition import labels_at, raster_labels
+from .workspace import Workspace
 
 __all__ = ["CoverageController", "StepDiagnostics", "MODES"]
 
@@ -153,6 +154,7 @@ class CoverageController:
         self.config = config
         self.extra_rows = int(extra_rows)
         self.n = config.n_agents
+        self.workspace = Workspace(config.workspace)
         self.fine = Raster.over(config.workspace, config.grid_resolution)
         self.coarse = Raster.over(config.workspace, config.exploration.resolution)
         self.map = DetectedMap(self.fine, self.coarse, min_shift=config.report_min_shift)
@@ -359,7 +361,7 @@ class CoverageController:
         # the centroid of the agent's part of its cluster, or (no mass there yet) the cluster's nearest point
         with np.errstate(invalid="ignore", divide="ignore"):
             centroid_c = np.column_stack([mx_ac[seated, c] / m, my_ac[seated, c] / m])
-        goal[seated] = np.where(cover_here[:, None], centroid_c, near[seated, c])
+        goal[seated] = np.where(cover_here[:, None], self._inside(centroid_c), near[seated, c])
         mode[seated] = np.where(cover_here, _COVER, _RECRUIT)
         explorers = np.flatnonzero(assign < 0)
         marks.append(time.perf_counter())
@@ -438,6 +440,17 @@ class CoverageController:
             min_distance=min_pairwise_distance(pos_all[present]), step_time_s=time.perf_counter() - t0, held=held,
         )
         return u, diag
+
+    def _inside(self, goals: np.ndarray) -> np.ndarray:
+        """Goals brought into a non-convex workspace (``goal_clearance`` inside); as they are in a convex one.
+
+        A centroid of workspace points lies in a convex workspace; in a
+        non-convex one the centroid of a non-convex part of a cell (an L
+        around a corner) may lie outside, where no agent can go.
+        """
+        if self.workspace.convex:
+            return goals
+        return self.workspace.bring_inside(goals, self.config.goal_clearance)
 
     def _cluster_distances(self, pos: np.ndarray, labels: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
         """Distance from every agent to each cluster, and the nearest cluster point.
@@ -533,7 +546,7 @@ class CoverageController:
         owner = raster_labels(self.coarse, epos).ravel()[self._coarse_idx]
         if not unexplored.any():
             mom = cell_moments(self._coarse_pts, np.ones(len(owner)), owner, epos, cell_area=self.coarse.cell_area)
-            goal[explorers] = mom.centroid
+            goal[explorers] = self._inside(mom.centroid)
             mode[explorers] = _SPREAD
             return
         upts = self._coarse_pts[unexplored]
@@ -541,14 +554,15 @@ class CoverageController:
         uidx = np.flatnonzero(unexplored)            # positions in self._coarse_pts
         ne = len(explorers)
         mom = cell_moments(upts, np.ones(len(upts)), uown, epos, cell_area=self.coarse.cell_area)
+        centroid = self._inside(mom.centroid)
         area = np.bincount(uown, minlength=ne)[:ne] * self.coarse.cell_area
-        has_c = np.all(np.isfinite(mom.centroid), axis=1)
+        has_c = np.all(np.isfinite(centroid), axis=1)
         seen_from_c = np.zeros(ne, dtype=bool)
         if has_c.any():
             # only when the footprint at the centroid surely reaches an unexplored cell centre (one coarse
             # cell of margin: the centroid's own cell centre is up to h/sqrt(2) away, and the agent approaches
             # its goal asymptotically); otherwise an explorer can sit at a centroid that explores nothing
-            seen_from_c[has_c] = self._open_within(self.coarse.index_of(mom.centroid[has_c]), r)
+            seen_from_c[has_c] = self._open_within(self.coarse.index_of(centroid[has_c]), r)
         use_centroid = (area >= max(e.min_frontier_area, 1e-12)) & seen_from_c
         # the nearest unexplored cell of each explorer's own cell (a frontier): least d2 per owner, ties to the
         # lowest position, found without sorting the unexplored cells
@@ -572,6 +586,6 @@ class CoverageController:
             ny_i, nx_i = ndimage.distance_transform_edt(blocked, return_distances=False, return_indices=True)
             cell = self.coarse.index_of(epos[lost])
             frontier[lost] = self._coarse_pos[ny_i.ravel()[cell] * self.coarse.shape[1] + nx_i.ravel()[cell]]
-        goal[explorers] = np.where(use_centroid[:, None], mom.centroid, self._coarse_pts[frontier])
+        goal[explorers] = np.where(use_centroid[:, None], centroid, self._coarse_pts[frontier])
         mode[explorers] = np.where(use_centroid, _EXPLORE, _FRONTIER)
         self._frontier[g] = np.where(use_centroid, -1, frontier)

@@ -86,7 +86,11 @@ _DESCRIPTIONS: dict[str, str] = {
                                "short of its share by more than this many seats (0: never settled)",
     "cbf.margin": "metres added to d_min inside the QP (solver tolerance guard)",
     "cbf.speed_sides": "sides of the polygon that linearises the speed limit in the QP",
-    "cbf.boundary": "keep agents inside the workspace with one barrier per edge",
+    "cbf.boundary": "keep agents inside the workspace with one barrier per edge or boundary segment",
+    "cbf.workspace_barrier": "auto (edges for a convex workspace, else segments), edges (half-planes, convex "
+                             "only) or segments (a linearised distance barrier per boundary segment, any polygon)",
+    "cbf.boundary_margin": "distance (m) the segments barrier keeps every agent from the workspace boundary",
+    "goal_clearance": "a goal outside a non-convex workspace is moved to the nearest point this far (m) inside",
     "cbf.eps_abs": "OSQP absolute tolerance",
     "cbf.eps_rel": "OSQP relative tolerance",
     "cbf.max_iter": "OSQP iteration cap",

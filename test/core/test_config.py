@@ -42,7 +42,9 @@ def test_minimal_scenario_takes_the_defaults():
     ("controller.density.phi0", 0.0, "controller.density.phi0"),
     ("controller.contoller", 1, "controller.contoller"),
     ("controller.cbf.speed_sides", 2, "controller.cbf.speed_sides"),
-    ("workspace", [[0, 0], [10, 0], [5, 5], [10, 10], [0, 10]], "workspace"),
+    ("workspace", [[0, 0], [10, 10], [10, 0], [0, 10]], "workspace"),           # self-intersecting
+    ("controller.cbf.workspace_barrier", "bogus", "controller.cbf.workspace_barrier"),
+    ("controller.goal_clearance", -0.1, "controller.goal_clearance"),
     ("workspace", [[0, 0], [1, 1]], "workspace"),
     ("targets", [[[0, 0], [1, 1], [1, 0], [0, 1]]], "targets[0]"),
     ("agents.positions", [[5, 5], [5.1, 5]], "agents.positions"),
@@ -69,6 +71,15 @@ def test_missing_required_key():
 def test_gamma_dt_product_enforced_on_the_dataclass_too():
     with pytest.raises(ConfigError, match="gamma"):
         ControllerConfig(workspace=((0, 0), (1, 0), (1, 1)), n_agents=1, gamma=40.0, rate_hz=20.0)
+
+
+def test_a_non_convex_workspace_is_accepted_and_kept_by_the_segment_barrier():
+    data = with_("workspace", [[0, 0], [10, 0], [5, 5], [10, 10], [0, 10]])
+    data["agents"]["positions"] = [[2, 5], [3, 5]]
+    assert scenario_from_mapping(data).controller.cbf.workspace_barrier == "auto"
+    data["controller"]["cbf"] = {"workspace_barrier": "edges"}
+    with pytest.raises(ScenarioError, match="convex"):
+        scenario_from_mapping(data)
 
 
 def test_clockwise_workspace_is_normalised():

@@ -1,0 +1,121 @@
+"""The workspace polygon as the controller uses it, convex or not.
+
+A convex workspace is kept by one half-plane barrier per edge (:mod:`.cbf`).
+A non-convex one is kept by a barrier per boundary segment,
+``h = dist(p, segment) - margin``: this module gives the distances, the
+nearest points and the inside test that barrier needs, and brings goals that
+fall outside a non-convex workspace (the centroid of a non-convex region need
+not lie in it) back inside.  See ``docs/design.md``, "The workspace barrier".
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import shapely
+
+__all__ = ["Workspace", "is_convex"]
+
+
+def is_convex(polygon: shapely.Polygon) -> bool:
+    """Whether a valid polygon is convex (its area equals its hull's, to rounding)."""
+    hull = polygon.convex_hull
+    return bool(abs(hull.area - polygon.area) <= 1e-9 * max(hull.area, 1.0))
+
+
+class Workspace:
+    """A simple polygon, counter-clockwise: its segments, the inside test, goals brought inside.
+
+    Parameters
+    ----------
+    vertices : (V, 2) float
+        Counter-clockwise, no repeated closing vertex.
+    """
+
+    def __init__(self, vertices: Sequence[Sequence[float]] | np.ndarray) -> None:
+        v = np.asarray(vertices, dtype=float).reshape(-1, 2)
+        self.vertices = v
+        self.polygon = shapely.Polygon(v)
+        shapely.prepare(self.polygon)
+        self.convex = is_convex(self.polygon)
+        self.seg_a = v
+        self.seg_b = np.roll(v, -1, axis=0)
+        ab = self.seg_b - self.seg_a
+        self._ab = ab
+        self._ab2 = np.maximum(np.einsum("vd,vd->v", ab, ab), 1e-300)
+        length = np.sqrt(self._ab2)
+        #: unit inward normal of each segment (the interior is on the left of a counter-clockwise edge)
+        self.inward = np.column_stack([-ab[:, 1], ab[:, 0]]) / length[:, None]
+        self._shrunk: dict[float, shapely.Geometry] = {}
+
+    @property
+    def n_segments(self) -> int:
+        return len(self.seg_a)
+
+    def contains(self, points: np.ndarray) -> np.ndarray:
+        """(N,) bool: strictly inside (a point on the boundary is not)."""
+        p = np.asarray(points, dtype=float).reshape(-1, 2)
+        return np.asarray(shapely.contains_xy(self.polygon, p[:, 0], p[:, 1]), dtype=bool)
+
+    def segment_distances(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Distance from each point to each boundary segment, and the nearest point of the segment.
+
+        Parameters
+        ----------
+        points : (N, 2) float
+
+        Returns
+        -------
+        dist : (N, V) float
+        nearest : (N, V, 2) float
+        """
+        p = np.asarray(points, dtype=float).reshape(-1, 2)
+        ap = p[:, None, :] - self.seg_a[None, :, :]
+        t = np.einsum("nvd,vd->nv", ap, self._ab) / self._ab2
+        t = np.minimum(np.maximum(t, 0.0), 1.0)
+        nearest = self.seg_a[None, :, :] + t[..., None] * self._ab[None, :, :]
+        diff = p[:, None, :] - nearest
+        return np.sqrt(np.einsum("nvd,nvd->nv", diff, diff)), nearest
+
+    def shrunk(self, clearance: float) -> shapely.Geometry:
+        """The workspace shrunk by ``clearance`` (the points at least that far inside); the workspace itself
+        when that is empty or ``clearance`` is 0."""
+        key = float(clearance)
+        geom = self._shrunk.get(key)
+        if geom is None:
+            geom = self.polygon.buffer(-key) if key > 0 else self.polygon
+            if geom.is_empty:
+                geom = self.polygon
+            shapely.prepare(geom)
+            self._shrunk[key] = geom
+        return geom
+
+    def bring_inside(self, points: np.ndarray, clearance: float) -> np.ndarray:
+        """Each finite point outside the workspace moved to its nearest point at least ``clearance`` inside.
+
+        Points inside (and non-finite rows) are returned as they are, so
+        this is the identity on a convex workspace's centroids.
+
+        Parameters
+        ----------
+        points : (N, 2) float
+        clearance : float
+            Metres (>= 0).
+
+        Returns
+        -------
+        (N, 2) float, a new array.
+        """
+        p = np.array(points, dtype=float).reshape(-1, 2)
+        finite = np.all(np.isfinite(p), axis=1)
+        out = np.flatnonzero(finite)
+        if len(out) == 0:
+            return p
+        out = out[~self.contains(p[out])]
+        if len(out):
+            target = self.shrunk(clearance)
+            lines = shapely.shortest_line(target, shapely.points(p[out]))
+            # the first point of each line lies on the target, the second is the input point
+            p[out] = shapely.get_coordinates(lines).reshape(-1, 2, 2)[:, 0]
+        return p
