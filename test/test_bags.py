@@ -716,6 +716,41 @@ def test_validate_detects_truncated_file(tmp_path):
         BagReader(bag_dir)
 
 
+def test_info_of_a_truncated_bag_says_the_file_is_shorter_and_points_to_validate(tmp_path, capsys):
+    from coverage_controller.cli.main import main
+
+    bag_dir = tmp_path / "trunc"
+    write_sample_bag(bag_dir, n=50)
+    clean = info(bag_dir)
+    assert clean.warnings == ()
+    mcap_file = bag_dir / "trunc_0.mcap"
+    data = mcap_file.read_bytes()
+    mcap_file.write_bytes(data[: len(data) // 2])
+    got = info(bag_dir)
+    assert got.message_count == clean.message_count            # still metadata.yaml's counts, as ros2 bag info
+    (warning,) = got.warnings
+    assert "trunc_0.mcap" in warning and "shorter than metadata.yaml claims" in warning
+    capsys.readouterr()
+    assert main(["bag", "info", str(bag_dir)]) == 0
+    out, err = capsys.readouterr()
+    assert f"Messages:          {clean.message_count}" in out
+    lines = err.splitlines()
+    assert len(lines) == 2 and all(line.startswith("covctl: warning: ") for line in lines)
+    assert "shorter than metadata.yaml claims" in lines[0] and "covctl bag validate" in lines[1]
+    mcap_file.unlink()                                           # and a file that is gone
+    assert "missing" in info(bag_dir).warnings[0]
+
+
+def test_info_says_when_a_complete_file_holds_fewer_messages_than_metadata_counts(tmp_path):
+    bag_dir = tmp_path / "count"
+    write_sample_bag(bag_dir, n=5)
+    meta = yaml.safe_load((bag_dir / "metadata.yaml").read_text())
+    meta["rosbag2_bagfile_information"]["files"][0]["message_count"] += 7
+    (bag_dir / "metadata.yaml").write_text(yaml.safe_dump(meta))
+    (warning,) = info(bag_dir).warnings
+    assert "holds 25 messages, but metadata.yaml counts 32" in warning
+
+
 def test_validate_detects_wrong_count_in_metadata_yaml(tmp_path):
     bag_dir = tmp_path / "count"
     write_sample_bag(bag_dir, n=5)

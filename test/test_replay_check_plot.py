@@ -129,9 +129,11 @@ def test_headless_bag_decodes_to_what_was_written(tmp_path):
     scenario = load_scenario(SCENARIO).with_overrides(duration=2.0)
     text, _ = scenario_text(SCENARIO)
     bag_dir = tmp_path / "bag"
+    before = time.time_ns()
     with CapturingWriter(bag_dir, scenario=scenario, scenario_text=text) as writer:
-        run_headless(scenario, scenario_text=text,
-                     on_step=lambda rec: writer.write_step(rec.step, positions=rec.positions))
+        run = run_headless(scenario, scenario_text=text,
+                           on_step=lambda rec: writer.write_step(rec.step, positions=rec.positions,
+                                                                 truth=rec.truth, truth_yaws=rec.truth_yaws))
     written = writer.written
     expected = {(topic, ts, i): to_plain(msg) for i, (topic, ts, msg) in enumerate(written)}
     by_key: dict[tuple[str, int], list] = {}
@@ -140,7 +142,8 @@ def test_headless_bag_decodes_to_what_was_written(tmp_path):
     assert any(m["detected"] for (t, _), ms in by_key.items() if t.endswith("/detection") for m in ms)
     agents = list(scenario.agents.names)
     expected_types = {"/clock": "rosgraph_msgs/msg/Clock", "/coverage/status": "coverage_interfaces/msg/CoverageStatus",
-                      "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray"}
+                      "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
+                      "/sim/ground_truth": "geometry_msgs/msg/PoseArray"}
     for ns in agents:
         expected_types[agent_topic(ns, "odom")] = "nav_msgs/msg/Odometry"
         expected_types[agent_topic(ns, "detection")] = "coverage_interfaces/msg/Detection"
@@ -166,11 +169,26 @@ def test_headless_bag_decodes_to_what_was_written(tmp_path):
             seen.setdefault((channel.topic, message.log_time), []).append(to_plain(decoded))
     assert seen == by_key
 
-    # every topic once per control step, stamped with simulated time
+    # every topic once per control step; header stamps in simulated time, log times from the wall clock at the
+    # start of the run (tools show the date the bag was made, not 1970-01-01) plus the simulated time
     with BagReader(bag_dir) as bag:
         assert {name: t.count for name, t in bag.topics.items()} == dict.fromkeys(expected_types, steps)
-        assert bag.start_ns == 0
+        assert before <= bag.start_ns == writer.start_ns <= time.time_ns()
         desc = bag.metadata()
+    dt_ns = round(scenario.simulation.dt * 1e9)
+    for topic, ts, msg in written:
+        if topic == "/clock":
+            stamp = msg.clock
+        elif hasattr(msg, "header"):
+            stamp = msg.header.stamp
+        else:
+            continue                                           # Twist: no stamp
+        assert stamp.sec * 10**9 + stamp.nanosec == ts - writer.start_ns
+        assert (ts - writer.start_ns) % dt_ns == 0
+    # the ground truth is the world's true positions, as the simulator node publishes them
+    truth = [m for topic, _, m in written if topic == "/sim/ground_truth"]
+    np.testing.assert_array_equal([[(p.position.x, p.position.y) for p in m.poses] for m in truth], run.positions)
+    assert json.loads(desc.metadata["coverage_run"]["start_time_ns"]) == writer.start_ns
     assert desc.attachments["scenario.yaml"].text() == text
     assert desc.metadata["coverage_run"]["mode"] == "headless"
     assert json.loads(desc.metadata["coverage_run"]["agents"]) == agents
@@ -201,7 +219,8 @@ def _late_detection_copy(src: Path, dst: Path) -> tuple[str, int]:
     """A copy of a headless bag, marked live, where one detection reaches the bag just after its step's status.
 
     The controller folded it in that step (its status names its stamp); publish order alone would fold
-    it one step late.  Returns ``(topic, stamp_ns)`` of the moved detection.
+    it one step late.  Returns ``(topic, stamp_ns)`` of the moved detection (its header stamp: the log time less
+    the run's start time).
     """
     with BagReader(src) as bag:
         desc = bag.metadata()
@@ -220,7 +239,7 @@ def _late_detection_copy(src: Path, dst: Path) -> tuple[str, int]:
             out.write_metadata(name, {**values, "mode": "live"} if name == "coverage_run" else values)
         for name, att in desc.attachments.items():
             out.attach(name, att.data, att.media_type)
-    return moved, moved_at
+    return moved, moved_at - int(desc.metadata["coverage_run"]["start_time_ns"])
 
 
 def test_check_uses_the_inputs_the_status_names_not_publish_order(simulated, tmp_path):

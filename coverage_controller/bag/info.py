@@ -4,6 +4,10 @@ Like ``ros2 bag info`` the data come from ``metadata.yaml`` when the bag has
 one; a bag without it (a recording that was killed, or a bare ``.mcap`` file)
 is summarised from the files themselves (their summary sections, or a full
 tolerant scan when a file has none), and ``BagInfo.source`` says which.
+With ``metadata.yaml``, each file is also checked cheaply against it (it
+exists, it ends with the MCAP footer, its summary holds the messages the
+metadata counts): ``BagInfo.warnings`` says where a file is shorter than the
+metadata claims, so the counts shown are not taken for what the file holds.
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from . import _meta
+from ._scan import has_clean_end
 from ._summary import merge_topics, storage_files, summarize_file
 from .errors import BagFormatError, BagNotFoundError
 
@@ -69,6 +74,10 @@ class BagInfo:
         Where the numbers come from: ``metadata.yaml``, or the storage files
         themselves (their summary sections, or a full scan of a file that
         has none).
+    warnings : tuple of str
+        One line per storage file that is shorter than ``metadata.yaml``
+        claims (missing, truncated, or with fewer messages); empty when the
+        files agree with it, and for a bag summarised from its files.
     """
 
     path: Path
@@ -83,6 +92,7 @@ class BagInfo:
     topics: list[TopicInfo]
     custom_data: dict[str, str]
     source: Literal["metadata.yaml", "scan"]
+    warnings: tuple[str, ...] = ()
 
 
 def _from_metadata(bag: Path, inner: dict[str, Any]) -> BagInfo:
@@ -138,7 +148,30 @@ def _from_metadata(bag: Path, inner: dict[str, Any]) -> BagInfo:
         topics=topics,
         custom_data={str(k): str(v) for k, v in custom.items()} if isinstance(custom, dict) else {},
         source="metadata.yaml",
+        warnings=tuple(_shorter_than_metadata(bag, files)),
     )
+
+
+def _shorter_than_metadata(bag: Path, files: list[FileInfo]) -> list[str]:
+    """Files that hold less than ``metadata.yaml`` claims: missing, without the MCAP footer, or fewer
+    messages in their summary.  Cheap: the file's tail and summary section, never a scan of its records."""
+    out = []
+    for f in files:
+        path = bag / f.path
+        if f.size is None:
+            out.append(f"{f.path}: missing, but metadata.yaml lists it with {f.count} messages")
+        elif not has_clean_end(path):
+            out.append(f"{f.path}: shorter than metadata.yaml claims (it ends without the MCAP footer: "
+                       f"truncated, or still being written); metadata.yaml counts {f.count} messages in it")
+        else:
+            try:
+                held = summarize_file(path).stats.count
+            except BagFormatError as exc:
+                out.append(f"{f.path}: its summary section does not parse ({exc})")
+                continue
+            if held < f.count:
+                out.append(f"{f.path}: holds {held} messages, but metadata.yaml counts {f.count}")
+    return out
 
 
 def _from_files(bag: Path, paths: list[Path]) -> BagInfo:

@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import sys
 
 from ..bag import BagError, format_info, info, recover, validate
-from .common import Parser, fail
+from .common import PROG, Parser, fail
 
 __all__ = ["add_arguments", "run"]
 
@@ -23,7 +24,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     try:
         if args.bag_command == "info":
-            print(format_info(info(args.bag)))
+            summary = info(args.bag)
+            print(format_info(summary))
+            for line in summary.warnings:
+                print(f"{PROG}: warning: {line}", file=sys.stderr)
+            if summary.warnings:
+                print(f"{PROG}: warning: the counts above are metadata.yaml's, not what the files hold; "
+                      f"'{PROG} bag validate {args.bag}' checks every record", file=sys.stderr)
             return 0
         if args.bag_command == "validate":
             report = validate(args.bag)

@@ -39,7 +39,8 @@ def run(args: argparse.Namespace) -> int:
         else:
             with HeadlessBagWriter(staging.tmp / "bag", scenario=scenario, scenario_text=text) as writer:
                 data = run_headless(scenario, scenario_text=text, progress=show,
-                                    on_step=lambda rec: writer.write_step(rec.step, positions=rec.positions))
+                                    on_step=lambda rec: writer.write_step(rec.step, positions=rec.positions,
+                                                                          truth=rec.truth, truth_yaws=rec.truth_yaws))
         if show is not None:
             print(file=sys.stderr)
         wall = time.perf_counter() - wall

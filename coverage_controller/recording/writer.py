@@ -1,15 +1,20 @@
 """A headless run written to the bag a live run records, one control step at a time.
 
 Every message is built by :mod:`coverage_controller.interface` exactly as
-the live nodes build it, serialised with rclpy and written raw.  A headless
-bag's messages carry simulated time (header stamps and log times alike), in
-the order clock, odometry, detections, commands, status, diagnostics
+the live nodes build it, serialised with rclpy and written raw, on the
+topics a live bag has (``/sim/ground_truth`` included).  Header stamps and
+``/clock`` carry simulated time, as in a live run; the log times are the
+wall clock at the start of the run plus the simulated time, so tools show
+the bag at the date it was made (not 1970-01-01) and the steps keep their
+spacing.  Messages of one step are in the order clock, ground truth,
+odometry, detections, commands, status, diagnostics
 (:data:`~coverage_controller.interface.names.KIND_ORDER`).
 """
 
 from __future__ import annotations
 
 import json
+import time
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -27,6 +32,7 @@ from ..interface.names import (
     CLOCK_TOPIC,
     CONTROLLER_NODE,
     DIAGNOSTICS_TOPIC,
+    GROUND_TRUTH_TOPIC,
     MSGTYPES,
     PARAMETERS_PREFIX,
     RUN_METADATA,
@@ -34,7 +40,7 @@ from ..interface.names import (
     STATUS_TOPIC,
     agent_topic,
 )
-from ..interface.pose import odometry_message
+from ..interface.pose import odometry_message, pose_array_message
 from ..interface.status import diagnostics_message, status_message
 from ..interface.twist import velocity_to_twist
 from .parameters import headless_controller_parameters, json_values
@@ -51,8 +57,9 @@ class HeadlessBagWriter:
 
     Every message is built by :mod:`coverage_controller.interface` exactly as
     the live nodes build it, serialised with
-    ``rclpy.serialization.serialize_message`` and written raw, stamped with
-    the simulated time of its step.
+    ``rclpy.serialization.serialize_message`` and written raw, its header
+    stamped with the simulated time of its step and logged at
+    ``start_time_ns`` plus that time.
 
     Parameters
     ----------
@@ -64,6 +71,10 @@ class HeadlessBagWriter:
     compression : {None, "zstd", "lz4"}
     metadata : mapping, optional
         Extra entries for the ``coverage_run`` record.
+    start_time_ns : int, optional
+        Log time of simulated time 0, nanoseconds since the epoch (default:
+        the wall clock now).  Recorded as ``start_time_ns`` in the
+        ``coverage_run`` record.
 
     Raises
     ------
@@ -72,8 +83,11 @@ class HeadlessBagWriter:
     """
 
     def __init__(self, bag_dir: Path, *, scenario: ScenarioConfig, scenario_text: str,
-                 compression: str | None = None, metadata: Mapping[str, str] | None = None) -> None:
+                 compression: str | None = None, metadata: Mapping[str, str] | None = None,
+                 start_time_ns: int | None = None) -> None:
         self.scenario = scenario
+        #: log time (ns since the epoch) of simulated time 0
+        self.start_ns = time.time_ns() if start_time_ns is None else int(start_time_ns)
         self.agents = [a.strip("/") for a in scenario.agents.names]
         self.frame = "world"
         self._max_speed = scenario.agents.max_speed
@@ -84,6 +98,7 @@ class HeadlessBagWriter:
         self.bag = BagWriter(bag_dir, compression=compression, flush_interval_s=None).open()
         try:
             self.bag.add_topic(CLOCK_TOPIC, MSGTYPES["clock"])
+            self.bag.add_topic(GROUND_TRUTH_TOPIC, MSGTYPES["ground_truth"])
             for ns in self.agents:
                 for kind in ("odom", "detection", "cmd_vel"):
                     self.bag.add_topic(agent_topic(ns, kind), MSGTYPES[kind])
@@ -91,7 +106,10 @@ class HeadlessBagWriter:
             self.bag.add_topic(DIAGNOSTICS_TOPIC, MSGTYPES["diagnostics"])
             self.bag.attach(SCENARIO_ATTACHMENT, scenario_text.encode("utf-8"), "application/yaml")
             self.bag.write_metadata(RUN_METADATA, {"mode": "headless", "scenario": scenario.name,
-                                                   "agents": json.dumps(self.agents), "time": "simulated",
+                                                   "agents": json.dumps(self.agents),
+                                                   "time": "simulated (header stamps); log time = start_time_ns + "
+                                                           "simulated time",
+                                                   "start_time_ns": str(self.start_ns),
                                                    **dict(metadata or {})})
             self.bag.write_metadata(PARAMETERS_PREFIX + CONTROLLER_NODE,
                                     json_values(headless_controller_parameters(scenario)))
@@ -102,8 +120,9 @@ class HeadlessBagWriter:
     def _write(self, topic: str, ts: int, msg: Any) -> None:
         self.bag.write_raw(topic, ts, serialize_message(msg))
 
-    def write_step(self, step: LoopStep, *, positions: np.ndarray) -> None:
-        """Write one control step: clock, odometry, detections, commands, status, diagnostics.
+    def write_step(self, step: LoopStep, *, positions: np.ndarray, truth: np.ndarray | None = None,
+                   truth_yaws: np.ndarray | None = None) -> None:
+        """Write one control step: clock, ground truth, odometry, detections, commands, status, diagnostics.
 
         Parameters
         ----------
@@ -112,10 +131,21 @@ class HeadlessBagWriter:
         positions : (N, 2) float
             The positions the robots reported for this step; a row with NaN
             (a silent agent) writes no odometry.
+        truth : (N, 2) float, optional
+            The simulated world's true positions at the step, written to
+            ``/sim/ground_truth`` as the simulator node publishes them (none
+            written when not given).
+        truth_yaws : (N,) float, optional
+            Their headings (default 0).
         """
-        ts = _seconds_to_ns(step.t)
+        ts = self.start_ns + _seconds_to_ns(step.t)
         stamp = time_message(step.t)
         self._write(CLOCK_TOPIC, ts, clock_message(step.t))
+        if truth is not None:
+            true_xy = np.asarray(truth, dtype=float).reshape(len(self.agents), 2)
+            yaws = np.zeros(len(true_xy)) if truth_yaws is None else np.asarray(truth_yaws, dtype=float)
+            self._write(GROUND_TRUTH_TOPIC, ts, pose_array_message(positions=true_xy, yaws=yaws, stamp=stamp,
+                                                                    frame_id=self.frame))
         for i, ns in enumerate(self.agents):
             if not np.all(np.isfinite(positions[i])):
                 continue
@@ -135,7 +165,7 @@ class HeadlessBagWriter:
             return                     # a failed step: the commands (zero) went out, no status (as the node)
         # the consumed inputs are named by stamp, and a zero stamp means "none": the step at t = 0 names nothing
         # (its inputs are unambiguous anyway: everything published at t = 0)
-        named = ts > 0
+        named = _seconds_to_ns(step.t) > 0
         self._write(STATUS_TOPIC, ts, status_message(
             diag, agents=self.agents, step=self.steps, stamp=stamp, frame_id=self.frame,
             pose_times=step.pose_times if named else None,

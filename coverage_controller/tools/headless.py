@@ -38,10 +38,16 @@ class StepRecord:
         The control loop's step.
     positions : (N, 2) float
         The positions the robots reported (NaN: nothing delivered, e.g. a silent agent).
+    truth : (N, 2) float or None
+        The world's true positions at the step (what the simulator node publishes on ``/sim/ground_truth``).
+    truth_yaws : (N,) float or None
+        Their headings.
     """
 
     step: LoopStep
     positions: np.ndarray
+    truth: np.ndarray | None = None
+    truth_yaws: np.ndarray | None = None
 
     @property
     def t(self) -> float:
@@ -185,7 +191,8 @@ def run_headless(scenario: ScenarioConfig, *, scenario_text: str = "",
             else:
                 ok = False
             if on_step is not None:
-                on_step(StepRecord(step=out, positions=delivered))
+                on_step(StepRecord(step=out, positions=delivered, truth=world.positions.copy(),
+                                   truth_yaws=world.yaws.copy()))
         sensing = world.sensing()
         ts.append(t)
         pos_log.append(world.positions.copy())
