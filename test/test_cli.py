@@ -72,5 +72,5 @@ def test_bad_command_lines_are_one_line_exit_2(args, needle):
 def test_scenarios_lists_the_builtins():
     res = coverage("scenarios")
     assert res.returncode == 0
-    for name in ("paper_two_areas", "paper_three_areas", "paper_three_sizes", "swarm_200"):
+    for name in ("paper_two_areas", "paper_three_areas", "paper_three_sizes", "swarm_200", "grid_4x4"):
         assert name in res.stdout

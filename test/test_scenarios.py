@@ -100,3 +100,35 @@ def test_the_worlds_reports_are_the_parts_of_each_disk_inside_the_targets():
             assert rep.agent == i and rep.origin == tuple(pos[i]) and rep.detected == bool(want)
             assert len(rep.polygons) == len(want)
             assert all(np.array_equal(a, b) for a, b in zip(rep.polygons, want))
+
+
+# ---------------------------------------------------------------------------------------------- issue 14
+
+
+def test_grid_4x4_simulate_writes_its_metrics_bag_and_figures(tmp_path, capsys):
+    """The report of issue #14: 16 agents on a 4 x 4 grid 0.7 m apart ran, then died in the figures and wrote
+    nothing.  A short run of the built-in scenario through the CLI writes everything."""
+    import json
+
+    from coverage_controller.bag import validate
+    from coverage_controller.cli.main import main
+
+    out = tmp_path / "grid"
+    assert main(["simulate", "grid_4x4", "--duration", "3", "--out", str(out), "--quiet"]) == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["scenario"] == "grid_4x4" and metrics["agents"] == 16 and metrics["d_min_violations"] == 0
+    assert (out / "run.npz").is_file()
+    assert validate(out / "bag").ok
+    for name in ("snapshots.png", "min_distance.png", "trajectories.png"):
+        assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
+    assert "wrote" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_grid_4x4_covers_the_four_corner_targets():
+    sc = load_scenario("grid_4x4")
+    assert sc.agents.n == 16 and sc.simulation.duration == 80
+    m = compute_metrics(run_headless(sc))
+    assert m["all_sensing"] and m["sensing_at_end"] == 16, m
+    assert m["agents_per_target"] == [4, 4, 4, 4], m
+    assert m["min_pairwise_distance_m"] >= 0.5 and m["d_min_violations"] == 0 and m["qp_fallbacks"] == 0

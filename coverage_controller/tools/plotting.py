@@ -116,7 +116,7 @@ def plot_min_distance(run: RunData, path: Path) -> Path:
     ax.set_ylim(0.0, max(top, run.d_min) * 1.1)
     ax.set_xlim(run.t[0], run.t[-1])
     ax.grid(alpha=0.3)
-    ax.legend(loc="upper right")
+    ax.legend(loc="best")       # not over the curve (it settles high up, near the upper right corner)
     ax.set_title(f"{run.scenario}: minimum pairwise distance (min {finite.min():.3f} m)" if len(finite)
                  else run.scenario)
     fig.savefig(path, dpi=110, bbox_inches="tight")
