@@ -85,8 +85,8 @@ def _captured_output() -> Iterator[dict[str, str]]:
     with tempfile.TemporaryFile() as out, tempfile.TemporaryFile() as err:
         os.dup2(out.fileno(), 1)
         os.dup2(err.fileno(), 2)
-        sys.stdout = open(out.fileno(), "w", encoding="utf-8", buffering=1, closefd=False)  # noqa: SIM115
-        sys.stderr = open(err.fileno(), "w", encoding="utf-8", buffering=1, closefd=False)  # noqa: SIM115
+        sys.stdout = open(out.fileno(), "w", encoding="utf-8", buffering=1, closefd=False)
+        sys.stderr = open(err.fileno(), "w", encoding="utf-8", buffering=1, closefd=False)
         try:
             yield box
         finally:

@@ -301,8 +301,16 @@ class ControllerConfig:
         In a non-convex workspace a goal (the centroid of a non-convex
         part of a cell) may lie outside; it is moved to the nearest point
         at least this far (m) inside.  0.05: one cell of the default fine
-        raster, the resolution the goals are computed at.  A convex
+        raster, the resolution the goals are computed at.  The corners
+        ``route_goals`` steers round are kept this far off too.  A convex
         workspace holds every centroid of its points, so nothing moves.
+    route_goals : bool
+        In a non-convex workspace, an agent whose straight way to its goal
+        leaves the workspace heads for the first corner of the shortest
+        path inside it instead (the Voronoi cells are Euclidean, so a cell
+        may reach behind a wall); without it such agents stop against the
+        wall, their goal straight behind it.  A convex workspace sees every
+        goal, so nothing changes.
     """
 
     workspace: tuple[tuple[float, float], ...]
@@ -319,6 +327,7 @@ class ControllerConfig:
     stale_timeout: float = 0.5
     dropout_timeout: float = 2.0
     goal_clearance: float = 0.05
+    route_goals: bool = True
     density: DensityConfig = field(default_factory=DensityConfig)
     exploration: ExplorationConfig = field(default_factory=ExplorationConfig)
     allocation: AllocationConfig = field(default_factory=AllocationConfig)

@@ -375,6 +375,8 @@ class CoverageController:
             has = assign >= 0
             nearest_cells = self.fine.index_of(near[np.arange(n), np.maximum(assign, 0)])
             self._prev_cell[idx[has]] = nearest_cells[has]
+        if cfg.route_goals and not self.workspace.convex:
+            goal = self.workspace.route(pos, goal, cfg.goal_clearance)
         goal_all[idx] = goal
         mode_all[idx] = mode
         assign_all[idx] = assign

@@ -3,9 +3,11 @@
 A convex workspace is kept by one half-plane barrier per edge (:mod:`.cbf`).
 A non-convex one is kept by a barrier per boundary segment,
 ``h = dist(p, segment) - margin``: this module gives the distances, the
-nearest points and the inside test that barrier needs, and brings goals that
+nearest points and the inside test that barrier needs, brings goals that
 fall outside a non-convex workspace (the centroid of a non-convex region need
-not lie in it) back inside.  See ``docs/design.md``, "The workspace barrier".
+not lie in it) back inside, and routes an agent whose goal is hidden behind
+a wall: towards the first corner of the shortest path inside the polygon
+(:meth:`Workspace.route`).  See ``docs/design.md``, "The workspace barrier".
 """
 
 from __future__ import annotations
@@ -48,6 +50,10 @@ class Workspace:
         #: unit inward normal of each segment (the interior is on the left of a counter-clockwise edge)
         self.inward = np.column_stack([-ab[:, 1], ab[:, 0]]) / length[:, None]
         self._shrunk: dict[float, shapely.Geometry] = {}
+        self._graphs: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+        # reflex vertices (interior angle > 180 degrees): where shortest paths inside the polygon bend
+        before, after = self.seg_a - np.roll(self.seg_a, 1, axis=0), ab
+        self.reflex = np.flatnonzero(before[:, 0] * after[:, 1] - before[:, 1] * after[:, 0] < -1e-12)
 
     @property
     def n_segments(self) -> int:
@@ -119,3 +125,80 @@ class Workspace:
             # the first point of each line lies on the target, the second is the input point
             p[out] = shapely.get_coordinates(lines).reshape(-1, 2, 2)[:, 0]
         return p
+
+    def _waypoint_graph(self, clearance: float) -> tuple[np.ndarray, np.ndarray]:
+        """Waypoints (the reflex vertices moved ``clearance`` inwards along their bisectors) and the lengths
+        of the shortest paths between them inside the workspace (inf: none), ((R, 2), (R, R))."""
+        key = float(clearance)
+        got = self._graphs.get(key)
+        if got is not None:
+            return got
+        r = self.reflex
+        bis = self.inward[r] + self.inward[r - 1]                  # the two edges' inward normals at the vertex
+        bis /= np.maximum(np.linalg.norm(bis, axis=1, keepdims=True), 1e-300)
+        way = self.vertices[r] + clearance * bis
+        way = way[self.contains(way)]
+        k = len(way)
+        dist = np.full((k, k), np.inf)
+        if k:
+            i, j = np.triu_indices(k, 1)
+            seen = self._visible(way[i], way[j])
+            length = np.linalg.norm(way[i] - way[j], axis=1)
+            dist[i[seen], j[seen]] = length[seen]
+            dist[j[seen], i[seen]] = length[seen]
+            np.fill_diagonal(dist, 0.0)
+            for m in range(k):                                     # Floyd-Warshall: R is a few tens at most
+                dist = np.minimum(dist, dist[:, m:m + 1] + dist[m:m + 1, :])
+        self._graphs[key] = (way, dist)
+        return way, dist
+
+    def _visible(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """(K,) bool: the segment from ``a[k]`` to ``b[k]`` lies in the (closed) workspace."""
+        a, b = np.asarray(a, dtype=float).reshape(-1, 2), np.asarray(b, dtype=float).reshape(-1, 2)
+        out = np.linalg.norm(a - b, axis=1) <= 1e-12
+        rest = np.flatnonzero(~out)
+        if len(rest):
+            lines = shapely.linestrings(np.stack([a[rest], b[rest]], axis=1))
+            out[rest] = shapely.covers(self.polygon, lines)
+        return out
+
+    def route(self, points: np.ndarray, goals: np.ndarray, clearance: float) -> np.ndarray:
+        """Where an agent at each point heads for its goal: the goal when the straight segment to it stays in
+        the workspace; otherwise the first waypoint of the shortest path to it inside the workspace (through
+        the reflex corners, ``clearance`` off them); the goal itself when no path is found (a point outside).
+
+        Parameters
+        ----------
+        points, goals : (N, 2) float
+            Rows with a non-finite coordinate are returned as the goal.
+        clearance : float
+            Metres the waypoints keep from their corners.
+
+        Returns
+        -------
+        (N, 2) float, a new array.
+        """
+        p = np.asarray(points, dtype=float).reshape(-1, 2)
+        out = np.array(goals, dtype=float).reshape(-1, 2)
+        ok = np.flatnonzero(np.all(np.isfinite(p), axis=1) & np.all(np.isfinite(out), axis=1))
+        if len(ok) == 0 or len(self.reflex) == 0:
+            return out
+        blocked = ok[~self._visible(p[ok], out[ok])]
+        if len(blocked) == 0:
+            return out
+        way, dist = self._waypoint_graph(clearance)
+        k = len(way)
+        if k == 0:
+            return out
+        src = np.repeat(p[blocked], k, axis=0)
+        dst = np.repeat(out[blocked], k, axis=0)
+        to = np.tile(way, (len(blocked), 1))
+        leg_a = np.where(self._visible(src, to), np.linalg.norm(src - to, axis=1), np.inf).reshape(-1, k)
+        leg_b = np.where(self._visible(dst, to), np.linalg.norm(dst - to, axis=1), np.inf).reshape(-1, k)
+        # the shortest p -> waypoint a -> ... -> waypoint b -> goal, over every (a, b)
+        total = leg_a[:, :, None] + dist[None, :, :] + leg_b[:, None, :]
+        best = total.reshape(len(blocked), -1).min(axis=1)
+        first = np.argmin(total.reshape(len(blocked), -1), axis=1) // k
+        found = np.isfinite(best)
+        out[blocked[found]] = way[first[found]]
+        return out

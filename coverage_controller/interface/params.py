@@ -90,7 +90,10 @@ _DESCRIPTIONS: dict[str, str] = {
     "cbf.workspace_barrier": "auto (edges for a convex workspace, else segments), edges (half-planes, convex "
                              "only) or segments (a linearised distance barrier per boundary segment, any polygon)",
     "cbf.boundary_margin": "distance (m) the segments barrier keeps every agent from the workspace boundary",
-    "goal_clearance": "a goal outside a non-convex workspace is moved to the nearest point this far (m) inside",
+    "goal_clearance": "a goal outside a non-convex workspace is moved to the nearest point this far (m) inside; "
+                      "routed agents keep this far off the corners",
+    "route_goals": "in a non-convex workspace, an agent whose goal is hidden behind a wall heads for the first "
+                   "corner of the shortest path to it",
     "cbf.eps_abs": "OSQP absolute tolerance",
     "cbf.eps_rel": "OSQP relative tolerance",
     "cbf.max_iter": "OSQP iteration cap",

@@ -152,6 +152,43 @@ def test_the_controller_keeps_every_goal_inside_a_u_workspace():
     assert boundary_distance(ws, run.positions.reshape(-1, 2)).min() >= sc.controller.cbf.boundary_margin - 1e-9
 
 
+def test_a_hidden_goal_is_routed_through_the_corner_and_a_visible_one_kept():
+    ws = Workspace(ccw(L_SHAPE))
+    assert ws.reflex.tolist() == [3]                                   # the vertex (4, 4)
+    p = np.array([[8.0, 2.0], [8.0, 2.0], [1.0, 1.0], [np.nan, 0.0], [6.0, 6.0]])
+    g = np.array([[2.0, 8.0], [1.0, 2.0], [2.0, 8.0], [2.0, 8.0], [2.0, 8.0]])
+    got = ws.route(p, g, 0.05)
+    corner = np.array([4.0, 4.0]) + 0.05 * np.array([-1.0, -1.0]) / math.sqrt(2)   # off the corner, inwards
+    np.testing.assert_allclose(got[0], corner, atol=1e-12)
+    np.testing.assert_array_equal(got[1:], g[1:])     # seen straight; seen straight; unknown; from outside
+
+
+def test_routing_goes_round_several_corners_by_the_shortest_path():
+    # a U: from the bottom of the left arm's top to the right arm's top, round both inner corners
+    ws = Workspace(ccw(U_SHAPE))
+    got = ws.route(np.array([[1.5, 8.0]]), np.array([[7.5, 8.0]]), 0.1)[0]
+    np.testing.assert_allclose(got, np.array([3.0, 3.0]) + 0.1 * np.array([-1.0, -1.0]) / math.sqrt(2), atol=1e-12)
+
+
+@pytest.mark.slow
+def test_agents_whose_cells_reach_behind_a_wall_go_round_it_instead_of_stopping_at_it():
+    # six agents at the top of a U's left arm, a target at the top of the right arm: the Euclidean Voronoi
+    # cells of some of them reach across the wall; straight, those stop against it
+    def run(route):
+        sc = scenario_from_mapping({
+            "workspace": [list(v) for v in U_SHAPE], "targets": [[[6.5, 7], [8.5, 7], [8.5, 8.5], [6.5, 8.5]]],
+            "agents": {"positions": [[0.8 + 0.7 * i, 7.0 + 0.7 * j] for i in range(3) for j in range(2)]},
+            "controller": {"d_min": 0.5, "route_goals": route},
+            "simulation": {"duration": 50.0, "snapshot_times": []}})
+        return run_headless(sc)
+
+    routed, straight = run(True), run(False)
+    assert routed.sensing[-1].all()                        # measured: all six from 48.45 s
+    assert not straight.sensing[-1].all()
+    stuck = np.abs(straight.positions[-1, :, 0] - 3.0) < 0.01   # against the left arm's wall x = 3
+    assert stuck.sum() >= 1 and np.all(straight.positions[-1, stuck, 1] > 3.0)
+
+
 # ---------------------------------------------------------------------------------------------- properties
 
 
