@@ -99,8 +99,11 @@ class World:
             parts, owner = parts[keep], hit[owner[keep]]
             coords, ring = shapely.get_coordinates(shapely.get_exterior_ring(parts), return_index=True)
             ends = np.flatnonzero(np.diff(ring)) + 1
+            # in the precision a report travels in (geometry_msgs/Point32: float32), so that a headless controller
+            # folds exactly what a live one and a bag's reader get (the closing point is not repeated)
+            coords = coords.astype(np.float32).astype(float)
             for k, xy in zip(owner, np.split(coords, ends)):
-                polygons[k].append(xy[:-1])                   # the closing point is not repeated
+                polygons[k].append(xy[:-1])
         return [SensorReport(agent=i, origin=tuple(self.positions[i]), radius=self.sensor_radius,
                              detected=bool(polygons[i]), polygons=tuple(polygons[i])) for i in range(self.n)]
 

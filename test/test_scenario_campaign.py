@@ -18,6 +18,8 @@ from coverage_controller.cli import scenario_campaign
 from coverage_controller.cli.main import main
 from coverage_controller.core.config import scenario_from_mapping
 from coverage_controller.core.workspace import Workspace
+from coverage_controller.interface.detection import detection_cdr, report_from_cdr
+from coverage_controller.interface.frames import time_message
 from coverage_controller.tools.scenario_fuzz import (
     LAYOUTS,
     TARGET_KINDS,
@@ -26,6 +28,7 @@ from coverage_controller.tools.scenario_fuzz import (
     random_scenario,
     scenario_seed,
 )
+from sim_agents.world import World
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -135,3 +138,34 @@ def test_fuzz_and_scenarios_together_are_refused_in_one_line():
 def test_scenario_options_without_scenarios_are_refused(flag, capsys):
     assert main(["campaign", "--runs", "1", flag, "3"]) == 2
     assert "belongs to --scenarios" in capsys.readouterr().err
+
+
+def test_a_run_the_campaign_itself_fails_on_is_a_failure_and_a_traceback():
+    r = scenario_campaign._harness_failure(7, None, RuntimeError("no valid scenario"))
+    assert "FAILED: the campaign itself failed on this run: RuntimeError" in scenario_campaign._line(0, r)
+    totals = scenario_campaign._totals([r], 1.0, 1)
+    assert totals["tracebacks"] == totals["nonzero_exits"] == 1 and totals["failed_seeds"] == [7]
+
+
+def test_the_reports_a_headless_controller_folds_are_what_its_bag_holds(tmp_path):
+    """Found by the campaign (seed 14000229, 200 runs of seed 14): the simulated sensor's polygons were float64,
+    the Detection message's Point32 float32, so at t = 9.95 s one cell on a target's edge was detected in the
+    run and not in its bag's re-run, and check differed by 8e-4 m/s.  The sensor now reports in float32."""
+    data, _ = random_scenario(14000229, duration=10.5)
+    sc = scenario_from_mapping(data)
+    world = World(targets=sc.targets, positions=np.array(sc.agents.positions), sensor_radius=1.0, max_speed=0.5)
+    reports = [r for r in world.sense() if r.polygons]
+    assert reports
+    for rep in reports:
+        wire = detection_cdr(rep, agent="a", stamp=time_message(1.0), frame_id="world")
+        back = report_from_cdr(wire, agent_index=rep.agent)[0]
+        assert all(np.array_equal(a, b) for a, b in zip(rep.polygons, back.polygons))
+    out = tmp_path / "sim"
+    assert main(["simulate", _write(tmp_path, data), "--out", str(out), "--quiet"]) == 0
+    assert main(["check", str(out / "bag"), "--quiet", "--tolerance", "0"]) == 0
+
+
+def _write(tmp_path, data) -> str:
+    path = tmp_path / "scenario.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return str(path)

@@ -236,6 +236,18 @@ def run_scenario(seed: int, *, out_root: str, duration: float | None = None, kee
     }
 
 
+def _harness_failure(seed: int, duration: float | None, exc: BaseException) -> dict[str, Any]:
+    """The result of a run whose drawing or judging raised (not one of the user's commands): counted as a
+    traceback and a failure."""
+    return {"seed": seed, "workspace": "?", "convex": True, "layout": "?", "agents": 0, "targets": [],
+            "d_min_m": None, "duration_s": duration or 0.0, "exit": {"campaign": 1}, "traceback": True,
+            "python_warnings": 0, "figures": 0, "metrics": False, "d_min_violations": None, "min_margin_m": None,
+            "outside_workspace": None, "min_boundary_m": None, "sensing_at_end": None, "bag_valid": False,
+            "check_exact": False, "max_difference": None,
+            "failed": [f"the campaign itself failed on this run: {type(exc).__name__}: {exc}"],
+            "replay": replay_command(seed, duration), "dir": None, "stderr": [repr(exc)], "wall_s": 0.0}
+
+
 def _worker_init() -> None:
     """Workers leave Ctrl-C to the campaign (which stops them); a command would otherwise take it as its own."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -345,6 +357,8 @@ def run_scenario_campaign(*, scenarios: int, seed: int, jobs: int | None = None,
                 r = run_scenario(s, isolated=True, **kw)
                 pool = _new_pool(jobs)
                 futures[i + 1:] = [pool.submit(run_scenario, t, isolated=isolated, **kw) for t in seeds[i + 1:]]
+            except Exception as exc:   # noqa: BLE001 - the campaign's own machinery failed on this run: a failure too
+                r = _harness_failure(s, duration, exc)
             results.append(r)
             print(json.dumps({"run": i, **r}) if json_lines else _line(i, r), file=stream, flush=True)
             if r["failed"] and not json_lines:
@@ -369,7 +383,8 @@ def run_scenario_campaign(*, scenarios: int, seed: int, jobs: int | None = None,
               f"{totals['check_not_exact']} not reproduced exactly by check; smallest margin to d_min "
               f"{totals['min_margin_m']} m, to the boundary {totals['min_boundary_m']} m", file=stream, flush=True)
         print(f"not every agent sensing at the end: {totals['not_all_sensing']} runs"
-              + (f" (seeds {' '.join(map(str, totals['not_all_sensing_seeds']))})"
+              + (f" (seeds {' '.join(map(str, totals['not_all_sensing_seeds']))}; look at one with "
+                 f"{replay_command(totals['not_all_sensing_seeds'][0], duration)})"
                  if totals["not_all_sensing"] else ""), file=stream, flush=True)
         if totals["failed_seeds"]:
             print(f"failed: seeds {' '.join(map(str, totals['failed_seeds']))} (kept in {out}/; replay one with "
