@@ -90,6 +90,9 @@ NODE_PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("lockstep", bool, False, "with publish_clock: advance only once every agent has sent a command "
               "since the last step (the controller must run at rate_hz); real_time_factor is then an upper bound",
               read_only=True),
+    ParamSpec("stamp_offset", float, 0.0, "seconds added to the stamps of odometry and detections: a robot whose "
+              "clock runs ahead (> 0) or behind (< 0) of the controller's (ground truth keeps the true time)",
+              read_only=True),
     ParamSpec("lockstep_timeout", float, 2.0, "wall seconds to wait for the commands of a lockstep step before "
               "advancing anyway"),
     EXECUTOR_PARAMETER,
@@ -143,6 +146,9 @@ class SimAgentsNode(Node):
         self.holding: bool = v["hold_until_matched"]
         self.lockstep: bool = v["lockstep"] and self.publish_clock
         self.lockstep_timeout: float = v["lockstep_timeout"]
+        if not math.isfinite(v["stamp_offset"]):
+            raise ConfigError("stamp_offset", f"must be a finite number of seconds, got {v['stamp_offset']!r}")
+        self.stamp_offset: float = v["stamp_offset"]
         if self.publish_clock and self.get_parameter("use_sim_time").value:
             raise ConfigError("use_sim_time", "must be false when publish_clock is true (this node is the clock)")
 
@@ -289,7 +295,7 @@ class SimAgentsNode(Node):
         return True
 
     def _publish_state(self, t: float, velocity: np.ndarray) -> None:
-        stamp = time_message(t)
+        stamp = time_message(max(t + self.stamp_offset, 0.0)) if self.stamp_offset else time_message(t)
         measured = self.world.measured_positions()
         var = self.position_noise ** 2
         # detections before poses: a controller steps once it has a new pose of every agent
@@ -303,7 +309,8 @@ class SimAgentsNode(Node):
             self.odom_pubs[i].publish(odometry_cdr(
                 position=xy, yaw=yaw, velocity=vel, stamp=stamp, frame_id=self.world_frame,
                 child_frame_id=self._base_links[i], position_variance=var))
-        self.truth_pub.publish(pose_array_cdr(positions=self.world.positions, yaws=self.world.yaws, stamp=stamp,
+        self.truth_pub.publish(pose_array_cdr(positions=self.world.positions, yaws=self.world.yaws,
+                                              stamp=time_message(t) if self.stamp_offset else stamp,
                                                  frame_id=self.world_frame))
         self._heard[:] = False
         self._silent = self.n

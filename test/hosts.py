@@ -126,10 +126,17 @@ class Host:
     netns: str
     address: str
     mount_file: Path
+    creator: int = os.getpid()
 
     def prefix(self) -> list[str]:
-        """argv prefix that runs a command on this host."""
-        return ["nsenter", f"--net=/run/netns/{self.netns}", f"--mount={self.mount_file}", "--"]
+        """argv prefix that runs a command on this host, in the current working directory.
+
+        From any host too: a persistent mount namespace file is a mount point only in the mount namespace
+        it was bound in (copies of it in a later namespace are empty files), so the command first enters
+        the mount namespace of the process that made the LAN, by /proc.
+        """
+        return ["nsenter", f"--mount=/proc/{self.creator}/ns/mnt", "--",
+                "nsenter", f"--net=/run/netns/{self.netns}", f"--mount={self.mount_file}", f"--wd={Path.cwd()}", "--"]
 
     def run(self, argv: Sequence[str], *, check: bool = True) -> subprocess.CompletedProcess[str]:
         """Run a command on this host and wait for it."""
@@ -209,7 +216,8 @@ class Lan:
         _ip("-n", netns, "addr", "add", f"{address}/24", "dev", IFNAME)
         _ip("-n", netns, "link", "set", IFNAME, "up")
         _ip("-n", netns, "route", "add", "224.0.0.0/4", "dev", IFNAME)   # DDS' default multicast discovery
-        return Host(name=name, netns=netns, address=address, mount_file=MOUNTS / f"{netns}.mnt")
+        return Host(name=name, netns=netns, address=address, mount_file=MOUNTS / f"{netns}.mnt",
+                    creator=os.getpid())
 
     @staticmethod
     def _private_shm(host: Host, shm_size: str) -> None:

@@ -6,10 +6,11 @@ import argparse
 import sys
 from pathlib import Path
 
+from ..interface.dds import server_locator
 from ..results import compute_metrics
 from ..scenarios import load_scenario, scenario_text
 from ..tools.graph import run_graph
-from .common import Staging, default_out, domain_id, positive_float, print_summary, progress_printer
+from .common import Staging, UsageError, default_out, domain_id, positive_float, print_summary, progress_printer
 from .outputs import report_figures, write_results
 
 __all__ = ["add_arguments", "run"]
@@ -27,10 +28,26 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="the simulator does not wait for the controller's commands (default: lockstep)")
     p.add_argument("--domain-id", type=domain_id, metavar="ID", help="ROS domain id (default: from the pid)")
     p.add_argument("--no-bag", action="store_true", help="do not record DIR/bag with the recorder node")
+    p.add_argument("--discovery-server", type=_server, metavar="ADDR[:PORT]",
+                   help="multi-host DDS (docs/multihost.md): every node is a client of the Fast DDS discovery "
+                        "server at ADDR (port 11811 by default), with config/fastdds_multihost.xml; robots on "
+                        "other computers set ROS_DISCOVERY_SERVER to the same (default: this host only)")
+    p.add_argument("--start-discovery-server", action="store_true",
+                   help="with --discovery-server: also run that server here, listening on ADDR:PORT")
     p.add_argument("--quiet", action="store_true", help="no progress line")
 
 
+def _server(text: str) -> str:
+    try:
+        host, port = server_locator(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return f"{host}:{port}"
+
+
 def run(args: argparse.Namespace) -> int:
+    if args.start_discovery_server and args.discovery_server is None:
+        raise UsageError("--start-discovery-server needs --discovery-server ADDR[:PORT] (where it listens)")
     scenario = load_scenario(args.scenario).with_overrides(duration=args.duration)
     _, source = scenario_text(args.scenario)
     out = Path(args.out) if args.out else default_out("run", scenario.name)
@@ -40,7 +57,9 @@ def run(args: argparse.Namespace) -> int:
         data, info = run_graph(args.scenario, log_dir=staging.tmp / "logs", duration=args.duration,
                                real_time_factor=args.real_time_factor, domain_id=args.domain_id,
                                robot_model=args.robot_model, lockstep=not args.free_running, progress=show,
-                               bag_dir=None if args.no_bag else staging.tmp / "bag")
+                               bag_dir=None if args.no_bag else staging.tmp / "bag",
+                               discovery_server=args.discovery_server,
+                               start_discovery_server=args.start_discovery_server)
         if show is not None:
             print(file=sys.stderr)
         metrics = compute_metrics(data, seed=scenario.simulation.seed, scenario_source=source, mode="graph", **info)

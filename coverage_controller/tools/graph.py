@@ -34,7 +34,7 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -55,7 +55,7 @@ from ..core.errors import CoverageError
 from ..core.geometry import min_distances, min_pairwise_distance, sensing
 from ..core.grid import Raster
 from ..core.robot_model import RobotModel
-from ..interface.dds import graph_env
+from ..interface.dds import discovery_server_command, graph_env
 from ..interface.frames import stamp_to_seconds
 from ..interface.names import (
     COMMAND_QOS,
@@ -76,11 +76,12 @@ from ..nodes.recorder_node import recorder_parameters
 from ..results import RunData, Snapshot
 from ..scenarios import load_scenario, scenario_text
 
-__all__ = ["GraphError", "ProcessSpec", "pick_domain_id", "run_graph"]
+__all__ = ["CommandSpec", "GraphError", "ProcessSpec", "pick_domain_id", "run_graph"]
 
 _REPO = Path(__file__).resolve().parents[2]
 _DDS_KEYS = ("ROS_AUTOMATIC_DISCOVERY_RANGE", "RMW_IMPLEMENTATION", "FASTRTPS_DEFAULT_PROFILES_FILE",
-             "FASTDDS_DEFAULT_PROFILES_FILE", "AMENT_PREFIX_PATH")
+             "FASTDDS_DEFAULT_PROFILES_FILE", "AMENT_PREFIX_PATH", "ROS_DISCOVERY_SERVER")
+DISCOVERY_SERVER_CHILD = "discovery_server"
 
 
 class GraphError(CoverageError):
@@ -105,6 +106,17 @@ class ProcessSpec:
         return out
 
 
+@dataclass(frozen=True)
+class CommandSpec:
+    """A child process that is not a node of this package: its whole argv (the discovery server)."""
+
+    name: str
+    command: tuple[str, ...]
+
+    def argv(self) -> list[str]:
+        return list(self.command)
+
+
 def _ros_literal(value: Any) -> str:
     """A ``-p name:=value`` literal that rclpy parses back to the same type (floats keep a dot)."""
     if isinstance(value, bool):
@@ -122,12 +134,26 @@ def pick_domain_id(seed: int | None = None) -> int:
 
 
 class _Child:
-    def __init__(self, spec: ProcessSpec, *, env: dict[str, str], log_dir: Path) -> None:
+    def __init__(self, spec: ProcessSpec | CommandSpec, *, env: dict[str, str], log_dir: Path,
+                 prefix: Sequence[str] = ()) -> None:
         self.spec = spec
         self.log_path = log_dir / f"{spec.name}.log"
         self._log = self.log_path.open("wb")
-        self.proc = subprocess.Popen(spec.argv(), env=env, stdin=subprocess.DEVNULL, stdout=self._log,
-                                     stderr=subprocess.STDOUT, start_new_session=True)
+        self._argv = [*prefix, *spec.argv()]
+        self._env = env
+        self.proc = self._start()
+
+    def _start(self) -> subprocess.Popen[bytes]:
+        return subprocess.Popen(self._argv, env=self._env, stdin=subprocess.DEVNULL, stdout=self._log,
+                                stderr=subprocess.STDOUT, start_new_session=True)
+
+    def restart(self) -> None:
+        """Start the same command again (its log goes on), once the old process has exited."""
+        if self.proc.poll() is None:
+            raise GraphError(f"{self.spec.name} is still running (pid {self.proc.pid}): stop it first")
+        self._log.write(f"--- restarted (the last one exited with {self.proc.returncode}) ---\n".encode())
+        self._log.flush()
+        self.proc = self._start()
 
     def alive(self) -> bool:
         return self.proc.poll() is None
@@ -244,7 +270,11 @@ def run_graph(scenario_name: str, *, log_dir: Path, duration: float | None = Non
               progress: Callable[[float, float, int, int, float], None] | None = None,
               extra: Sequence[ProcessSpec] = (), bag_dir: Path | None = None,
               startup_timeout_s: float = 60.0, stall_timeout_s: float = 30.0,
-              stop_timeout_s: float = 10.0) -> tuple[RunData, dict[str, Any]]:
+              stop_timeout_s: float = 10.0, discovery_server: str | None = None,
+              start_discovery_server: bool = False, prefixes: Mapping[str, Sequence[str]] | None = None,
+              on_tick: Callable[[float, Mapping[str, _Child]], None] | None = None,
+              node_parameters: Mapping[str, Mapping[str, Any]] | None = None,
+              ) -> tuple[RunData, dict[str, Any]]:
     """Run a scenario on the live graph and measure it.
 
     Parameters
@@ -273,6 +303,20 @@ def run_graph(scenario_name: str, *, log_dir: Path, duration: float | None = Non
         time begins and stopped last, so the bag holds the whole run).
     startup_timeout_s, stall_timeout_s, stop_timeout_s : float
         Wall-clock bounds: graph matching, longest gap between samples, each stop signal.
+    discovery_server : str, optional
+        ``ADDR[:PORT]``: every process (this one too) is a client of that Fast DDS discovery server, the
+        multi-host set-up of :func:`~coverage_controller.interface.dds.graph_env`; default: this host only.
+    start_discovery_server : bool
+        Also start that server (``fast-discovery-server``, listening on ``ADDR:PORT``) as the first child,
+        ``discovery_server``, stopped last.
+    prefixes : mapping, optional
+        ``{child name: argv prefix}``: run that child under a command (``nsenter ...`` on a test host, as
+        ``ros2 launch``'s ``launch-prefix``).
+    on_tick : callable, optional
+        ``on_tick(t, children)`` after each spin of the run (``t`` the latest simulated time, ``children``
+        by name, each with ``proc`` and ``restart()``): where a test makes its faults.
+    node_parameters : mapping, optional
+        ``{child name: {parameter: value}}`` added to (or overriding) that node's parameters.
 
     Returns
     -------
@@ -290,12 +334,14 @@ def run_graph(scenario_name: str, *, log_dir: Path, duration: float | None = Non
     sim_cfg = scenario.simulation
     end_t = sim_cfg.duration
     domain = pick_domain_id() if domain_id is None else int(domain_id)
-    env = graph_env(domain)
+    env = graph_env(domain, discovery_server=discovery_server)
     env["PYTHONPATH"] = os.pathsep.join([str(_REPO), *[p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p]])
     env.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")
-    for key in _DDS_KEYS:  # this process joins the same local graph
+    for key in _DDS_KEYS:  # this process joins the same graph
         if key in env:
             os.environ[key] = env[key]
+        else:
+            os.environ.pop(key, None)
     name_arg = str(Path(scenario_name).resolve()) if Path(scenario_name).is_file() else scenario_name
     agents = list(scenario.agents.names)
     # lockstep needs the simulator and the controller at one rate (one command per simulated step)
@@ -320,6 +366,19 @@ def run_graph(scenario_name: str, *, log_dir: Path, duration: float | None = Non
         children_specs.insert(0, ProcessSpec("recorder", "coverage_controller.nodes.recorder_node",
                                              recorder_parameters(bag_dir, agents=agents, scenario=name_arg,
                                                                  cmd_vel_stamped=False)))
+    extra_params = dict(node_parameters or {})
+    children_specs = [ProcessSpec(c.name, c.module, {**c.parameters, **extra_params[c.name]})
+                      if c.name in extra_params else c for c in children_specs]
+    server_spec = None
+    if start_discovery_server:
+        if discovery_server is None:
+            raise GraphError("start_discovery_server needs discovery_server (ADDR[:PORT] to listen on)")
+        try:
+            server_argv, server_env = discovery_server_command(discovery_server, env)
+        except FileNotFoundError as exc:
+            raise GraphError(str(exc)) from None
+        server_spec = CommandSpec(DISCOVERY_SERVER_CHILD, tuple(server_argv))
+    prefixes = dict(prefixes or {})
     log_dir.mkdir(parents=True, exist_ok=True)
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
@@ -331,7 +390,12 @@ def run_graph(scenario_name: str, *, log_dir: Path, duration: float | None = Non
         observer = Observer(context=ctx, agents=agents, robot_model=robot_model)
         executor = SingleThreadedExecutor(context=ctx)
         executor.add_node(observer.node)
-        children = [_Child(spec, env=env, log_dir=log_dir) for spec in children_specs]
+        if server_spec is not None:     # first: stopped last, after every client
+            children.append(_Child(server_spec, env=server_env, log_dir=log_dir,
+                                   prefix=prefixes.get(server_spec.name, ())))
+        children += [_Child(spec, env=env, log_dir=log_dir, prefix=prefixes.get(spec.name, ()))
+                     for spec in children_specs]
+        by_name = {c.spec.name: c for c in children}
 
         def check_children() -> None:
             for c in children:
@@ -351,6 +415,8 @@ def run_graph(scenario_name: str, *, log_dir: Path, duration: float | None = Non
         truth = shapely.union_all([shapely.Polygon(tg) for tg in scenario.targets])
         while not observer.t or observer.t[-1] < end_t - 1e-9:
             executor.spin_once(timeout_sec=0.05)
+            if on_tick is not None:
+                on_tick(observer.t[-1] if observer.t else 0.0, by_name)
             check_children()
             if len(observer.t) != last_count:
                 last_count, last_change = len(observer.t), time.monotonic()
@@ -399,7 +465,7 @@ def run_graph(scenario_name: str, *, log_dir: Path, duration: float | None = Non
     lat = np.asarray(observer.latency_ms)
     info = {
         "domain_id": domain, "real_time_factor": float(real_time_factor), "robot_model": robot_model,
-        "lockstep": stepped,
+        "lockstep": stepped, "discovery_server": discovery_server,
         "wall_time_s": round(wall, 3), "graph_matched_after_s": round(matched_s, 3),
         "controller_steps": observer.status_count,
         "controller_rate_hz_sim": round(observer.status_count / max(float(t[-1] - t[0]), 1e-9), 3) if len(t) > 1
