@@ -199,6 +199,57 @@ def run_discovery(variants: Sequence[str], reps: int, window: float, n_robots: i
             "steady_traffic_per_s": per_s}), flush=True)
 
 
+def latency_scenario(name: str, hz: float, directory: Path) -> Path:
+    """``name`` with the controller and the simulator at ``hz``."""
+    import yaml
+
+    from coverage_controller.scenarios import scenario_text
+
+    text, _ = scenario_text(name)
+    data = yaml.safe_load(text)
+    data.setdefault("controller", {})["rate_hz"] = float(hz)
+    data.setdefault("simulation", {})["dt"] = 1.0 / float(hz)
+    path = directory / f"{name}_{hz:g}hz.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def run_latency(cases: Sequence[tuple[str, float]], window: float) -> None:
+    from hosts import Lan
+
+    driver = ROOT / "test" / "multihost_driver.py"
+    for name, hz in cases:
+        for placement in ("one host", "split"):
+            with Lan(["base", "robots"]) as lan, tempfile.TemporaryDirectory() as tmp:
+                base, robots = lan["base"], lan["robots"]
+                server_host = base if placement == "split" else robots
+                far = base.prefix() if placement == "split" else []
+                spec = {"scenario": str(latency_scenario(name, hz, Path(tmp))), "duration": window,
+                        "domain": 9, "out": str(Path(tmp) / "run"), "server": f"{server_host.address}:{PORT}",
+                        "prefixes": {"discovery_server": far, "controller": far}, "bag": False,
+                        "use_sim_time": False, "lockstep": False, "real_time_factor": 1.0}
+                (Path(tmp) / "spec.json").write_text(json.dumps(spec))
+                c0 = robots.counters()
+                proc = subprocess.run([*robots.prefix(), sys.executable, str(driver), str(Path(tmp) / "spec.json")],
+                                      capture_output=True, text=True, env=dict(os.environ, PYTHONPATH=str(ROOT)))
+                c1 = robots.counters()
+                if proc.returncode != 0:
+                    print(json.dumps({"case": "latency", "scenario": name, "hz": hz, "placement": placement,
+                                      "error": proc.stderr.strip().splitlines()[-1:]}), flush=True)
+                    continue
+                m = json.loads((Path(tmp) / "run" / "result.json").read_text())["metrics"]
+                print(json.dumps({
+                    "case": "latency", "scenario": name, "agents": m["agents"], "hz": hz, "placement": placement,
+                    "window_s": window, "graph_matched_after_s": m["graph_matched_after_s"],
+                    "latency_ms_p50": round(m["odom_to_cmd_latency_ms_p50"], 2),
+                    "latency_ms_p99": round(m["odom_to_cmd_latency_ms_p99"], 2),
+                    "controller_step_ms_median": round(m["controller_step_ms_median"], 2),
+                    "controller_steps": m["controller_steps"], "qp_fallbacks": m["qp_fallbacks"],
+                    "link_bytes_per_s": round((c1["tx_bytes"] + c1["rx_bytes"] - c0["tx_bytes"] - c0["rx_bytes"])
+                                              / m["wall_time_s"]),
+                }), flush=True)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     sub = ap.add_subparsers(dest="what", required=True)
@@ -207,6 +258,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     d.add_argument("--window", type=float, default=10.0)
     d.add_argument("--variants", default="multicast,peers,peers-3s,server,server-default")
     d.add_argument("--robots", type=int, default=1, help="robot hosts (one participant each)")
+    lt = sub.add_parser("latency")
+    lt.add_argument("--window", type=float, default=20.0, help="seconds of each run")
+    lt.add_argument("--cases", default="paper_three_areas:20,swarm_200:10", help="SCENARIO:HZ,...")
     p = sub.add_parser("probe")
     p.add_argument("role", choices=["pub", "sub"])
     p.add_argument("expect", type=int)
@@ -222,6 +276,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     if a.what == "discovery":
         run_discovery(a.variants.split(","), a.reps, a.window, a.robots)
+    elif a.what == "latency":
+        cases = [(c.split(":")[0], float(c.split(":")[1])) for c in a.cases.split(",")]
+        run_latency(cases, a.window)
     return 0
 
 

@@ -9,7 +9,8 @@ spec's ``prefixes``. Faults happen at simulated times from :func:`run_graph`'s `
 * ``{"kind": "link", "netns": NS, "at": T, "for_s": S}``: ``eth0`` of that namespace down at T for S wall
   seconds, then up again;
 * ``{"kind": "restart", "child": NAME, "at": T, "down_s": S}``: SIGKILL that child at T, start it again
-  S wall seconds later.
+  S wall seconds later (``t_end`` is then the simulated time of the kill: this process does not sample
+  while it waits).
 
 Writes ``OUT/result.json`` (metrics, run info, each fault's simulated and wall times) and ``OUT/run.npz``
 (t, positions, commands, min_distance). Exit 0 after a run, 1 with one line on stderr when it failed.
@@ -48,17 +49,17 @@ class Faults:
                 f.update(state="on", t_start=t, wall_start=wall)
                 if f["kind"] == "link":
                     _ip(f["netns"], "down")
-                else:
-                    child = children[f["child"]]
+                else:       # killed and, down_s later, started again, in this call: run_graph checks its
+                    child = children[f["child"]]       # children after on_tick (the truth queues meanwhile)
                     child.proc.send_signal(signal.SIGKILL)
                     child.proc.wait()
+                    time.sleep(f.get("down_s", 0.0))
+                    child.restart()
+                    f.update(state="done", t_end=t, wall_end=time.monotonic())
             elif f["state"] == "on":
                 length = f.get("for_s", f.get("down_s", 0.0))
                 if wall - f["wall_start"] >= length:
-                    if f["kind"] == "link":
-                        _ip(f["netns"], "up")
-                    else:
-                        children[f["child"]].restart()
+                    _ip(f["netns"], "up")
                     f.update(state="done", t_end=t, wall_end=wall)
 
     def finish(self) -> None:
@@ -82,7 +83,7 @@ def main(spec_path: str) -> int:
             real_time_factor=spec.get("real_time_factor", 1.0), domain_id=spec["domain"],
             lockstep=spec.get("lockstep", True), bag_dir=out / "bag" if spec.get("bag", True) else None,
             discovery_server=spec["server"], start_discovery_server=True, prefixes=spec["prefixes"],
-            on_tick=faults, node_parameters=spec.get("node_parameters"),
+            on_tick=faults, node_parameters=spec.get("node_parameters"), use_sim_time=spec.get("use_sim_time", True),
             startup_timeout_s=spec.get("startup_timeout_s", 90.0), stall_timeout_s=30.0)
     except GraphError as exc:
         print(f"multihost_driver: {exc}", file=sys.stderr)

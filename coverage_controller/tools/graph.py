@@ -189,6 +189,7 @@ class Observer:
 
     def __init__(self, *, context: Any, agents: Sequence[str], robot_model: str) -> None:
         self.node = Node("coverage_run_observer", context=context, start_parameter_services=False)
+        self.t0: float | None = 0.0     # stamp of time 0 (None: the next sample's, see restart_clock)
         self.agents = list(agents)
         self.robot = RobotModel(kind=robot_model)
         n = len(self.agents)
@@ -239,6 +240,9 @@ class Observer:
         if poses is None or len(poses) != len(self.agents):
             return
         t = stamp_to_seconds(msg.header.stamp)
+        if self.t0 is None:
+            self.t0 = t
+        t -= self.t0
         if self.t and t <= self.t[-1]:
             return  # held time (t = 0 repeated while the graph comes up)
         self.t.append(t)
@@ -248,6 +252,13 @@ class Observer:
         self.cost.append(float(st.cost) if st is not None else math.nan)
         self.qp_ok.append(not st.qp_status.startswith("fallback") if st is not None else True)
         self.densities[len(self.t) - 1] = self.density
+
+    def restart_clock(self) -> None:
+        """Forget the samples so far; the next one is time 0 (a run on the wall clock starts when it is matched)."""
+        self.t0 = None
+        for seq in (self.t, self.poses, self.commands, self.cost, self.qp_ok):
+            seq.clear()
+        self.densities.clear()
 
     def matched(self) -> list[str]:
         """What is not matched yet (empty when the whole graph is up)."""
@@ -273,7 +284,7 @@ def run_graph(scenario_name: str, *, log_dir: Path, duration: float | None = Non
               stop_timeout_s: float = 10.0, discovery_server: str | None = None,
               start_discovery_server: bool = False, prefixes: Mapping[str, Sequence[str]] | None = None,
               on_tick: Callable[[float, Mapping[str, _Child]], None] | None = None,
-              node_parameters: Mapping[str, Mapping[str, Any]] | None = None,
+              node_parameters: Mapping[str, Mapping[str, Any]] | None = None, use_sim_time: bool = True,
               ) -> tuple[RunData, dict[str, Any]]:
     """Run a scenario on the live graph and measure it.
 
@@ -317,6 +328,10 @@ def run_graph(scenario_name: str, *, log_dir: Path, duration: float | None = Non
         by name, each with ``proc`` and ``restart()``): where a test makes its faults.
     node_parameters : mapping, optional
         ``{child name: {parameter: value}}`` added to (or overriding) that node's parameters.
+    use_sim_time : bool
+        False: no ``/clock``, as with real robots: the simulator stamps with its host's clock and the
+        controller runs on its own (free-running, ``real_time_factor`` 1); the run's time 0 is the first
+        ground truth after the graph is matched.
 
     Returns
     -------
@@ -345,18 +360,20 @@ def run_graph(scenario_name: str, *, log_dir: Path, duration: float | None = Non
     name_arg = str(Path(scenario_name).resolve()) if Path(scenario_name).is_file() else scenario_name
     agents = list(scenario.agents.names)
     # lockstep needs the simulator and the controller at one rate (one command per simulated step)
-    stepped = bool(lockstep) and abs(scenario.controller.rate_hz * sim_cfg.dt - 1.0) < 1e-9
+    stepped = bool(lockstep) and use_sim_time and abs(scenario.controller.rate_hz * sim_cfg.dt - 1.0) < 1e-9
+    if not use_sim_time and real_time_factor != 1.0:
+        raise GraphError(f"on the wall clock (use_sim_time false) the real-time factor is 1, got {real_time_factor:g}")
     children_specs = [
         ProcessSpec("sim_agents", "sim_agents.sim_node", {
             "scenario": name_arg, "real_time_factor": float(real_time_factor),
             "wait_for_observers": 2 if bag_dir is not None else 1,     # this run's observer, and the recorder
-            "robot_model": robot_model, "lockstep": stepped}),
+            "robot_model": robot_model, "lockstep": stepped, "publish_clock": bool(use_sim_time)}),
         # in lockstep a command acts from the very time of the poses it was computed from (the simulator
         # waits for it), so no actuation delay is added, as in headless runs; free-running, the automatic one
         # with a recorder, the first step waits until the controller's own publishers see it (its readers can
         # match first, and what is published before the writer matches is lost: a CI run's bag began at step 4)
         ProcessSpec("controller", "coverage_controller.nodes.controller_node", {
-            "scenario": name_arg, "use_sim_time": True, "robot_model": robot_model,
+            "scenario": name_arg, "use_sim_time": bool(use_sim_time), "robot_model": robot_model,
             "actuation_delay": 0.0 if stepped else -1.0,
             "wait_for_status_readers": 1 if bag_dir is not None else 0,
             "wait_for_cmd_readers": 2 if bag_dir is not None else 1}),
@@ -411,6 +428,8 @@ def run_graph(scenario_name: str, *, log_dir: Path, duration: float | None = Non
                                  f"(domain {domain}, logs in {log_dir.name}/)")
             executor.spin_once(timeout_sec=0.05)
         matched_s = time.perf_counter() - wall0
+        if not use_sim_time:
+            observer.restart_clock()
         last_progress, last_count, last_change = -1, 0, time.monotonic()
         truth = shapely.union_all([shapely.Polygon(tg) for tg in scenario.targets])
         while not observer.t or observer.t[-1] < end_t - 1e-9:
