@@ -38,6 +38,8 @@
       <transport_descriptor>
         <transport_id>coverage_udp</transport_id>
         <type>UDPv4</type>
+        <sendBufferSize>4194304</sendBufferSize>
+        <receiveBufferSize>4194304</receiveBufferSize>
       </transport_descriptor>
       <transport_descriptor>
         <transport_id>coverage_shm</transport_id>
@@ -46,6 +48,15 @@
         <port_queue_capacity>4096</port_queue_capacity>
       </transport_descriptor>
     </transport_descriptors>
+
+    <data_writer profile_name="coverage_multihost_writer" is_default_profile="true">
+      <times>
+        <heartbeatPeriod>
+          <sec>0</sec>
+          <nanosec>100000000</nanosec>
+        </heartbeatPeriod>
+      </times>
+    </data_writer>
 
     <participant profile_name="coverage_multihost_participant" is_default_profile="true">
       <rtps>
