@@ -118,6 +118,26 @@ def _private_mount_dir() -> None:
     _run(["mount", "--make-private", str(MOUNTS)])
 
 
+def loss_rules(percent: float) -> str:
+    """nftables rules that drop ``percent`` % of the packets in and out of ``eth0`` (table ``covloss``)."""
+    n = int(round(percent))
+    if not 0 < n < 100:
+        raise ValueError(f"loss must be 1..99 %, got {percent}")
+    return "\n".join([
+        "table netdev covloss {",
+        *[f"  chain {hook} {{ type filter hook {hook} device {IFNAME} priority 0; policy accept;"
+          f" numgen random mod 100 < {n} counter drop; }}" for hook in ("ingress", "egress")],
+        "}"])
+
+
+def apply_loss(netns: str, percent: float) -> None:
+    """Load :func:`loss_rules` in the network namespace ``netns`` (from any host: by ``ip netns exec``)."""
+    proc = subprocess.run(["ip", "netns", "exec", netns, "nft", "-f", "-"], input=loss_rules(percent),
+                          capture_output=True, text=True, timeout=30)
+    if proc.returncode != 0:
+        raise HostError(f"nft in {netns}: {proc.stderr.strip()}")
+
+
 @dataclass
 class Host:
     """One test host: a network namespace with ``eth0`` on the LAN and a mount namespace of its own."""
@@ -156,20 +176,8 @@ class Host:
         """Drop this share of the packets this host sends and receives on ``eth0`` (nftables ``numgen``);
         0 removes the rule."""
         self.run(["nft", "delete", "table", "netdev", "covloss"], check=False)
-        if percent <= 0:
-            return
-        n = int(round(percent))
-        if not 0 < n < 100:
-            raise ValueError(f"loss must be 1..99 %, got {percent}")
-        rules = "\n".join([
-            "table netdev covloss {",
-            *[f"  chain {hook} {{ type filter hook {hook} device {IFNAME} priority 0; policy accept;"
-              f" numgen random mod 100 < {n} counter drop; }}" for hook in ("ingress", "egress")],
-            "}"])
-        proc = subprocess.run([*self.prefix(), "nft", "-f", "-"], input=rules, capture_output=True, text=True,
-                              timeout=30)
-        if proc.returncode != 0:
-            raise HostError(f"nft on {self.name}: {proc.stderr.strip()}")
+        if percent > 0:
+            apply_loss(self.netns, percent)
 
     def shm_files(self) -> list[str]:
         """Names in this host's /dev/shm."""

@@ -8,6 +8,8 @@ spec's ``prefixes``. Faults happen at simulated times from :func:`run_graph`'s `
 
 * ``{"kind": "link", "netns": NS, "at": T, "for_s": S}``: ``eth0`` of that namespace down at T for S wall
   seconds, then up again;
+* ``{"kind": "loss", "netns": NS, "at": T, "percent": P}``: from T on, P % of the packets in and out of
+  that namespace's ``eth0`` dropped (nftables, :func:`hosts.apply_loss`);
 * ``{"kind": "restart", "child": NAME, "at": T, "down_s": S}``: SIGKILL that child at T, start it again
   S wall seconds later (``t_end`` is then the simulated time of the kill: this process does not sample
   while it waits).
@@ -29,8 +31,10 @@ from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "test"))
 
 import numpy as np  # noqa: E402
+from hosts import apply_loss  # noqa: E402
 
 from coverage_controller.results import compute_metrics  # noqa: E402
 from coverage_controller.tools.graph import GraphError, run_graph  # noqa: E402
@@ -49,6 +53,9 @@ class Faults:
                 f.update(state="on", t_start=t, wall_start=wall)
                 if f["kind"] == "link":
                     _ip(f["netns"], "down")
+                elif f["kind"] == "loss":          # to the end of the run (the LAN goes with it)
+                    apply_loss(f["netns"], f["percent"])
+                    f.update(state="done", t_end=None, wall_end=None)
                 else:       # killed and, down_s later, started again, in this call: run_graph checks its
                     child = children[f["child"]]       # children after on_tick (the truth queues meanwhile)
                     child.proc.send_signal(signal.SIGKILL)
