@@ -18,11 +18,18 @@
   network namespaces on a bridge; benchmarks/bench_multihost.py):
   * clientAnnouncementPeriod 100 ms (default 450 ms): a client pings the
     server this often until it is matched with it; a participant's writer
-    matched the readers of three participants on the other host 0.77 s
-    (median of 5) after its rclpy init, against 1.02 s with the default.
+    matched the readers of three participants on the other host 0.79 s
+    (median of 5) after its rclpy init, against 1.03 s with the default.
   * leaseDuration 10 s (default 20 s), leaseAnnouncement 1 s (default 3 s):
     a computer that is gone is dropped after 10 s; a cut of the link shorter
     than that keeps every match, and the data resumes when the link does.
+  * heartbeatPeriod of every writer 100 ms (default 3 s): a reader that lost
+    a datagram (loss, or a receive buffer that overflowed) gets it resent
+    before a keep-last 10 history at 20 Hz (0.5 s) has moved on; with 3 s a
+    recorder across the link missed inputs the controller had used.
+  * UDP socket buffers 4 MiB (the kernel caps them at net.core.rmem_max and
+    wmem_max: raise those to 4194304): with the OS default the base host
+    dropped 4161 datagrams (RcvbufErrors) in a 15-agent run at x4; none with it.
   * Transports: UDPv4 on every interface (between computers) and shared
     memory (between the processes of one computer) sized as in
     fastdds_localhost.xml, 8 MiB segment and 4096-deep port queue, for a

@@ -22,8 +22,8 @@ multicast, no announcements to anyone else), with the profile
 ``config/fastdds_multihost.xml``; :func:`discovery_server_command` starts the
 server that the wheels ship. Chosen over unicast peer lists
 (``ROS_STATIC_PEERS``), which announce every participant to 32 ports of every
-peer: on a 2-host test LAN they took 40x the discovery traffic for a slower
-match (figures in docs/multihost.md).
+peer, a traffic that grows with participants x computers, and over multicast,
+unreliable on Wi-Fi (figures in docs/multihost.md).
 
 Pure Python, no ROS import: safe to use from a launcher or a test before rclpy
 is loaded.
