@@ -14,8 +14,8 @@ processes of one host share its /dev/shm and its address. Links go down and up w
 :meth:`Host.link`, loss is added with nftables (:meth:`Host.drop`), and :meth:`Host.counters` reads
 the packets and bytes of ``eth0``. Everything is removed by :meth:`Lan.close` (a pytest finalizer), and
 a run killed before that is swept by the next one: names carry the creating pid, and namespaces of
-pids that are gone are deleted (:func:`sweep`). Needs root (CI and these machines have it);
-:func:`unavailable` says why not otherwise, for the skip message.
+pids that are gone are deleted with the processes still in them (:func:`sweep`). Needs root (CI and
+these machines have it); :func:`unavailable` says why not otherwise, for the skip message.
 """
 
 from __future__ import annotations
@@ -24,6 +24,7 @@ import contextlib
 import json
 import os
 import shutil
+import signal
 import subprocess
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -100,6 +101,10 @@ def sweep() -> list[str]:
 
 
 def _remove(netns: str) -> None:
+    if Path("/run/netns", netns).exists():       # processes a killed run left on this host, by their pids
+        for pid in _ip("netns", "pids", netns, check=False).stdout.split():
+            with contextlib.suppress(ProcessLookupError, ValueError):
+                os.kill(int(pid), signal.SIGKILL)
     mnt = MOUNTS / f"{netns}.mnt"
     if mnt.exists():
         _run(["umount", "-l", str(mnt)], check=False)
