@@ -14,7 +14,10 @@ from __future__ import annotations
 import ast
 import importlib
 import importlib.util
+import os
 import re
+import subprocess
+import sys
 import xml.etree.ElementTree as ET
 from pathlib import Path
 from typing import Any
@@ -234,6 +237,27 @@ def test_covctl_run_starts_the_described_processes() -> None:
     assert "wait_for_observers:=2" in argv and "lockstep:=true" in argv and argv[-2:] == ["-r", "/clock:=clock"]
     assert "actuation_delay:=0.0" in ctl.argv()                 # lockstep at equal rates: no added delay
     assert 'bag_dir:="/tmp/never_written"' in rec.argv()
+
+
+def test_the_described_parameters_win_over_the_params_file_in_the_started_node(tmp_path: Path) -> None:
+    """config/params.yaml sets ``/**/controller: use_sim_time: true``; a ``-p`` rule (a ``/**`` rule) loses to
+    that section, so covctl run gives a node its parameters as a second params file keyed by its fully
+    qualified name, as launch_ros does for a dict.  Started for real: the node's first line says its clock."""
+    graph = describe_graph("paper_two_areas", namespace="team1", sim=True, use_sim_time=False)
+    ctl = ProcessSpec.of(graph.node("controller"), graph.namespace)
+    argv = ctl.argv(tmp_path)
+    written = yaml.safe_load((tmp_path / "controller.parameters.yaml").read_text())
+    assert written == {"/team1/controller": {"ros__parameters": {"scenario": "paper_two_areas",
+                                                                 "use_sim_time": False}}}
+    assert argv[argv.index(str(tmp_path / "controller.parameters.yaml")) - 2] == str(PARAMS)
+    proc = subprocess.Popen([sys.executable, *argv[1:]], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True, cwd=ROOT, env={**os.environ, "ROS_DOMAIN_ID": "231"})
+    try:
+        first = proc.stdout.readline() if proc.stdout else ""
+    finally:
+        proc.kill()
+        proc.wait(timeout=30)
+    assert "[team1.controller]: 10 agents" in first and "sim time" not in first, first
 
 
 def test_the_launch_files_build_from_the_description() -> None:

@@ -88,7 +88,9 @@ class NodeDescription:
     module : str
         The module ``covctl run`` starts from the source tree (``python -m <module>``).
     parameters : dict
-        Given after the params file, so they win over it.
+        Given after the params file, so they win over it: as a second params file keyed by the node's
+        fully qualified name (what launch_ros writes for a dict), since a ``-p`` rule is a ``/**`` rule and
+        loses to the params file's ``/**/<node>`` section.
     params_file : str or None
     remappings : tuple of (from, to)
     """
@@ -100,15 +102,28 @@ class NodeDescription:
     params_file: str | None = None
     remappings: tuple[tuple[str, str], ...] = ()
 
-    def ros_arguments(self, namespace: str = "") -> list[str]:
-        """``--ros-args ...`` of this node: name, namespace, params file, ``-p`` overrides, remappings."""
+    def parameters_yaml(self, namespace: str = "") -> str:
+        """:attr:`parameters` as a params file for this node alone (``/<ns>/<name>: {ros__parameters: ...}``)."""
+        return yaml.safe_dump({qualify(self.name, normalize_namespace(namespace)): {
+            "ros__parameters": {k: list(v) if isinstance(v, tuple) else v for k, v in self.parameters.items()}}},
+            default_flow_style=False, sort_keys=False)
+
+    def ros_arguments(self, namespace: str = "", parameters_file: str | Path | None = None) -> list[str]:
+        """``--ros-args ...`` of this node: name, namespace, params file, overrides, remappings.
+
+        The overrides are ``parameters_file`` (:meth:`parameters_yaml` written there), else ``-p`` rules,
+        which a ``/**/<node>`` section of the params file overrides.
+        """
         out = ["--ros-args", "-r", f"__node:={self.name}"]
         if namespace.strip("/"):
             out += ["-r", f"__ns:={normalize_namespace(namespace)}"]
         if self.params_file:
             out += ["--params-file", self.params_file]
-        for key, value in self.parameters.items():
-            out += ["-p", f"{key}:={ros_literal(value)}"]
+        if parameters_file is not None:
+            out += ["--params-file", str(parameters_file)]
+        else:
+            for key, value in self.parameters.items():
+                out += ["-p", f"{key}:={ros_literal(value)}"]
         for src, dst in self.remappings:
             out += ["-r", f"{src}:={dst}"]
         return out
@@ -257,7 +272,8 @@ def describe_graph(scenario: str = "paper_two_areas", *, params_file: str | Path
     ctl_fqn = qualify(CONTROLLER_NODE_NAME, effective)
     given = params_file_values(params, ctl_fqn).get("agents")
     agents = tuple(str(a).strip("/") for a in given) if given else tuple(sc.agents.names)
-    stepped = bool(lockstep) and sim and abs(sc.controller.rate_hz * sc.simulation.dt - 1.0) < 1e-9
+    stepped = (bool(lockstep) and sim and bool(use_sim_time)
+               and abs(sc.controller.rate_hz * sc.simulation.dt - 1.0) < 1e-9)
 
     nodes: list[NodeDescription] = []
     if record:

@@ -59,7 +59,7 @@ from ..core.errors import CoverageError
 from ..core.geometry import min_distances, min_pairwise_distance, sensing
 from ..core.grid import Raster
 from ..core.robot_model import RobotModel
-from ..interface.dds import graph_env
+from ..interface.dds import discovery_server_command, graph_env
 from ..interface.frames import stamp_to_seconds
 from ..interface.names import (
     COMMAND_QOS,
@@ -84,11 +84,12 @@ from ..results import RunData, Snapshot
 from ..scenarios import load_scenario, scenario_text
 from .description import NodeDescription, describe_graph
 
-__all__ = ["GraphControl", "GraphError", "ProcessSpec", "pick_domain_id", "run_graph"]
+__all__ = ["CommandSpec", "GraphControl", "GraphError", "ProcessSpec", "pick_domain_id", "run_graph"]
 
 _REPO = Path(__file__).resolve().parents[2]
 _DDS_KEYS = ("ROS_AUTOMATIC_DISCOVERY_RANGE", "RMW_IMPLEMENTATION", "FASTRTPS_DEFAULT_PROFILES_FILE",
-             "FASTDDS_DEFAULT_PROFILES_FILE", "AMENT_PREFIX_PATH")
+             "FASTDDS_DEFAULT_PROFILES_FILE", "AMENT_PREFIX_PATH", "ROS_DISCOVERY_SERVER")
+DISCOVERY_SERVER_CHILD = "discovery_server"
 
 
 class GraphError(CoverageError):
@@ -125,10 +126,26 @@ class ProcessSpec:
         """The process of a node of the graph description."""
         return cls(node.name, node.module, dict(node.parameters), namespace, node.params_file, node.remappings)
 
-    def argv(self) -> list[str]:
+    def argv(self, params_dir: Path | None = None) -> list[str]:
+        """The command line; with ``params_dir``, the parameters go to ``<params_dir>/<name>.parameters.yaml``."""
         node = NodeDescription(self.name, executable=self.name, module=self.module, parameters=self.parameters,
                                params_file=self.params_file, remappings=self.remappings)
-        return [sys.executable, "-m", self.module, *node.ros_arguments(self.namespace)]
+        file = None
+        if params_dir is not None and self.parameters:
+            file = params_dir / f"{self.name}.parameters.yaml"
+            file.write_text(node.parameters_yaml(self.namespace), encoding="utf-8")
+        return [sys.executable, "-m", self.module, *node.ros_arguments(self.namespace, file)]
+
+
+@dataclass(frozen=True)
+class CommandSpec:
+    """A child process that is not a node of this package: its whole argv (the discovery server)."""
+
+    name: str
+    command: tuple[str, ...]
+
+    def argv(self, params_dir: Path | None = None) -> list[str]:
+        return list(self.command)
 
 
 def pick_domain_id(seed: int | None = None) -> int:
@@ -137,15 +154,17 @@ def pick_domain_id(seed: int | None = None) -> int:
 
 
 class _Child:
-    def __init__(self, spec: ProcessSpec, *, env: dict[str, str], log_dir: Path, generation: int = 0) -> None:
+    def __init__(self, spec: ProcessSpec | CommandSpec, *, env: dict[str, str], log_dir: Path,
+                 prefix: Sequence[str] = (), generation: int = 0) -> None:
         self.spec = spec
         self.env = env
         self.generation = generation
         # a restarted node writes a log of its own: the first one's is evidence too
         self.log_path = log_dir / (f"{spec.name}.log" if not generation else f"{spec.name}.{generation}.log")
         self._log = self.log_path.open("wb")
-        self.proc = subprocess.Popen(spec.argv(), env=env, stdin=subprocess.DEVNULL, stdout=self._log,
-                                     stderr=subprocess.STDOUT, start_new_session=True)
+        self.prefix = tuple(prefix)
+        self.proc = subprocess.Popen([*self.prefix, *spec.argv(log_dir)], env=env, stdin=subprocess.DEVNULL,
+                                     stdout=self._log, stderr=subprocess.STDOUT, start_new_session=True)
 
     def alive(self) -> bool:
         return self.proc.poll() is None
@@ -192,6 +211,9 @@ class GraphControl:
         self._log_dir = log_dir
         self.events: list[str] = []
 
+    def is_running(self, name: str) -> bool:
+        return self._child(name).alive()
+
     def _child(self, name: str) -> _Child:
         for c in self._children:
             if c.spec.name == name:
@@ -203,11 +225,20 @@ class GraphControl:
         code = self._child(name).kill()
         self.events.append(f"t = {t:.2f} s: killed {name} (exit {code})")
 
+    def restart(self, name: str, t: float) -> None:
+        """Start node ``name``, killed before, again with the same command line (a log of its own)."""
+        old = self._child(name)
+        if old.alive():
+            raise GraphError(f"{name} is still running (pid {old.proc.pid}): kill it first")
+        new = _Child(old.spec, env=old.env, log_dir=self._log_dir, prefix=old.prefix, generation=old.generation + 1)
+        self._children[self._children.index(old)] = new
+        self.events.append(f"t = {t:.2f} s: restarted {name} (log {self._log_dir.name}/{new.log_path.name})")
+
     def kill_and_restart(self, name: str, t: float) -> None:
-        """SIGKILL node ``name`` and start it again with the same command line (a log of its own)."""
+        """SIGKILL node ``name`` and start it again at once with the same command line (a log of its own)."""
         old = self._child(name)
         code = old.kill()
-        new = _Child(old.spec, env=old.env, log_dir=self._log_dir, generation=old.generation + 1)
+        new = _Child(old.spec, env=old.env, log_dir=self._log_dir, prefix=old.prefix, generation=old.generation + 1)
         self._children[self._children.index(old)] = new
         self.events.append(f"t = {t:.2f} s: killed {name} (exit {code}), restarted it (log "
                            f"{self._log_dir.name}/{new.log_path.name})")
@@ -229,6 +260,7 @@ class Observer:
         self.node = Node("coverage_run_observer", namespace=normalize_namespace(namespace), context=context,
                          start_parameter_services=False)
         self._diagnostic_names = {diagnostic_name(qualify(CONTROLLER_NODE_NAME, normalize_namespace(namespace)))}
+        self.t0: float | None = 0.0     # stamp of time 0 (None: the next sample's, see restart_clock)
         self.agents = list(agents)
         self.robot = RobotModel(kind=robot_model)
         n = len(self.agents)
@@ -279,6 +311,9 @@ class Observer:
         if poses is None or len(poses) != len(self.agents):
             return
         t = stamp_to_seconds(msg.header.stamp)
+        if self.t0 is None:
+            self.t0 = t
+        t -= self.t0
         if self.t and t <= self.t[-1]:
             return  # held time (t = 0 repeated while the graph comes up)
         self.t.append(t)
@@ -288,6 +323,13 @@ class Observer:
         self.cost.append(float(st.cost) if st is not None else math.nan)
         self.qp_ok.append(not st.qp_status.startswith("fallback") if st is not None else True)
         self.densities[len(self.t) - 1] = self.density
+
+    def restart_clock(self) -> None:
+        """Forget the samples so far; the next one is time 0 (a run on the wall clock starts when it is matched)."""
+        self.t0 = None
+        for seq in (self.t, self.poses, self.commands, self.cost, self.qp_ok):
+            seq.clear()
+        self.densities.clear()
 
     def matched(self) -> list[str]:
         """What is not matched yet (empty when the whole graph is up)."""
@@ -310,8 +352,10 @@ def run_graph(scenario_name: str, *, log_dir: Path, duration: float | None = Non
               progress: Callable[[float, float, int, int, float], None] | None = None,
               extra: Sequence[ProcessSpec] = (), bag_dir: Path | None = None, namespace: str = "",
               params_file: str | Path | None = None, startup_timeout_s: float = 60.0, stall_timeout_s: float = 30.0,
-              stop_timeout_s: float = 10.0, controller_parameters: Mapping[str, Any] | None = None,
-              during: Callable[[float, GraphControl], None] | None = None) -> tuple[RunData, dict[str, Any]]:
+              stop_timeout_s: float = 10.0, node_parameters: Mapping[str, Mapping[str, Any]] | None = None,
+              during: Callable[[float, GraphControl], None] | None = None, discovery_server: str | None = None,
+              start_discovery_server: bool = False, prefixes: Mapping[str, Sequence[str]] | None = None,
+              use_sim_time: bool = True) -> tuple[RunData, dict[str, Any]]:
     """Run a scenario on the live graph and measure it.
 
     Parameters
@@ -345,11 +389,25 @@ def run_graph(scenario_name: str, *, log_dir: Path, duration: float | None = Non
         The nodes' params file (default: the package's ``config/params.yaml``, as ``ros2 launch``).
     startup_timeout_s, stall_timeout_s, stop_timeout_s : float
         Wall-clock bounds: graph matching, longest gap between samples, each stop signal.
-    controller_parameters : mapping, optional
-        More ``controller`` parameters (e.g. ``state_file``).
+    node_parameters : mapping, optional
+        ``{node name: {parameter: value}}`` added to (or overriding) that node's parameters
+        (``{"controller": {"state_file": ...}}``).
     during : callable, optional
-        ``during(t, control)`` after every ground-truth sample (simulated time ``t``): a fault
-        campaign's hook to crash and restart a node (:class:`GraphControl`).
+        ``during(t, control)`` after each spin of the run (``t`` the latest simulated time, 0 before the first
+        sample): where a fault campaign or a test crashes and restarts nodes (:class:`GraphControl`).
+    discovery_server : str, optional
+        ``ADDR[:PORT]``: every process (this one too) is a client of that Fast DDS discovery server, the
+        multi-host set-up of :func:`~coverage_controller.interface.dds.graph_env`; default: this host only.
+    start_discovery_server : bool
+        Also start that server (``fast-discovery-server``, listening on ``ADDR:PORT``) as the first child,
+        ``discovery_server``, stopped last.
+    prefixes : mapping, optional
+        ``{child name: argv prefix}``: run that child under a command (``nsenter ...`` on a test host, as
+        ``ros2 launch``'s ``launch-prefix``).
+    use_sim_time : bool
+        False: no ``/clock``, as with real robots: the simulator stamps with its host's clock and the
+        controller runs on its own (free-running, ``real_time_factor`` 1); the run's time 0 is the first
+        ground truth after the graph is matched.
 
     Returns
     -------
@@ -369,24 +427,38 @@ def run_graph(scenario_name: str, *, log_dir: Path, duration: float | None = Non
     sim_cfg = scenario.simulation
     end_t = sim_cfg.duration
     domain = pick_domain_id() if domain_id is None else int(domain_id)
-    env = graph_env(domain)
+    env = graph_env(domain, discovery_server=discovery_server)
     env["PYTHONPATH"] = os.pathsep.join([str(_REPO), *[p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p]])
     env.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")
-    for key in _DDS_KEYS:  # this process joins the same local graph
+    for key in _DDS_KEYS:  # this process joins the same graph
         if key in env:
             os.environ[key] = env[key]
+        else:
+            os.environ.pop(key, None)
+    if not use_sim_time and real_time_factor != 1.0:
+        raise GraphError(f"on the wall clock (use_sim_time false) the real-time factor is 1, got {real_time_factor:g}")
     # the graph ros2 launch starts, with this run's observer waiting on the ground truth too; lockstep needs the
     # simulator and the controller at one rate (one command per simulated step), else they run free
     graph = describe_graph(scenario_name, params_file=params_file, namespace=namespace, sim=True,
-                           use_sim_time=True, record=bag_dir is not None, bag_dir=bag_dir, robot_model=robot_model,
-                           real_time_factor=real_time_factor, lockstep=lockstep, observers=1)
+                           use_sim_time=use_sim_time, record=bag_dir is not None, bag_dir=bag_dir,
+                           robot_model=robot_model, real_time_factor=real_time_factor, lockstep=lockstep, observers=1)
     stepped = bool(graph.node("sim_agents").parameters["lockstep"])
     agents = list(graph.agents)
     # the recorder first in the list: stopped last, after the simulator; the extras after the controller
-    nodes = [replace(n, parameters={**n.parameters, **controller_parameters})
-             if controller_parameters and n.name == CONTROLLER_NODE_NAME else n for n in graph.nodes]
+    more = dict(node_parameters or {})
+    nodes = [replace(n, parameters={**n.parameters, **more[n.name]}) if n.name in more else n for n in graph.nodes]
     children_specs = [ProcessSpec.of(n, namespace) for n in nodes]
     children_specs += list(extra)
+    server_spec = None
+    if start_discovery_server:
+        if discovery_server is None:
+            raise GraphError("start_discovery_server needs discovery_server (ADDR[:PORT] to listen on)")
+        try:
+            server_argv, server_env = discovery_server_command(discovery_server, env)
+        except FileNotFoundError as exc:
+            raise GraphError(str(exc)) from None
+        server_spec = CommandSpec(DISCOVERY_SERVER_CHILD, tuple(server_argv))
+    prefixes = dict(prefixes or {})
     log_dir.mkdir(parents=True, exist_ok=True)
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
@@ -401,7 +473,11 @@ def run_graph(scenario_name: str, *, log_dir: Path, duration: float | None = Non
         observer = Observer(context=ctx, agents=agents, robot_model=robot_model, namespace=namespace)
         executor = SingleThreadedExecutor(context=ctx)
         executor.add_node(observer.node)
-        children = [_Child(spec, env=env, log_dir=log_dir) for spec in children_specs]
+        if server_spec is not None:     # first: stopped last, after every client
+            children.append(_Child(server_spec, env=server_env, log_dir=log_dir,
+                                   prefix=prefixes.get(server_spec.name, ())))
+        children += [_Child(spec, env=env, log_dir=log_dir, prefix=prefixes.get(spec.name, ()))
+                     for spec in children_specs]
         control = GraphControl(children, log_dir)
 
         def check_children() -> None:
@@ -419,12 +495,14 @@ def run_graph(scenario_name: str, *, log_dir: Path, duration: float | None = Non
                                  f"{log_dir.name}/)")
             executor.spin_once(timeout_sec=0.05)
         matched_s = time.perf_counter() - wall0
+        if not use_sim_time:
+            observer.restart_clock()
         last_progress, last_count, last_change = -1, 0, time.monotonic()
         truth = shapely.union_all([shapely.Polygon(tg) for tg in scenario.targets])
         while not observer.t or observer.t[-1] < end_t - 1e-9:
             executor.spin_once(timeout_sec=0.05)
-            if during is not None and observer.t:
-                during(observer.t[-1], control)
+            if during is not None:
+                during(observer.t[-1] if observer.t else 0.0, control)
             check_children()
             if len(observer.t) != last_count:
                 last_count, last_change = len(observer.t), time.monotonic()
@@ -447,7 +525,8 @@ def run_graph(scenario_name: str, *, log_dir: Path, duration: float | None = Non
     wall = time.perf_counter() - wall0
     info = {
         "domain_id": domain, "namespace": normalize_namespace(namespace), "real_time_factor": float(real_time_factor),
-        "robot_model": robot_model, "lockstep": stepped, "wall_time_s": round(wall, 3),
+        "robot_model": robot_model, "lockstep": stepped, "discovery_server": discovery_server,
+        "wall_time_s": round(wall, 3),
         "graph_matched_after_s": round(matched_s, 3) if math.isfinite(matched_s) else None,
         "exit_codes": codes, "events": list(control.events) if control is not None else [],
     }

@@ -126,8 +126,8 @@ def peer_fault_run(fault: PeerFault, *, out: Path, scenario: str = "paper_two_ar
     data = info = None
     try:
         data, info = run_graph(scenario, log_dir=out / "logs", duration=duration, real_time_factor=real_time_factor,
-                               domain_id=domain_id, extra=extra, bag_dir=out / "bag", controller_parameters=ctl,
-                               during=during)
+                               domain_id=domain_id, extra=extra, bag_dir=out / "bag",
+                               node_parameters={"controller": ctl}, during=during)
     except GraphError as exc:
         error = str(exc)
         if exc.partial is not None:
