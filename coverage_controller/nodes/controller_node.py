@@ -1,64 +1,16 @@
 """The central ``controller`` node: agents' poses and detections in, velocity commands out.
 
-Every name is relative to the node's namespace (``/team1/agent_0/odom`` under ``/team1``) but
-``/diagnostics`` (:mod:`~coverage_controller.interface.names`).  Subscribes, per agent namespace ``ns``:
-  ``<ns>/odom`` (nav_msgs/Odometry) or ``<ns>/pose`` (geometry_msgs/PoseStamped), by ``pose_source``;
-  ``<ns>/detection`` (coverage_interfaces/Detection).
-Publishes:
-  ``<ns>/cmd_vel`` (geometry_msgs/Twist, or TwistStamped with ``cmd_vel_stamped``);
-  ``coverage/status`` (coverage_interfaces/CoverageStatus), every step;
-  ``coverage/markers`` (visualization_msgs/MarkerArray) and ``coverage/density``
-  (nav_msgs/OccupancyGrid), at ``viz_rate_hz`` when enabled;
-  ``/diagnostics`` (diagnostic_msgs/DiagnosticArray, status ``<node>: coverage step``): step time, the
-  latency from the latest odometry receipt to the last command publication, dropped-message counts.
+A thin node over :class:`~coverage_controller.core.loop.ControlLoop` (the same loop ``covctl simulate``
+and ``covctl check`` run): callbacks check the bytes and store them; a timer on the node's clock
+(simulated time under ``use_sim_time``) runs a step as soon as every fresh agent has sent a new pose
+(bounded by ``1 / gamma`` on the wall clock and ``input_grace`` on simulated time), then publishes the
+commands, ``coverage/status``, ``/diagnostics`` and, at ``viz_rate_hz``, ``coverage/markers`` and
+``coverage/density``.  Every name is relative to the node's namespace but ``/diagnostics``.  The node is
+given the workspace and the settings of a scenario, never its targets.
 
-Subscription callbacks only convert and store; a timer at ``rate_hz`` on the
-node's clock (simulated time under ``use_sim_time``) runs the core's step.  The
-per-agent subscriptions are raw, read from their bytes by
-:func:`~.conversions.pose_from_cdr` and :func:`~.conversions.report_from_cdr` at a
-small part of the cost of rclpy's generated classes; bytes that are no message of
-the topic's type are dropped and counted like any bad message.
-The controller is given the workspace and the settings of a scenario, never
-its targets (:func:`~.params.load_controller_view` deletes them).
-
-Which agents take part is the core's :class:`~coverage_controller.core.health.AgentTracker`'s
-call (the ``stale_timeout`` and ``dropout_timeout`` settings): a stale agent gets a zero command,
-leaves the partition and stays in the CBF-QP as a growing fixed obstacle (``stale_agents``); one
-never heard from, or dropped, is left out (``missing_agents``).  On shutdown every agent is sent a
-zero command before the context goes.
-
-When a step runs: as soon as every fresh agent has sent a new pose since the last step (and
-0.8 of a period has passed, so the rate stays near ``rate_hz`` when odometry is faster): the
-odometry-to-command latency is then the step's own time, not the phase between the robots'
-odometry and a timer.  Without a complete pose set: on the wall clock, ``min(1.25 period,
-1 / gamma)`` after the last step (a little slack, so a pose set arriving with jitter still triggers
-the step; a hold never exceeds ``1 / gamma``, the discrete-time CBF bound); on simulated time, a
-step that is due (one period after the last: the clock is discrete, and lockstep keeps its
-one-command-per-step rhythm) waits for a new pose of every fresh agent, for at most
-``input_grace`` wall seconds, so that the step of a time runs on that time's poses even when the
-clock arrives before them.  A pose with the time of the agent's previous one (a repeat), or taken
-before the first ``/clock``, completes no pose set.
-
-Time of a pose (see the README's "Safety and faults"): its header stamp.  On the wall clock a zero
-stamp means "unstamped" and the receipt time is used (counted in ``bad_stamps``, as
-diff_drive_controller does); under ``use_sim_time`` it is simulated time 0.  A stamp ahead of the
-controller's clock by at most ``future_stamp_tolerance`` is taken as it is (the pose is then of
-age 0 until the clock passes its stamp); further ahead, the receipt time is used and the stamp is
-counted as bad; a stamp older than the agent's last is refused and counted; a
-stamp older than ``stale_timeout`` on arrival is kept (the agent is stale) and warned about
-(clock skew).  A clock that jumps back (a restarted simulation) makes every agent stale until
-its next pose: poses of the old timeline are of unknown age.
-
-The other nodes on the graph (``docs/faults.md``): the loop's peer checks refuse a pose farther
-than the agent could have moved and hold agents that do not follow their commands; every
-``graph_check_period`` the node counts the publishers of each agent's topics and names a second
-one.  A ``/clock`` that goes back or to a negative time (which rclpy's time source cannot take:
-refused in front of it, :func:`~coverage_controller.interface.runtime.guard_clock`) holds every
-agent still until the clock has run on for ``consistent_after``.  A detection is checked on its
-bytes when it arrives (size, header, number of regions) and decoded at the step, the newest of
-each agent only.  A wall-clock probe measures how late the node handles its inputs; above five
-control periods (and 0.25 s) it says which topic it was busy with.  With ``state_file`` the detected and
-explored maps are written every ``checkpoint_period`` and read back when the node starts.
+Topics and parameters: ``docs/ros.md``; stamps, stale agents and the output guard: ``docs/safety.md``;
+other nodes on the domain (a second pose source, foreign commands, a ``/clock`` that goes back, floods,
+``state_file`` checkpoints): ``docs/faults.md``.
 """
 
 from __future__ import annotations

@@ -1,67 +1,14 @@
 """The ``recorder`` node: every topic of the coverage graph into a rosbag2 bag (MCAP storage).
 
-What it records
----------------
-The topics of its own namespace (names resolved as the other nodes resolve
-them, remappings included; ``/team1/agent_0/odom`` under ``/team1``).  Per
-agent namespace ``ns`` (parameter ``agents``; default the scenario's agent
-names): ``<ns>/odom``, ``<ns>/pose``, ``<ns>/detection``, ``<ns>/cmd_vel``;
-and ``coverage/status``, ``/clock``, ``/diagnostics``, ``sim/ground_truth``
-(``record_ground_truth``), ``coverage/markers`` (``record_markers``),
-``coverage/density`` (``record_density``) and any ``extra_topics``.  With
-``any_agent`` (default) the same per-agent topics of namespaces not in the
-list are recorded too when they appear (in this namespace only).
-
-Topics of known type are subscribed at once, so nothing published after
-the recorder is up is missed; the graph is polled every
-``discovery_period_s`` (``get_topic_names_and_types``) so that late
-publishers, other types (``cmd_vel`` as TwistStamped) and publishers with
-another QoS are picked up.  The subscription QoS follows the publishers as
-``ros2 bag record`` does it: best effort if any publisher is best effort,
-transient local if every publisher is, keep-last ``queue_depth``.  The QoS
-stored with a topic is what its publishers offered when its first message
-arrived.
-
-Subscriptions are raw (``raw=True``): the CDR bytes go to
-:meth:`~coverage_controller.bag.BagWriter.write_raw` untouched.  The log time
-of a message is its receive time as the middleware stamped it
-(``received_timestamp``, system clock, what ``ros2 bag record`` stores by
-default); the publish time is the sender's ``source_timestamp``.  Header
-stamps (simulated time) stay inside the messages; the bag tools take their
-time axis from them.
-
-What travels inside the bag: the scenario YAML (attachment ``scenario.yaml``),
-the run record ``coverage_run`` (agents, mode ``live``, the ``namespace`` and
-the resolved ``clock_topic``, so that the bag tools find the team's topics),
-this node's parameters (``parameters:/recorder``) and the parameters of the
-nodes in ``capture_parameters_of`` (``parameters:/controller``, ...; relative
-names are in this node's namespace; fetched through their parameter services
-as soon as they are up).
-
-Stopping
---------
-SIGINT and SIGTERM set a flag (the handler does no I/O); the spin loop then
-takes what has already arrived (until the subscriptions are quiet for a
-moment, at most ``drain_timeout_s``), closes the bag (summary, footer,
-``metadata.yaml``) and exits 0.  After SIGKILL run ``covctl bag recover``:
-the writer flushes every 0.25 s, so a kill loses at most about that much.
-If the disk fills or a write fails, the node logs it and what it loses:
-the messages since the last flush, and from then on every message it
-receives (the storage file is cut at the failed write; ``covctl bag
-recover`` keeps what comes before).  It keeps running and counting, and
-exits 0 on SIGINT/SIGTERM: it is a separate process, and the controller
-never waits for it.
-
-What it could not record
-------------------------
-A subscription that falls behind a publisher (a flood) loses messages in
-its own keep-last queue before the node takes them, and DDS says nothing
-of it (measured: 5,000 messages published reliable, 60 taken, no
-sample-lost event).  The node counts, per topic, the gaps in the
-publishers' sequence numbers (rclpy's message info of a raw subscription,
-:class:`SequenceGaps`) and the middleware's sample-lost events, logs them
-in its summaries and when it closes, and stores them in the bag's
-``recording_losses`` metadata record.
+It records the topics of its own namespace, resolved as the other nodes resolve them (per agent in
+``agents``: odometry or pose, detection, cmd_vel; the status, ``/clock``, ``/diagnostics``, the ground
+truth, and on request the markers, the density and ``extra_topics``), as raw CDR bytes with their
+receive time, like ``ros2 bag record``; the graph is polled every ``discovery_period_s`` for late
+publishers, other types and QoS.  The scenario, the run record and the nodes' parameters travel inside
+the bag.  SIGINT and SIGTERM drain what has arrived and close the bag; after SIGKILL ``covctl bag
+recover`` keeps all but the last 0.25 s.  A failing write is logged and counted, never fatal.  What it
+could not record (sequence gaps, sample-lost events, failed writes) is logged and stored as the bag's
+``recording_losses`` record.  Details: ``docs/bags.md``.
 """
 
 from __future__ import annotations

@@ -1,33 +1,17 @@
 """``covctl run``: the live ROS 2 graph as separate processes, measured from outside.
 
-:func:`run_graph` starts the nodes :func:`~.description.describe_graph` gives
-(``sim_agents``, ``controller`` and the ``recorder``: the graph
-``ros2 launch coverage_controller coverage.launch.py`` starts) as OS processes
-(``python -m ...`` of this interpreter, ``--ros-args`` with the params file,
-the ``-p`` overrides, the namespace and the remappings; the environment of
-:func:`~coverage_controller.interface.dds.graph_env` with a domain of their
-own), waits until the graph is matched, lets it run until the
-scenario's duration in simulated time, stops the children (SIGINT, then
-SIGTERM, then SIGKILL on time-outs) and returns a :class:`~.results.RunData`
-of what the graph actually did.
+:func:`run_graph` starts the nodes :func:`~.description.describe_graph` gives (the graph
+``ros2 launch coverage_controller coverage.launch.py`` starts) as OS processes (``python -m ...``
+with the params file, the node's parameters as a second params file, the namespace and the
+remappings, in the environment of :func:`~coverage_controller.interface.dds.graph_env`), waits until
+the graph is matched, runs the scenario's duration in simulated time, stops the children (SIGINT,
+SIGTERM, SIGKILL) and returns a :class:`~.results.RunData` of what the graph did.
 
-How it is measured
-------------------
-This process runs a small rclpy observer node (:class:`Observer`) in the same
-domain and the team's namespace.  The simulator publishes ``sim/ground_truth``
-(the *true* poses, stamped with simulated time, every integration step); the
-observer takes one sample per ground-truth message and adds the latest
-commands it heard on every ``<ns>/cmd_vel``, the latest ``coverage/status``
-(cost, QP status), the team controller's status on ``/diagnostics`` (step
-time, odometry-to-command latency) and, at the snapshot times, the latest
-``coverage/density``.  Sensing,
-agents per target and minimum distances are computed here from the true
-positions and the scenario's targets with the simulator's own
-:class:`~sim_agents.world.World`, exactly as the headless runner does: the
-orchestrator is the experimenter and may know the targets; the controller
-process never does.  The simulator holds time at 0 until the controller's
-command publishers and this observer are matched, so the run starts from the
-scenario's initial state.
+It is measured by a small observer node in the team's namespace: one sample per ``sim/ground_truth``
+message (the true poses), with the latest commands, status, diagnostics and density it heard.
+Sensing and distances are computed from the true positions and the scenario's targets, as in the
+headless runner: the orchestrator is the experimenter and may know the targets; the controller never
+does.  A ``during`` hook can kill and restart nodes mid-run (:class:`GraphControl`).
 """
 
 from __future__ import annotations
