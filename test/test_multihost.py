@@ -243,9 +243,14 @@ def test_a_link_down_for_2_s_stops_the_robots_holds_them_stale_and_the_team_resu
 
 def test_the_controller_killed_and_restarted_on_the_base_stops_the_robots_and_resumes(
         lan: Lan, tmp_path: Path) -> None:
+    # as docs/faults.md advises for a controller that may restart: its maps checkpointed to a state_file (without
+    # it the new controller starts from an empty map and sends agents off to explore what was explored)
     run = split_run(lan, tmp_path / "run", faults=[{"kind": "restart", "child": "controller", "at": FAULT_AT,
-                                                    "down_s": 1.0}])
-    covered_safely(run, [5, 5])
+                                                    "down_s": 1.0}],
+                    node_parameters={"controller": {"state_file": str(tmp_path / "controller_state.npz")}})
+    # the maps resume, the allocation's seats do not (not checkpointed): with unexplored space left at the
+    # restart, a fresh allocation may send one agent exploring (docs/faults.md, "A crash and a restart")
+    covered_safely(run, [5, 5], short_by=1)
     (fault,) = run.faults
     stop, resume = run.stop_and_resume(fault["t_start"], fault["t_start"] + fault["down_s"])
     assert stop is not None and stop <= CMD_TIMEOUT + 2 * DT, (stop, fault)

@@ -337,7 +337,8 @@ class ControllerNode(Node):
         self._last_step_t = -math.inf                      # node clock at the last step
         self._due_wall: float | None = None                # perf_counter() since a sim-time step waits for poses
         self._stale_prev: tuple[int, ...] = ()
-        self._stale_logged: dict[tuple[int, bool], float] = {}   # (agent, went stale): monotonic time last logged
+        self._dropped_prev: tuple[int, ...] = ()
+        self._stale_logged: dict[tuple[int, str], float] = {}   # (agent, change): monotonic time last logged
         # ---- the other nodes (docs/faults.md)
         self._det_raw: dict[int, bytes] = {}               # newest checked detection bytes of each agent, decoded
         self._held_prev: dict[str, tuple[int, ...]] = {"inconsistent": (), "uncontrolled": ()}   # at the step
@@ -968,14 +969,18 @@ class ControllerNode(Node):
             names = ", ".join(self.agents[i] for i in np.flatnonzero(diag.held))
             log.warn(f"CBF-QP: no command meets the rows of {names} ({diag.qp_status}): held still, the others "
                      f"move ({self.counts['qp_held_steps']} such steps so far)", throttle_duration_sec=1.0)
-        if state.stale != self._stale_prev:
-            # one line per step on a change; an agent flapping is named at most once a second
+        if state.stale != self._stale_prev or state.dropped != self._dropped_prev:
+            # one line per step on a change; an agent flapping is named at most once a second per kind of change
             wall = time.monotonic()
-            changed = set(state.stale) ^ set(self._stale_prev)
-            named = {i for i in changed if wall - self._stale_logged.get((i, i in state.stale), -math.inf) >= 1.0}
-            went = sorted(named & set(state.stale))
-            lost = sorted((named - set(state.stale)) & set(state.dropped))
-            back = sorted(named - set(state.stale) - set(state.dropped))
+            was_out = set(self._stale_prev) | set(self._dropped_prev)
+            now_out = set(state.stale) | set(state.dropped)
+            changes = {"stale": set(state.stale) - was_out, "dropped": set(state.dropped) - set(self._dropped_prev),
+                       "fresh": was_out - now_out}      # a dropped agent heard again is fresh again too
+
+            def named(kind: str) -> list[int]:
+                return sorted(i for i in changes[kind] if wall - self._stale_logged.get((i, kind), -math.inf) >= 1.0)
+
+            went, lost, back = named("stale"), named("dropped"), named("fresh")
             parts = []
             if went:
                 parts.append(f"stale (no pose for {cfg.stale_timeout:g} s): {', '.join(self.agents[i] for i in went)}"
@@ -987,8 +992,9 @@ class ControllerNode(Node):
                 parts.append(f"fresh again: {', '.join(self.agents[i] for i in back)}")
             if parts:
                 log.warn("; ".join(parts))
-            self._stale_logged.update({(i, i in state.stale): wall for i in named})
-            self._stale_prev = state.stale
+            self._stale_logged.update({(i, kind): wall for kind, ids in (("stale", went), ("dropped", lost),
+                                                                          ("fresh", back)) for i in ids})
+            self._stale_prev, self._dropped_prev = state.stale, state.dropped
         pos = state.positions
         known = np.all(np.isfinite(pos), axis=1)
         pair = closest_pair(pos) if diag.min_distance < cfg.d_min - 1e-6 else None
