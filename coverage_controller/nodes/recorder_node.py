@@ -233,9 +233,13 @@ class SequenceGaps:
     of their span less what was received, which does not depend on how
     interleaved numbers are told apart, only on where the streams start: it is
     exact with one publisher, and with several when the first message of
-    each reaches the node (a flood that joins a running simulator); when a
-    publisher's first messages are lost too it is a lower bound.  Numbers
-    skipped after a stream's last received message are not known.
+    each reaches the node (a flood that joins a running simulator).  A
+    publisher already running when the node joins starts with a number far
+    above 1: while there are fewer streams than the topic has publishers
+    (``publishers``, from the graph), a message above every stream but the
+    closest one by a gap starts a stream of its own, so that such a
+    publisher's earlier messages are not counted as lost.  Numbers skipped
+    after a stream's last received message are not known.
 
     Attributes
     ----------
@@ -250,15 +254,19 @@ class SequenceGaps:
         self.missing = 0
         self._last: list[int] = []
 
-    def add(self, seq: int | None) -> None:
-        """Take one received message's publication sequence number (None: the middleware gives none)."""
+    def add(self, seq: int | None, publishers: int = 1) -> None:
+        """Take one received message's publication sequence number (None: the middleware gives none).
+
+        ``publishers`` is how many publishers the topic has now (from the graph).
+        """
         if seq is None or seq <= 0:
             return
         best = -1
         for k, last in enumerate(self._last):
             if last < seq and (best < 0 or last > self._last[best]):
                 best = k
-        if best < 0:
+        unseen = len(self._last) < publishers and best >= 0 and seq - self._last[best] > 1
+        if best < 0 or unseen:
             if len(self._last) >= self.MAX_STREAMS:
                 self._last.pop(0)
             self._last.append(seq)
@@ -367,6 +375,7 @@ class RecorderNode(Node):
         self.flushed = 0                 # of those, covered by the last successful flush (on disk after a kill)
         self.lost: Counter[str] = Counter()
         self.gaps: dict[str, SequenceGaps] = {}      # per topic: sequence numbers that never arrived
+        self._publishers: dict[str, int] = {}        # per topic: its publishers at the last discovery
         self.sample_lost: Counter[str] = Counter()   # per topic: the middleware's sample-lost events
         # topics with a sample-lost handler (the global ones are kept a place before the agents' fill the rest)
         self._lost_watch: set[str] = set(self.names.values())
@@ -496,6 +505,7 @@ class RecorderNode(Node):
             if not self._wanted(topic) or (topic == self.names["ground_truth"] and not self._observing):
                 continue
             pubs = self.get_publishers_info_by_topic(topic)
+            self._publishers[topic] = len(pubs)
             types = sorted({p.topic_type for p in pubs})
             if not types:
                 continue
@@ -551,7 +561,7 @@ class RecorderNode(Node):
         gaps = self.gaps.get(topic)
         if gaps is None:
             gaps = self.gaps[topic] = SequenceGaps()
-        gaps.add(info.get("publication_sequence_number"))
+        gaps.add(info.get("publication_sequence_number"), self._publishers.get(topic, 1))
         if self.failed:
             self._lose(topic)
             return

@@ -85,6 +85,18 @@ def test_sequence_gaps_of_one_publisher_are_exact() -> None:
     assert g.missing == 4
 
 
+def test_sequence_gaps_leave_out_what_a_running_publisher_sent_before_the_node_joined() -> None:
+    """Two publishers, one of them running long before the recorder: its first number is 15335, not a loss."""
+    g = SequenceGaps()
+    for seq in (1, 2, 15335, 3, 15336, 5, 15338):
+        g.add(seq, publishers=2)
+    assert g.missing == 2                         # 4 of the new publisher, 15337 of the old one
+    g = SequenceGaps()
+    for seq in (1, 2, 15335):
+        g.add(seq)                                # one publisher: a jump is a loss
+    assert g.missing == 15332
+
+
 @pytest.mark.parametrize("seed", range(5))
 def test_sequence_gaps_of_two_publishers_count_what_was_skipped(seed) -> None:
     """A flood beside a 20 Hz publisher (numbers apart) and two equal-rate publishers (interleaved): each skipped
