@@ -375,7 +375,7 @@ class RecorderNode(Node):
         self.flushed = 0                 # of those, covered by the last successful flush (on disk after a kill)
         self.lost: Counter[str] = Counter()
         self.gaps: dict[str, SequenceGaps] = {}      # per topic: sequence numbers that never arrived
-        self._publishers: dict[str, int] = {}        # per topic: its publishers at the last discovery
+        self._publisher_counts: dict[str, int] = {}        # per topic: its publishers at the last discovery
         self.sample_lost: Counter[str] = Counter()   # per topic: the middleware's sample-lost events
         # topics with a sample-lost handler (the global ones are kept a place before the agents' fill the rest)
         self._lost_watch: set[str] = set(self.names.values())
@@ -505,7 +505,7 @@ class RecorderNode(Node):
             if not self._wanted(topic) or (topic == self.names["ground_truth"] and not self._observing):
                 continue
             pubs = self.get_publishers_info_by_topic(topic)
-            self._publishers[topic] = len(pubs)
+            self._publisher_counts[topic] = len(pubs)
             types = sorted({p.topic_type for p in pubs})
             if not types:
                 continue
@@ -561,7 +561,7 @@ class RecorderNode(Node):
         gaps = self.gaps.get(topic)
         if gaps is None:
             gaps = self.gaps[topic] = SequenceGaps()
-        gaps.add(info.get("publication_sequence_number"), self._publishers.get(topic, 1))
+        gaps.add(info.get("publication_sequence_number"), self._publisher_counts.get(topic, 1))
         if self.failed:
             self._lose(topic)
             return
