@@ -167,7 +167,13 @@ class PeerChecks:
     follow_window : float
         Time constant (s) of the residual between the displacement an agent
         was commanded and the one its poses show: a constant speed error
-        ``e`` drives the residual towards ``e * follow_window``.
+        ``e`` drives the residual towards ``e * follow_window``.  Also the
+        grace after the first command that moves anyone: an agent that has
+        not moved yet is not judged until then, since its first commands may
+        not have reached it (a command writer across hosts matches its
+        readers up to a discovery round later, and what it publishes before
+        is lost; measured: 0.17 m behind at 0.6 s).  An agent that has moved
+        is judged from then on.
     follow_tolerance : float
         Metres of residual beyond which the agent is not following its
         commands.  0.15 m: a teleop at 0.5 m/s is seen within 0.4 s; the
@@ -286,6 +292,8 @@ class PeerMonitor:
         self.velocity = np.zeros((n, 2))
         self.uncontrolled = np.zeros(n, dtype=bool)
         self._follow_t = np.full(n, -np.inf)         # last time an uncontrolled agent's residual was high
+        self._first_command_t = math.inf             # the first command that moved anyone (see follow_window)
+        self._moved = np.zeros(n, dtype=bool)        # the agent's poses have shown it moving
         # command history: times (K,), commands (K, N, 2), their integral up to each time (K, N, 2)
         self._t = np.zeros(0)
         self._u = np.zeros((0, n, 2))
@@ -351,6 +359,8 @@ class PeerMonitor:
         self._jt = [-math.inf] * n
         self._eval_t[:] = -np.inf
         self._follow_t[:] = -np.inf
+        self._first_command_t = math.inf
+        self._moved[:] = False
         self.uncontrolled[:] = False
         self.residual[:] = 0.0
         self.velocity[:] = 0.0
@@ -361,6 +371,8 @@ class PeerMonitor:
     def commanded(self, t: float, u: np.ndarray) -> None:
         """The world-frame commands ``u`` (N, 2) sent at time ``t`` (held until the next call)."""
         u = np.where(np.isfinite(u), u, 0.0)
+        if self._first_command_t == math.inf and np.any(u != 0.0):
+            self._first_command_t = t
         if len(self._t) and t < self._t[-1]:
             self._t, self._u, self._c = self._t[:0], self._u[:0], self._c[:0]
         if len(self._t):
@@ -389,6 +401,10 @@ class PeerMonitor:
         point = np.column_stack([self._px, self._py])
         new = point_t > self._eval_t
         first = new & ~np.isfinite(self._eval_t)
+        seen = new & np.isfinite(self._eval_t)
+        self._moved[seen] |= np.any(point[seen] != self._eval[seen], axis=1)
+        if now < self._first_command_t + c.follow_window:     # the first commands may not have arrived yet
+            first |= new & ~self._moved
         if len(self._t):
             first |= new & (self._eval_t < self._t[0])          # older than the history: start afresh
         upd = np.flatnonzero(new & ~first)

@@ -130,6 +130,18 @@ def test_a_stuck_agent_is_uncontrolled() -> None:
     assert 2 in out.state.uncontrolled and 0 not in out.state.uncontrolled
 
 
+def test_robots_whose_first_commands_are_lost_are_not_taken_as_uncontrolled() -> None:
+    """Across hosts a command writer matches its readers a discovery round late: the robots stand still for the
+    first 0.4 s of commands, then follow.  Not a fault; a robot that stays put past the grace still is one."""
+    loop = _loop()
+    pos = np.array([[4.0, 5.0], [5.0, 5.0], [8.0, 8.0]])
+    t = 0.0
+    for k in range(40):
+        out, pos = _drive(loop, pos, t, override={i: np.zeros(2) for i in range(3)} if k < 8 else None)
+        t += DT
+        assert not out.state.uncontrolled, (k, out.state.uncontrolled)
+
+
 def _report(agent: int, origin: tuple[float, float], detected: bool = True) -> SensorReport:
     x, y = origin
     ring = np.array([[x - 0.2, y - 0.2], [x + 0.2, y - 0.2], [x + 0.2, y + 0.2]])
