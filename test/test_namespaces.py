@@ -23,6 +23,7 @@ from coverage_controller.interface.dds import graph_env
 from coverage_controller.interface.names import (
     CLOCK_TOPIC,
     DIAGNOSTICS_TOPIC,
+    RECORDING_LOSSES,
     STATUS_TOPIC,
     agent_name,
     agent_topic,
@@ -107,7 +108,12 @@ def test_two_namespaced_teams_share_a_domain_apart(tmp_path: Path) -> None:
             names = {st.name for m in reader.messages(topics=[DIAGNOSTICS_TOPIC]) for st in m.message.status}
         assert diagnostic_name(f"/{team}/controller") in names, names
         assert names <= {diagnostic_name(f"/{t}/controller") for t in outs}, names
-        assert sum(bool(s.diagnostics) for s in rec.steps) >= 0.9 * len(rec.steps)
+        # a step without its diagnostics is one whose message the recorder says it lost (/diagnostics is both
+        # teams' topic, at 4 x real time: under load the recorder falls behind on it and counts the gaps)
+        lost = json.loads(desc.metadata.get(RECORDING_LOSSES, {}).get(DIAGNOSTICS_TOPIC, "{}"))
+        without = sum(not s.diagnostics for s in rec.steps)
+        assert without <= lost.get("sequence_gaps", 0) + lost.get("sample_lost", 0) + 0.01 * len(rec.steps), (
+            without, lost)
         # covctl check finds every input each status names in the team's topics. Not asserted exact: with two
         # lockstepped teams and the suite on 2 cores, a team's clock once reached its controller 0.15 s after the
         # poses of its time (a pose "stamped in the future", taken at its receipt time), and one step of 1086

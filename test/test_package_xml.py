@@ -36,11 +36,13 @@ def imports(paths: list[Path]) -> set[str]:
     """Top-level names of the absolute imports in ``paths`` (relative imports are the package's own)."""
     out: set[str] = set()
     for path in paths:
+        found: set[str] = set()
         for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"), filename=str(path))):
             if isinstance(node, ast.Import):
-                out |= {a.name.split(".")[0] for a in node.names}
+                found |= {a.name.split(".")[0] for a in node.names}
             elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
-                out.add(node.module.split(".")[0])
+                found.add(node.module.split(".")[0])
+        out |= found - {p.stem for p in path.parent.glob("*.py")}   # a module beside it (test/hosts.py)
     return {m for m in out if m not in sys.stdlib_module_names and m != "__future__" and m not in OWN}
 
 

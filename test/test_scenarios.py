@@ -95,7 +95,9 @@ def test_the_worlds_reports_are_the_parts_of_each_disk_inside_the_targets():
         assert 10 < sum(r.detected for r in reports) < sc.agents.n
         for i, rep in enumerate(reports):
             disk = shapely.buffer(shapely.Point(pos[i]), 1.5, quad_segs=16)
-            want = [np.asarray(p.exterior.coords)[:-1] for p in shapely.get_parts(shapely.intersection(disk, union))
+            # in the precision a Detection carries them (Point32: float32)
+            want = [np.asarray(p.exterior.coords)[:-1].astype(np.float32).astype(float)
+                    for p in shapely.get_parts(shapely.intersection(disk, union))
                     if isinstance(p, shapely.Polygon) and p.area > 0]
             assert rep.agent == i and rep.origin == tuple(pos[i]) and rep.detected == bool(want)
             assert len(rep.polygons) == len(want)
