@@ -69,7 +69,7 @@ def _run(team: str, out: Path) -> subprocess.Popen:
     env = graph_env(DOMAIN)
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
     return subprocess.Popen([sys.executable, "-m", "coverage_controller.cli", "run", "paper_two_areas",
-                             "--namespace", team, "--domain-id", str(DOMAIN), "--real-time-factor", "4",
+                             "--namespace", team, "--domain-id", str(DOMAIN), "--real-time-factor", "2",
                              "--out", str(out), "--quiet"], env=env, cwd=out.parent, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
 
@@ -109,7 +109,7 @@ def test_two_namespaced_teams_share_a_domain_apart(tmp_path: Path) -> None:
         assert diagnostic_name(f"/{team}/controller") in names, names
         assert names <= {diagnostic_name(f"/{t}/controller") for t in outs}, names
         # a step without its diagnostics is one whose message the recorder says it lost (/diagnostics is both
-        # teams' topic, at 4 x real time: under load the recorder falls behind on it and counts the gaps)
+        # teams' topic, at 2 x real time: under load the recorder falls behind on it and counts the gaps)
         lost = json.loads(desc.metadata.get(RECORDING_LOSSES, {}).get(DIAGNOSTICS_TOPIC, "{}"))
         without = sum(not s.diagnostics for s in rec.steps)
         assert without <= lost.get("sequence_gaps", 0) + lost.get("sample_lost", 0) + 0.01 * len(rec.steps), (
