@@ -65,6 +65,12 @@ def test_topics_are_read_back_in_their_namespace() -> None:
     assert topic_kind("/clock") == "clock"
 
 
+def _lost(losses: dict[str, dict[str, int]], team: str, kinds: tuple[str, ...]) -> int:
+    """Messages of the team's agent topics of these kinds that the recorder said it could not record."""
+    return sum(v.get("sequence_gaps", 0) + v.get("sample_lost", 0) for t, v in losses.items()
+               if t.startswith(f"/{team}/agent_") and t.rsplit("/", 1)[-1] in kinds)
+
+
 def _run(team: str, out: Path) -> subprocess.Popen:
     env = graph_env(DOMAIN)
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
@@ -123,5 +129,12 @@ def test_two_namespaced_teams_share_a_domain_apart(tmp_path: Path) -> None:
                              env=dict(os.environ, PYTHONPATH=str(ROOT)))
         assert chk.returncode == 0, chk.stdout + chk.stderr
         result = json.loads(chk.stdout)
-        assert result["exact_inputs"] == result["steps_checked"] > 0 and result["commands_missing"] == 0, result
+        # a step whose inputs are not all in the bag, or whose commands are missing, is one the recorder said it
+        # lost messages for (counted per topic in recording_losses; at 2 x with two teams on 2 cores it falls
+        # behind): none beyond those
+        losses = {t: json.loads(v) for t, v in desc.metadata.get(RECORDING_LOSSES, {}).items()}
+        assert result["steps_checked"] > 0, result
+        assert result["steps_checked"] - result["exact_inputs"] <= _lost(losses, team, ("odom", "pose", "detection")), (
+            result)
+        assert result["commands_missing"] <= _lost(losses, team, ("cmd_vel",)), result
         assert result["positions_differ"] + result["map_differs"] <= 0.01 * result["steps_checked"], result
