@@ -28,7 +28,7 @@ def _parameter(value):
 def _nodes(context: LaunchContext) -> list:
     values = {a.name: LaunchConfiguration(a.name).perform(context) for a in LAUNCH_ARGUMENTS}
     graph = describe_from_launch(values, enclosing_namespace=context.launch_configurations.get("ros_namespace", ""))
-    return [Node(package=PACKAGE, executable=n.executable, name=n.name, namespace=graph.namespace or None,
+    return [Node(package=PACKAGE, executable=n.executable, name=n.name, namespace=graph.namespace,
                  output="screen", parameters=[*([n.params_file] if n.params_file else []),
                                               {k: _parameter(v) for k, v in n.parameters.items()}],
                  remappings=list(n.remappings))

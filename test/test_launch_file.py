@@ -273,6 +273,13 @@ def test_the_launch_files_build_from_the_description() -> None:
     declared = {k for n in describe_from_launch(GRAPHS["record"]).nodes for k in node_specs(n.module)}
     literals = {n.value for n in ast.walk(tree) if isinstance(n, ast.Constant) and isinstance(n.value, str)}
     assert not literals & (declared | {"controller", "sim_agents", "recorder"}), literals & declared
+    # every Node gets a namespace (the root one is ""), never None: launch_ros keys a node's dict parameters by
+    # its fully qualified name only when its namespace is given, else by /**, and a /** rule loses to
+    # config/params.yaml's /**/controller section (found with the real ros2 launch: sim:=false ran on sim time)
+    nodes = [n for n in ast.walk(tree) if isinstance(n, ast.Call) and getattr(n.func, "id", "") == "Node"]
+    namespaces = [k.value for n in nodes for k in n.keywords if k.arg == "namespace"]
+    assert len(nodes) == 1 and len(namespaces) == 1 and ast.unparse(namespaces[0]) == "graph.namespace"
+    assert describe_from_launch({}).namespace == ""
 
 
 def test_the_launch_description_runs_into_the_described_nodes(tmp_path: Path) -> None:
