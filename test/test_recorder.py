@@ -211,6 +211,58 @@ def test_recorder_in_process_records_every_message_and_describes_the_run(tmp_pat
     assert qos["/a0/odom"][0]["reliability"] == "reliable"
 
 
+def test_the_recorder_asks_for_parameters_only_once_a_nodes_services_answer(tmp_path, graph):
+    """A node can be in the graph before its parameter services are matched; a request sent into that gap was
+    never answered, and the bag of a loaded two-team run had no controller parameters.  Here the node is
+    first present without its services (``start_parameter_services=False``), then comes back with them."""
+    import rclpy
+    from rclpy.parameter import Parameter
+
+    domain, _ = graph(40)
+    g = Graph(domain)
+    r = Graph(domain, name="rt_recorder_host")
+    bag_dir = tmp_path / "bag"
+    rec = RecorderNode(context=r.ctx, parameter_overrides=[
+        Parameter("bag_dir", value=str(bag_dir)), Parameter("scenario", value="paper_two_areas"),
+        Parameter("agents", value=["a0"]), Parameter("capture_parameters_of", value=["/late_params", "/absent"]),
+        Parameter("discovery_period_s", value=0.05)])
+    r.executor.add_node(rec)
+    mute = rclpy.create_node("late_params", context=g.ctx, start_parameter_services=False)
+    g.executor.add_node(mute)
+
+    def spin_until(cond, what):
+        deadline = time.monotonic() + 60
+        while not cond():
+            assert time.monotonic() < deadline, f"timed out waiting for {what}"
+            g.executor.spin_once(timeout_sec=0.01)
+            r.executor.spin_once(timeout_sec=0.01)
+
+    def present() -> bool:
+        return "late_params" in [name for name, _ in rec.get_node_names_and_namespaces()]
+
+    try:
+        spin_until(present, "the node without parameter services")
+        seen = time.monotonic()
+        spin_until(lambda: time.monotonic() - seen > 1.0, "a second of discovery")   # 20 discovery rounds
+        g.executor.remove_node(mute)
+        mute.destroy_node()
+        spin_until(lambda: not present(), "the node gone")
+        talker = rclpy.create_node("late_params", context=g.ctx)
+        talker.declare_parameter("gain", 2.5)
+        g.executor.add_node(talker)
+        spin_until(lambda: "/late_params" in rec._captured, "the parameters of the node with its services")
+        rec.on_shutdown(r.executor)
+    finally:
+        r.executor.remove_node(rec)
+        rec.destroy_node()
+        r.close()
+        g.close()
+    with BagReader(bag_dir) as bag:
+        desc = bag.metadata()
+    assert json.loads(desc.metadata["parameters:/late_params"]["gain"]) == 2.5
+    assert "parameters:/absent" not in desc.metadata
+
+
 # ---------------------------------------------------------------------------- as a process
 
 

@@ -72,6 +72,8 @@ _STRING_ARRAYS = {
 _CAPTURE_DEFAULT = [CONTROLLER_NODE_NAME, "sim_agents"]
 #: How often the open chunk is closed and handed to the OS: what a SIGKILL loses at most (plus a chunk in flight).
 FLUSH_PERIOD_S = 0.25
+#: Wall seconds a parameter request of another node may go unanswered before it is sent again.
+CAPTURE_RETRY_S = 5.0
 #: Topics with a sample-lost event handler at most: the single-threaded executor re-enters every handler in
 #: Python at each wait (measured, 600 topics: 149-158 us per message taken without, 186-201 us with; 120 topics:
 #: no difference within the noise).  The global topics come first; sequence gaps are counted on every topic.
@@ -284,6 +286,13 @@ class _Sub:
     in_bag: bool = False
 
 
+@dataclass
+class _Capture:
+    """A node whose parameters are being asked for: its client, and when the last request went out."""
+    client: AsyncParameterClient
+    sent_at: float | None = None
+
+
 # --------------------------------------------------------------------------- the node
 
 
@@ -384,7 +393,7 @@ class RecorderNode(Node):
         self._subs: dict[str, _Sub] = {}
         self._captured: set[str] = set()
         self._warned: set[str] = set()
-        self._capturing: dict[str, Any] = {}
+        self._capturing: dict[str, _Capture] = {}
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
 
         cmd_type = {"twist_stamped": "geometry_msgs/msg/TwistStamped"}.get(v["cmd_vel_type"], MSGTYPES["cmd_vel"])
@@ -519,28 +528,42 @@ class RecorderNode(Node):
     # ------------------------------------------------------------------ parameters of the other nodes
 
     def _capture_parameters(self) -> None:
-        pending = [n for n in self.capture if n not in self._captured and n not in self._capturing]
-        if not pending:
-            return
-        present = {f"{ns.rstrip('/')}/{name}" for name, ns in self.get_node_names_and_namespaces()}
-        for node in pending:
-            if node not in present:
+        """Ask each node of ``capture_parameters_of`` for its parameters, once its services are matched.
+
+        A node can be in the graph before its parameter services are matched; a request sent then is lost
+        and never answered (seen with two teams starting at once: a bag without the controller's
+        parameters).  So a request goes out only once the services are ready, and one without an answer
+        after :data:`CAPTURE_RETRY_S` is sent again.
+        """
+        present: set[str] | None = None
+        now = time.monotonic()
+        for node in self.capture:
+            if node in self._captured:
                 continue
-            client = AsyncParameterClient(self, node)
-            self._capturing[node] = client
-            client.list_parameters(callback=partial(self._on_parameter_names, node))
+            pending = self._capturing.get(node)
+            if pending is None:
+                if present is None:
+                    present = {f"{ns.rstrip('/')}/{name}" for name, ns in self.get_node_names_and_namespaces()}
+                if node not in present:
+                    continue
+                pending = self._capturing[node] = _Capture(AsyncParameterClient(self, node))
+            if pending.sent_at is not None and now - pending.sent_at < CAPTURE_RETRY_S:
+                continue
+            if not pending.client.services_are_ready():
+                continue
+            pending.sent_at = now
+            pending.client.list_parameters(callback=partial(self._on_parameter_names, node))
 
     def _on_parameter_names(self, node: str, future: Any) -> None:
-        client = self._capturing.get(node)
-        if client is None or future.result() is None:
-            self._capturing.pop(node, None)
+        pending = self._capturing.get(node)
+        if pending is None or node in self._captured or future.result() is None:
             return
         names = parameter_names_of(future.result())
-        client.get_parameters(names, callback=partial(self._on_parameter_values, node, names))
+        pending.sent_at = time.monotonic()
+        pending.client.get_parameters(names, callback=partial(self._on_parameter_values, node, names))
 
     def _on_parameter_values(self, node: str, names: list[str], future: Any) -> None:
-        self._capturing.pop(node, None)
-        if future.result() is None:
+        if node in self._captured or future.result() is None:
             return
         values = parameter_values_of(names, future.result())
         try:
@@ -549,6 +572,7 @@ class RecorderNode(Node):
             self.get_logger().error(f"cannot store the parameters of {node}: {exc}")
             return
         self._captured.add(node)
+        self._capturing.pop(node, None)
         self.get_logger().info(f"stored the {len(values)} parameters of {node}")
 
     # ------------------------------------------------------------------ messages
@@ -691,6 +715,11 @@ class RecorderNode(Node):
         self._subs.clear()
         if self.bag.closed:
             return
+        missing = [n for n in self.capture if n not in self._captured]
+        if missing:
+            self.get_logger().warn(f"the bag has no parameters of {', '.join(missing)}: "
+                                   + ("no answer from its parameter services" if len(missing) == 1 else
+                                      "no answer from their parameter services"))
         rows = self.losses()
         if rows and not self.failed:
             try:
