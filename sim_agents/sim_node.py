@@ -165,6 +165,8 @@ class SimAgentsNode(Node):
         self._last_step_wall = time.monotonic()
         self._clock_wall = -math.inf                          # monotonic time of the last /clock published
         self._held_wall = -math.inf                           # ... of the last state published while holding
+        self._odom: list[bytes] = []                          # the odometry last published, as sent
+        self._commanded = False                               # every agent has sent a command since the start
         self.dropped = 0
         self.t = 0.0
 
@@ -237,6 +239,7 @@ class SimAgentsNode(Node):
         first = not self._heard[i]
         self._heard[i] = True
         self._silent -= int(first)
+        self._commanded = self._commanded or self._silent == 0
         if self.lockstep and not self.holding and first and self._silent == 0 and self._due():
             self._advance()         # the last command of the step, and its paced time has come: advance now
 
@@ -264,6 +267,12 @@ class SimAgentsNode(Node):
                 # /clock best-effort, keep-last 1, and a clock lost in a burst of 400 agent messages left the
                 # controller waiting for a time that never came (the lockstep timeout, 2 s, then stepped)
                 self._publish_clock(self.t)
+                if not self._commanded:
+                    # and, until the controller has first commanded, the poses (the same bytes): its readers are
+                    # best effort, and poses sent before they had matched this node's writers were dropped
+                    # unseen (this node matched them first); in a loaded CI run the controller waited 2 s
+                    for pub, data in zip(self.odom_pubs, self._odom):
+                        pub.publish(data)
             return
         self._advance()
 
@@ -310,10 +319,12 @@ class SimAgentsNode(Node):
             i = rep.agent
             self.det_pubs[i].publish(detection_cdr(rep, agent=self.agents[i], stamp=stamp,
                                                       frame_id=self.world_frame))
-        for i, (xy, yaw, vel) in enumerate(zip(measured.tolist(), self.world.yaws.tolist(), velocity.tolist())):
-            self.odom_pubs[i].publish(odometry_cdr(
-                position=xy, yaw=yaw, velocity=vel, stamp=stamp, frame_id=self.world_frame,
-                child_frame_id=self._base_links[i], position_variance=var))
+        self._odom = [odometry_cdr(position=xy, yaw=yaw, velocity=vel, stamp=stamp, frame_id=self.world_frame,
+                                   child_frame_id=self._base_links[i], position_variance=var)
+                      for i, (xy, yaw, vel) in enumerate(zip(measured.tolist(), self.world.yaws.tolist(),
+                                                             velocity.tolist()))]
+        for pub, data in zip(self.odom_pubs, self._odom):
+            pub.publish(data)
         self.truth_pub.publish(pose_array_cdr(positions=self.world.positions, yaws=self.world.yaws,
                                               stamp=time_message(t) if self.stamp_offset else stamp,
                                                  frame_id=self.world_frame))

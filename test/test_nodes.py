@@ -352,3 +352,50 @@ def test_sim_node_integrates_commands_and_publishes_clock(ctx) -> None:
         peer_ex.shutdown()
         sim.destroy_node()
         peer.destroy_node()
+
+
+def test_in_lockstep_the_sim_says_its_poses_again_until_the_controller_first_commands(ctx) -> None:
+    """A controller's odometry readers are best effort: poses sent before they matched the simulator's writers
+    are dropped unseen, though the simulator had matched them.  Until every agent has first been commanded the
+    simulator sends the poses it waits on again (the same message) once a paced period; after that, never."""
+    sim = SimAgentsNode(context=ctx, parameter_overrides=[
+        Parameter("scenario", value="paper_two_areas"), Parameter("lockstep", value=True),
+        Parameter("lockstep_timeout", value=60.0)])
+    sim_ex = SingleThreadedExecutor(context=ctx)
+    sim_ex.add_node(sim)
+    peer = Node("fake_controller", context=ctx)
+    names = sim.agents
+    cmd_pubs = [peer.create_publisher(Twist, f"/{a}/cmd_vel", AGENT_QOS) for a in names]
+    deep = rclpy.qos.QoSProfile(depth=1000, reliability=rclpy.qos.ReliabilityPolicy.RELIABLE)
+    stamps: dict[str, list[float]] = {a: [] for a in names}
+    clocks: list[float] = []
+    for a in names:
+        peer.create_subscription(Odometry, f"/{a}/odom",
+                                 lambda m, a=a: stamps[a].append(stamp_to_seconds(m.header.stamp)), deep)
+    peer.create_subscription(Clock, "/clock", lambda m: clocks.append(stamp_to_seconds(m.clock)), deep)
+    peer_ex = SingleThreadedExecutor(context=ctx)
+    peer_ex.add_node(peer)
+    executors = [sim_ex, peer_ex]
+    try:
+        assert spin_until(executors, lambda: not sim.holding and bool(clocks))
+        first = clocks[0]
+        assert first > 0.0
+        # nobody commands: the time stays, and the poses of that time come again and again
+        assert spin_until(executors, lambda: all(s.count(first) >= 3 for s in stamps.values()))
+        assert set(clocks) == {first}
+
+        def command() -> None:
+            for p in cmd_pubs:
+                p.publish(velocity_to_twist((0.1, 0.0, 0.0), stamped=False))
+
+        assert spin_until(executors, lambda: len(set(clocks)) >= 2, between=command)
+        # commanded: waiting again once the commands in flight are used, the clock is said again, the poses not
+        assert spin_until(executors, lambda: len(clocks) >= 5 and len(set(clocks[-5:])) == 1)
+        last = clocks[-1]
+        assert last > first
+        assert all(s.count(last) == 1 for s in stamps.values()), {a: s.count(last) for a, s in stamps.items()}
+    finally:
+        sim_ex.shutdown()
+        peer_ex.shutdown()
+        sim.destroy_node()
+        peer.destroy_node()
