@@ -162,13 +162,31 @@ def report(name: str, run: Split, **figures: Any) -> None:
     print(f"multihost: {json.dumps(line)}")
 
 
+def explorers_at_end(run: Split) -> list[str]:
+    """The agents the controller's last recorded step sent exploring (assignment -1)."""
+    with BagReader(run.out / "bag") as reader:
+        last = None
+        for m in reader.messages(topics=["/coverage/status"]):
+            last = m.message
+    assert last is not None, "no /coverage/status in the bag"
+    return [a for a, seat in zip(last.agents, last.assignment) if seat < 0]
+
+
 def covered_safely(run: Split, targets: list[int], *, short_by: int = 0) -> None:
-    """Nobody within d_min, every child exited 0, and every agent sensing its share (``short_by``: all but)."""
+    """Nobody within d_min, every child exited 0, and every agent sensing its share (``short_by``: all but).
+
+    An agent short of sensing must be one the allocation sends exploring, never one a fault lost: while the
+    unexplored area is large enough the exploration bucket keeps a seat (``explore_weight``), and whether
+    the last seat goes to it turns on a rounding (docs/multihost.md, "A fault mid-allocation").
+    """
     m = run.metrics
     summary = {k: m[k] for k in ("all_sensing", "sensing_at_end", "agents_per_target", "min_pairwise_distance_m",
                                  "d_min_violations", "exit_codes")}
     assert m["min_pairwise_distance_m"] >= m["d_min_m"] and m["d_min_violations"] == 0, summary
     assert m["sensing_at_end"] >= sum(targets) - short_by, summary
+    if m["sensing_at_end"] < sum(targets):
+        explorers = explorers_at_end(run)
+        assert len(explorers) >= sum(targets) - m["sensing_at_end"], (explorers, summary)
     if short_by == 0:
         assert m["agents_per_target"] == targets, summary
     assert all(code == 0 for code in m["exit_codes"].values()), summary
@@ -226,7 +244,7 @@ def test_split_graph_reaches_the_paper_outcome_and_the_base_records_every_topic(
 def test_a_link_down_for_2_s_stops_the_robots_holds_them_stale_and_the_team_resumes(
         lan: Lan, tmp_path: Path, host: str) -> None:
     run = split_run(lan, tmp_path / "run", faults=[{"kind": "link", "host": host, "at": FAULT_AT, "for_s": 2.0}])
-    covered_safely(run, [5, 5])
+    covered_safely(run, [5, 5], short_by=1)       # [4, 5] and one explorer in one CI run of about ten
     (fault,) = run.faults
     assert fault["state"] == "done"
     stop, resume = run.stop_and_resume(fault["t_start"], fault["t_end"])
