@@ -10,90 +10,41 @@ from __future__ import annotations
 
 import itertools
 import math
-import os
 from collections.abc import Callable
 
 import numpy as np
 import pytest
-import rclpy
-from coverage_interfaces.msg import CoverageStatus
+import ros_support
 from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from ros_support import spin_until, use_local_discovery
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from ros_support import AGENTS, START, FakeRobots, spin_until
 from rosgraph_msgs.msg import Clock
 
-from coverage_controller.interface.frames import base_link, clock_message, stamp_to_seconds, time_message
+from coverage_controller.interface.frames import clock_message, stamp_to_seconds
 from coverage_controller.interface.names import COMMAND_QOS as AGENT_QOS
-from coverage_controller.interface.pose import odometry_message, odometry_to_pose
-from coverage_controller.interface.twist import twist_to_velocity, velocity_to_twist
+from coverage_controller.interface.pose import odometry_to_pose
+from coverage_controller.interface.twist import velocity_to_twist
 from coverage_controller.nodes.controller_node import ControllerNode
 from sim_agents.sim_node import SimAgentsNode
 
-AGENTS = ["agent_0", "agent_1", "agent_2"]
-POSITIONS = np.array([[3.0, 4.5], [5.0, 4.5], [7.0, 5.5]])
-_DOMAINS = itertools.count(120 + os.getpid() % 40 * 2)
 
-use_local_discovery()
+class FakeAgents(FakeRobots):
+    """Robots that stand where they are told: :meth:`publish` takes the positions (default :data:`START`)."""
 
-
-@pytest.fixture
-def ctx():
-    context = Context()
-    rclpy.init(context=context, domain_id=next(_DOMAINS) % 200 + 1)
-    yield context
-    rclpy.try_shutdown(context=context)
-
-
-class FakeAgents:
-    """Publishes odometry (and optionally /clock) for the agents; records the commands."""
-
-    def __init__(self, context: Context, *, agents: list[str] = AGENTS, clock: bool = False) -> None:
-        self.node = Node("fake_agents", context=context)
-        self.agents = agents
-        self.odom = {a: self.node.create_publisher(Odometry, f"/{a}/odom", AGENT_QOS) for a in agents}
-        self.cmds: dict[str, list[np.ndarray]] = {a: [] for a in agents}
-        self.status: list[CoverageStatus] = []
-        self.cmd_subs = [self.node.create_subscription(Twist, f"/{a}/cmd_vel", self._store(a), AGENT_QOS)
-                         for a in agents]
-        self.node.create_subscription(CoverageStatus, "/coverage/status", self.status.append, 10)
-        self.clock_pub = self.node.create_publisher(Clock, "/clock", 10) if clock else None
-        self.executor = SingleThreadedExecutor(context=context)
-        self.executor.add_node(self.node)
-
-    def _store(self, agent: str) -> Callable[[Twist], None]:
-        return lambda msg: self.cmds[agent].append(twist_to_velocity(msg)[0])
-
-    def publish(self, positions: np.ndarray = POSITIONS, *, only: list[str] | None = None, t: float = 0.0,
+    def publish(self, positions: np.ndarray = START, *, only: list[str] | None = None, t: float = 0.0,
                 yaw: float = 0.0) -> None:
-        for a, p in zip(self.agents, positions):
-            if only is None or a in only:
-                self.odom[a].publish(odometry_message(position=p, yaw=yaw, velocity=(0.0, 0.0, 0.0),
-                                                         stamp=time_message(t), frame_id="world",
-                                                         child_frame_id=base_link(a)))
-
-    def matched(self, node: Node) -> bool:
-        return (all(p.get_subscription_count() > 0 for p in self.odom.values())
-                and all(s.get_publisher_count() > 0 for s in self.cmd_subs))
-
-    def destroy(self) -> None:
-        self.executor.shutdown()
-        self.node.destroy_node()
+        super().publish(positions, only=only, stamp=t, yaw=yaw)
 
 
 def make_controller(context: Context, **overrides) -> tuple[ControllerNode, SingleThreadedExecutor]:
     # the fake agents stand where they are told, whatever they are commanded: a robot that does not follow its
     # commands, which the controller holds (follow_tolerance); the tests of that check switch it back on
-    params = {"scenario": "paper_two_areas", "agents": AGENTS, "publish_markers": False, "publish_density": False,
-              "follow_tolerance": math.inf}
-    params.update(overrides)
-    node = ControllerNode(context=context, parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
-    ex = SingleThreadedExecutor(context=context)
-    ex.add_node(node)
-    return node, ex
+    return ros_support.make_controller(context, **{"follow_tolerance": math.inf, **overrides})
 
 
 @pytest.fixture
@@ -108,7 +59,7 @@ def graph(ctx):
 
 def test_controller_publishes_commands_and_status(graph) -> None:
     node, ex, fake = graph
-    assert spin_until([ex, fake.executor], lambda: fake.matched(node))
+    assert spin_until([ex, fake.executor], lambda: fake.matched())
     got = spin_until([ex, fake.executor], lambda: all(fake.cmds[a] for a in AGENTS) and fake.status,
                      between=fake.publish)
     assert got
@@ -124,7 +75,7 @@ def test_controller_publishes_commands_and_status(graph) -> None:
 
 def test_agent_never_heard_from_is_missing_and_gets_zero_commands(graph) -> None:
     node, ex, fake = graph
-    assert spin_until([ex, fake.executor], lambda: fake.matched(node))
+    assert spin_until([ex, fake.executor], lambda: fake.matched())
     only = AGENTS[:2]
     assert spin_until([ex, fake.executor], lambda: len(fake.status) >= 3 and all(fake.cmds[a] for a in AGENTS),
                       between=lambda: fake.publish(only=only))
@@ -135,7 +86,7 @@ def test_agent_never_heard_from_is_missing_and_gets_zero_commands(graph) -> None
 
 def test_stale_agent_gets_zero_command(graph) -> None:
     node, ex, fake = graph
-    assert spin_until([ex, fake.executor], lambda: fake.matched(node))
+    assert spin_until([ex, fake.executor], lambda: fake.matched())
     assert spin_until([ex, fake.executor], lambda: bool(fake.status) and not fake.status[-1].missing_agents,
                       between=fake.publish)
     # agent_2 goes silent; the other two keep publishing
@@ -151,7 +102,7 @@ def test_stale_agent_gets_zero_command(graph) -> None:
 
 def test_zero_commands_on_shutdown(graph) -> None:
     node, ex, fake = graph
-    assert spin_until([ex, fake.executor], lambda: fake.matched(node))
+    assert spin_until([ex, fake.executor], lambda: fake.matched())
     assert spin_until([ex, fake.executor],
                       lambda: all(fake.cmds[a] and np.linalg.norm(fake.cmds[a][-1]) > 0 for a in AGENTS[:1]),
                       between=fake.publish)
@@ -207,7 +158,7 @@ def test_unicycle_controller_inflates_d_min_and_turns(ctx) -> None:
     fake = FakeAgents(ctx)
     try:
         assert node.core.config.d_min == pytest.approx(0.64 + 0.2)
-        assert spin_until([ex, fake.executor], lambda: fake.matched(node))
+        assert spin_until([ex, fake.executor], lambda: fake.matched())
         assert spin_until([ex, fake.executor],
                           lambda: bool(fake.status) and not fake.status[-1].missing_agents
                           and all(fake.cmds[a] for a in AGENTS),
@@ -224,7 +175,7 @@ def test_sim_time_without_clock_gives_no_commands(ctx) -> None:
     node, ex = make_controller(ctx, use_sim_time=True)
     fake = FakeAgents(ctx, clock=True)
     try:
-        assert spin_until([ex, fake.executor], lambda: fake.matched(node))
+        assert spin_until([ex, fake.executor], lambda: fake.matched())
         spin_until([ex, fake.executor], lambda: False, limit_s=1.0, between=fake.publish)  # 1 s of odometry
         assert not any(fake.cmds[a] for a in AGENTS) and not fake.status
         t = itertools.count(1)
@@ -249,7 +200,7 @@ def test_under_sim_time_a_step_waits_for_a_pose_of_every_agent_then_for_input_gr
     node, ex = make_controller(ctx, use_sim_time=True, input_grace=30.0)
     fake = FakeAgents(ctx, clock=True)
     try:
-        assert spin_until([ex, fake.executor], lambda: fake.matched(node))
+        assert spin_until([ex, fake.executor], lambda: fake.matched())
 
         def at(t: float, only: list[str] | None = None) -> Callable[[], None]:
             def send() -> None:
@@ -297,8 +248,8 @@ def test_under_sim_time_a_step_waits_for_a_pose_of_every_agent_then_for_input_gr
 
 def test_garbage_odometry_is_counted_and_dropped(graph) -> None:
     node, ex, fake = graph
-    assert spin_until([ex, fake.executor], lambda: fake.matched(node))
-    bad = POSITIONS.copy()
+    assert spin_until([ex, fake.executor], lambda: fake.matched())
+    bad = START.copy()
     bad[1, 0] = math.nan
     assert spin_until([ex, fake.executor], lambda: any("agent_1" in k for k in node.drops),
                       between=lambda: fake.publish(bad))
@@ -366,7 +317,7 @@ def test_in_lockstep_the_sim_says_its_poses_again_until_the_controller_first_com
     peer = Node("fake_controller", context=ctx)
     names = sim.agents
     cmd_pubs = [peer.create_publisher(Twist, f"/{a}/cmd_vel", AGENT_QOS) for a in names]
-    deep = rclpy.qos.QoSProfile(depth=1000, reliability=rclpy.qos.ReliabilityPolicy.RELIABLE)
+    deep = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
     stamps: dict[str, list[float]] = {a: [] for a in names}
     clocks: list[float] = []
     for a in names:

@@ -8,7 +8,6 @@ reach them.  Each test has its own rclpy context and domain; waits are bounded l
 
 from __future__ import annotations
 
-import itertools
 import os
 import re
 import subprocess
@@ -16,7 +15,6 @@ import sys
 from pathlib import Path
 
 import pytest
-import rclpy
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.srv import SetParametersAtomically
 from rclpy.context import Context
@@ -24,7 +22,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
-from ros_support import spin_until, use_local_discovery
+from ros_support import controller, next_domain, spin_until
 
 from coverage_controller.interface.params import CONTROLLER_TABLE, Guard, hold_problem, loosening
 from coverage_controller.nodes import controller_node
@@ -33,24 +31,10 @@ from sim_agents import sim_node
 from sim_agents.sim_node import SimAgentsNode
 
 ROOT = Path(__file__).resolve().parents[1]
-AGENTS = ["agent_0", "agent_1", "agent_2"]
-_DOMAINS = itertools.count(60 + os.getpid() % 30 * 2)
-
-use_local_discovery()
-
-
-@pytest.fixture
-def ctx():
-    context = Context()
-    rclpy.init(context=context, domain_id=next(_DOMAINS) % 200 + 1)
-    yield context
-    rclpy.try_shutdown(context=context)
 
 
 def make_controller(context: Context, **overrides) -> ControllerNode:
-    params = {"scenario": "paper_two_areas", "agents": AGENTS, "publish_markers": False, "publish_density": False}
-    params.update(overrides)
-    return ControllerNode(context=context, parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
+    return controller(context, **overrides)
 
 
 # --------------------------------------------------------------------------- the rules as data
@@ -266,7 +250,7 @@ def test_setting_the_current_values_again_rebuilds_nothing(ctx) -> None:
 @pytest.mark.parametrize("module", ["coverage_controller.nodes.controller_node", "sim_agents.sim_node"])
 def test_an_empty_agents_list_on_the_command_line_is_a_one_line_error(module: str) -> None:
     """``-p agents:=[]`` reaches the node without a value (rcl cannot type an empty list): refused, not a crash."""
-    env = dict(os.environ, PYTHONPATH=str(ROOT), ROS_DOMAIN_ID=str(next(_DOMAINS) % 200 + 1))
+    env = dict(os.environ, PYTHONPATH=str(ROOT), ROS_DOMAIN_ID=str(next_domain()))
     proc = subprocess.run([sys.executable, "-m", module, "--ros-args", "-p", "agents:=[]"], capture_output=True,
                           text=True, timeout=120, env=env)
     lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]

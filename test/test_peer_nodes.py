@@ -9,24 +9,20 @@ simulator, the recorder, processes) are in test_peer_faults.py.
 
 from __future__ import annotations
 
-import itertools
 import math
-import os
 import re
 import time
 from collections.abc import Callable
 
 import numpy as np
 import pytest
-import rclpy
-from coverage_interfaces.msg import CoverageStatus, Detection
+import ros_support
 from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.parameter import Parameter
-from ros_support import spin_until, use_local_discovery
+from ros_support import AGENTS, FakeRobots, spin_until
 from rosgraph_msgs.msg import Clock
 
 from coverage_controller.core.detected import SensorReport
@@ -34,58 +30,22 @@ from coverage_controller.interface.detection import detection_cdr
 from coverage_controller.interface.frames import base_link, clock_message, stamp_to_seconds, time_message
 from coverage_controller.interface.names import COMMAND_QOS
 from coverage_controller.interface.pose import odometry_cdr
-from coverage_controller.interface.twist import twist_to_velocity
 from coverage_controller.nodes.controller_node import ControllerNode
 
-AGENTS = ["agent_0", "agent_1", "agent_2"]
-START = np.array([[3.0, 4.5], [5.0, 4.5], [7.0, 5.5]])
-_DOMAINS = itertools.count(60 + os.getpid() % 30 * 2)
 
-use_local_discovery()
-
-
-@pytest.fixture
-def ctx():
-    context = Context()
-    rclpy.init(context=context, domain_id=next(_DOMAINS) % 200 + 1)
-    yield context
-    rclpy.try_shutdown(context=context)
-
-
-class Robots:
-    """Agents that follow their commands (positions integrated on the peer's clock), odometry out, and /clock
+class Robots(FakeRobots):
+    """Robots that follow their commands (positions integrated on the peer's clock), odometry out, and /clock
     when ``clock``; a ``driver`` per agent can override what it does."""
 
     def __init__(self, context: Context, *, clock: bool = False, name: str = "robots") -> None:
-        self.node = Node(name, context=context)
-        self.odom = {a: self.node.create_publisher(Odometry, f"/{a}/odom", COMMAND_QOS) for a in AGENTS}
-        self.det = {a: self.node.create_publisher(Detection, f"/{a}/detection", COMMAND_QOS) for a in AGENTS}
-        self.cmd = np.zeros((len(AGENTS), 2))
-        self.cmds: dict[str, list[np.ndarray]] = {a: [] for a in AGENTS}
-        self.status: list[CoverageStatus] = []
-        self.cmd_subs = [self.node.create_subscription(Twist, f"/{a}/cmd_vel", self._store(i), COMMAND_QOS)
-                         for i, a in enumerate(AGENTS)]
-        self.node.create_subscription(CoverageStatus, "/coverage/status", self.status.append, 10)
-        self.clock_pub = self.node.create_publisher(Clock, "/clock", 10) if clock else None
-        self.executor = SingleThreadedExecutor(context=context)
-        self.executor.add_node(self.node)
-        self.positions = START.copy()
+        super().__init__(context, name=name, clock=clock)
         self.drivers: dict[int, Callable[[np.ndarray], np.ndarray]] = {}
         self.t = 1.0
-        self._wall = -math.inf
 
-    def _store(self, i: int) -> Callable[[Twist], None]:
-        def store(msg: Twist) -> None:
-            vel = twist_to_velocity(msg)[0]
-            self.cmds[AGENTS[i]].append(vel)
-            self.cmd[i] = vel[:2]
-        return store
-
-    def tick(self, dt: float = 0.05, *, publish_clock: bool = True) -> None:
-        """Every 25 ms (wall): integrate the commands over ``dt``, publish the clock and the odometry."""
-        if time.monotonic() - self._wall < 0.025:
-            return
-        self._wall = time.monotonic()
+    def tick(self, dt: float = 0.05, *, publish_clock: bool = True) -> bool:
+        """Every 25 ms (wall): integrate the commands over ``dt``, publish the clock and the odometry (True)."""
+        if not self.due():
+            return False
         vel = self.cmd.copy()
         for i, drive in self.drivers.items():
             vel[i] = drive(self.positions[i])
@@ -97,24 +57,15 @@ class Robots:
             self.odom[a].publish(odometry_cdr(position=p, yaw=0.0, velocity=(0.0, 0.0, 0.0),
                                               stamp=time_message(self.t), frame_id="world",
                                               child_frame_id=base_link(a)))
+        return True
 
     def matched(self) -> bool:
         return (all(p.get_subscription_count() > 0 for p in self.odom.values())
                 and all(s.get_publisher_count() > 0 for s in self.cmd_subs))
 
-    def destroy(self) -> None:
-        self.executor.shutdown()
-        self.node.destroy_node()
-
 
 def make_controller(context: Context, **overrides) -> tuple[ControllerNode, SingleThreadedExecutor]:
-    params = {"scenario": "paper_two_areas", "agents": AGENTS, "publish_markers": False, "publish_density": False,
-              "use_sim_time": True}
-    params.update(overrides)
-    node = ControllerNode(context=context, parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
-    ex = SingleThreadedExecutor(context=context)
-    ex.add_node(node)
-    return node, ex
+    return ros_support.make_controller(context, **{"use_sim_time": True, **overrides})
 
 
 @pytest.fixture
@@ -197,9 +148,7 @@ def test_a_second_pose_source_is_named_from_the_graph_and_its_implausible_poses_
         def both() -> None:
             # each stream in a turn of its own: the controller's pose subscription is keep-last 1, and a sample
             # published right after another of the topic replaces it before it is taken
-            before = robots._wall
-            robots.tick()
-            if robots._wall != before or time.monotonic() - last_fake[0] < 0.02:
+            if robots.tick() or time.monotonic() - last_fake[0] < 0.02:
                 return
             last_fake[0] = time.monotonic()
             p = robots.positions[1]

@@ -16,112 +16,54 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import pytest
 import rclpy
+import ros_support
 from coverage_interfaces.msg import CoverageStatus, Detection
-from geometry_msgs.msg import Point32, Polygon, PoseArray, Twist, TwistStamped
+from geometry_msgs.msg import Point32, Polygon, PoseArray
 from nav_msgs.msg import Odometry
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.serialization import serialize_message
-from ros_support import spin_until, use_local_discovery
-from rosgraph_msgs.msg import Clock
+from ros_support import AGENTS, START, FakeRobots, next_domain, spin_until
 
 from coverage_controller.interface.dds import graph_env
-from coverage_controller.interface.frames import base_link, clock_message, stamp_to_seconds, time_message
-from coverage_controller.interface.names import COMMAND_QOS as AGENT_QOS
+from coverage_controller.interface.frames import clock_message, stamp_to_seconds, time_message
 from coverage_controller.interface.pose import odometry_message, pose_array_to_poses
-from coverage_controller.interface.twist import twist_to_velocity
 from coverage_controller.nodes.controller_node import ControllerNode
 
 ROOT = Path(__file__).resolve().parents[1]
-AGENTS = ["agent_0", "agent_1", "agent_2"]
-POSITIONS = np.array([[3.0, 4.5], [5.0, 4.5], [7.0, 5.5]])
 MAX_SPEED = 0.5                                   # paper_two_areas
-_DOMAINS = itertools.count(3 + os.getpid() % 45 * 2)
-
-use_local_discovery()
 
 
-def _domain() -> int:
-    return next(_DOMAINS) % 100 + 1
-
-
-@pytest.fixture
-def ctx():
-    context = Context()
-    rclpy.init(context=context, domain_id=_domain())
-    yield context
-    rclpy.try_shutdown(context=context)
-
-
-class Peer:
-    """Fake agents: odometry (stamped with the controller's clock unless told), detections, /clock; records
-    every command (Twist or TwistStamped) and status."""
+class Peer(FakeRobots):
+    """Fake agents that stand at :attr:`positions`, their odometry stamped with the controller's clock unless
+    told; detections, /clock; every command (Twist or TwistStamped) and status kept."""
 
     def __init__(self, context: Context, controller: ControllerNode, *, stamped: bool = False,
                  clock: bool = False) -> None:
-        self.node = Node("fake_agents", context=context)
+        super().__init__(context, stamped=stamped, clock=clock)
         self.ctl = controller
-        self.odom = {a: self.node.create_publisher(Odometry, f"/{a}/odom", AGENT_QOS) for a in AGENTS}
-        self.det = {a: self.node.create_publisher(Detection, f"/{a}/detection", AGENT_QOS) for a in AGENTS}
-        self.cmds: dict[str, list[np.ndarray]] = {a: [] for a in AGENTS}
-        self.status: list[CoverageStatus] = []
-        kind = TwistStamped if stamped else Twist
-        self.cmd_subs = [self.node.create_subscription(kind, f"/{a}/cmd_vel", self._store(a), AGENT_QOS)
-                         for a in AGENTS]
-        self.node.create_subscription(CoverageStatus, "/coverage/status", self.status.append, 10)
-        self.clock_pub = self.node.create_publisher(Clock, "/clock", 10) if clock else None
-        self.executor = SingleThreadedExecutor(context=context)
-        self.executor.add_node(self.node)
-        self.positions = POSITIONS.copy()
-        self._last_tick = -math.inf
-
-    def _store(self, agent: str) -> Callable[[object], None]:
-        return lambda msg: self.cmds[agent].append(twist_to_velocity(msg)[0])
 
     def publish(self, *, only: list[str] | None = None, stamp: float | None = None, yaw: float = 0.0) -> None:
         t = self.ctl.get_clock().now().nanoseconds * 1e-9 if stamp is None else stamp
-        for a, p in zip(AGENTS, self.positions):
-            if only is None or a in only:
-                self.odom[a].publish(odometry_message(position=p, yaw=yaw, velocity=(0.0, 0.0, 0.0),
-                                                         stamp=time_message(t), frame_id="world",
-                                                         child_frame_id=base_link(a)))
+        super().publish(only=only, stamp=t, yaw=yaw)
 
     def tick(self, **kw) -> None:
-        """:meth:`publish` at about 40 Hz at most (a loop spinning one callback per turn must not overflow the
-        controller's keep-last queues)."""
-        now = time.monotonic()
-        if now - self._last_tick >= 0.025:
-            self._last_tick = now
+        """:meth:`publish` at about 40 Hz at most."""
+        if self.due():
             self.publish(**kw)
-
-    def matched(self) -> bool:
-        return (all(p.get_subscription_count() > 0 for p in self.odom.values())
-                and all(p.get_subscription_count() > 0 for p in self.det.values())
-                and all(s.get_publisher_count() > 0 for s in self.cmd_subs))
-
-    def destroy(self) -> None:
-        self.executor.shutdown()
-        self.node.destroy_node()
 
 
 def make_controller(context: Context, **overrides) -> tuple[ControllerNode, SingleThreadedExecutor]:
     # the fake agents stand where they are told, whatever they are commanded: a robot that does not follow its
     # commands, which the controller holds (follow_tolerance); the tests of that check switch it back on
-    params = {"scenario": "paper_two_areas", "agents": AGENTS, "publish_markers": False, "publish_density": False,
-              "follow_tolerance": math.inf}
-    params.update(overrides)
-    node = ControllerNode(context=context, parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
-    ex = SingleThreadedExecutor(context=context)
-    ex.add_node(node)
-    return node, ex
+    return ros_support.make_controller(context, **{"follow_tolerance": math.inf, **overrides})
 
 
 @pytest.fixture
@@ -284,7 +226,7 @@ def test_nan_inf_zero_quaternion_and_garbage_polygons_are_dropped_and_counted(ri
     assert any("agent_0: undecodable nav_msgs/msg/Odometry" in k for k in node.drops)
     assert any("agent_1: undecodable coverage_interfaces/msg/Detection" in k for k in node.drops)
     assert np.all(np.isfinite(node.tracker.positions[0]))
-    np.testing.assert_allclose(node.tracker.positions[0], POSITIONS[0])   # the last good pose is kept
+    np.testing.assert_allclose(node.tracker.positions[0], START[0])   # the last good pose is kept
     assert _all_finite(peer) and node.counts["non_finite_outputs"] == 0
 
 
@@ -571,7 +513,7 @@ def _env(domain: int) -> dict[str, str]:
     ("sim_agents.sim_node", ["-p", "executor:=tokio"], "executor: must be one of events, single"),
 ])
 def test_bad_start_up_argument_is_one_line_and_exit_2(module, args, words) -> None:
-    proc = subprocess.run([sys.executable, "-m", module, "--ros-args", *args], env=_env(_domain()),
+    proc = subprocess.run([sys.executable, "-m", module, "--ros-args", *args], env=_env(next_domain()),
                           capture_output=True, text=True, timeout=120, stdin=subprocess.DEVNULL)
     err = proc.stderr.strip()
     assert proc.returncode == 2, (proc.returncode, err)
@@ -608,7 +550,7 @@ def test_use_sim_time_without_clock_commands_nothing_and_warns(rig, capfd) -> No
 
 @pytest.mark.slow
 def test_agents_stop_within_cmd_timeout_after_the_controller_is_killed() -> None:
-    domain = _domain() + 100
+    domain = next_domain()
     env = _env(domain)
     cmd_timeout = 0.5
     sim = subprocess.Popen([sys.executable, "-m", "sim_agents.sim_node", "--ros-args", "-p",
