@@ -17,6 +17,8 @@ from typing import Any
 import numpy as np
 import shapely
 
+from .checks import finite_positive as _finite_positive
+from .checks import require as _check
 from .errors import ConfigError, ScenarioError
 from .workspace import Workspace, is_convex
 
@@ -394,16 +396,6 @@ class ScenarioConfig:
 # --------------------------------------------------------------------------- validation helpers
 
 
-def _check(cond: bool, key: str, problem: str, err: type[ConfigError] = ConfigError) -> None:
-    if not cond:
-        raise err(key, problem)
-
-
-def _finite_positive(value: float, key: str, *, allow_zero: bool = False) -> None:
-    ok = isinstance(value, (int, float)) and math.isfinite(value) and (value >= 0 if allow_zero else value > 0)
-    _check(ok, key, f"must be a {'non-negative' if allow_zero else 'positive'} finite number, got {value!r}")
-
-
 def validate_controller(cfg: ControllerConfig) -> None:
     """Raise :class:`ConfigError` (naming the key) when a controller setting is invalid."""
     for name in ("sensor_radius", "max_speed", "d_min", "gain", "gamma", "rate_hz", "grid_resolution"):
@@ -669,7 +661,4 @@ def scenario_from_mapping(data: Any, *, default_name: str = "scenario") -> Scena
 
 
 def _finite_positive_s(value: float, key: str, *, allow_zero: bool = False) -> None:
-    try:
-        _finite_positive(value, key, allow_zero=allow_zero)
-    except ConfigError as exc:
-        raise ScenarioError(exc.key, exc.problem) from exc
+    _finite_positive(value, key, allow_zero=allow_zero, err=ScenarioError)

@@ -43,7 +43,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from .errors import ConfigError
+from .checks import finite_positive, non_negative
 
 __all__ = ["AgentTracker", "PeerChecks", "PeerMonitor", "TrackState", "UNCONTROLLED_REACTION_S"]
 
@@ -202,12 +202,8 @@ class PeerChecks:
     def __post_init__(self) -> None:
         for name in ("pose_jump_tolerance", "follow_tolerance", "detection_tolerance", "consistent_after",
                      "evade_horizon"):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and value >= 0 and not math.isnan(value)):
-                raise ConfigError(name, f"must be a number >= 0 (inf: no check), got {value!r}")
-        if not (isinstance(self.follow_window, (int, float)) and 0 < self.follow_window < math.inf):
-            raise ConfigError("follow_window", f"must be a positive finite number of seconds, got "
-                                               f"{self.follow_window!r}")
+            non_negative(getattr(self, name), name)
+        finite_positive(self.follow_window, "follow_window")
 
 
 class PoseCheck(NamedTuple):
