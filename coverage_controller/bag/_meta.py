@@ -35,7 +35,7 @@ from rosbags.interfaces import Qos
 from rosbags.rosbag2.errors import ReaderError
 from rosbags.rosbag2.metadata import dump_qos_v9, parse_qos
 
-from .errors import BagFormatError
+from .errors import BagFormatError, BagNotFoundError
 
 if TYPE_CHECKING:
     from collections.abc import Mapping, Sequence
@@ -237,6 +237,21 @@ def read_metadata_yaml(bag_dir: Path) -> dict[str, Any]:
             msg = f"{path}: rosbag2_bagfile_information has no {key!r}"
             raise BagFormatError(msg)
     return inner
+
+
+def locate(path: str | os.PathLike[str]) -> Path:
+    """The bag a user named: a directory or one storage file (its ``metadata.yaml`` names its directory).
+
+    Raises
+    ------
+    BagNotFoundError
+        Nothing exists at ``path``.
+    """
+    p = Path(path)
+    if not p.exists():
+        msg = f"bag not found: {p}"
+        raise BagNotFoundError(msg)
+    return p.parent if p.is_file() and p.name == METADATA_FILE else p
 
 
 def split_index(name: str) -> tuple[int, str]:

@@ -21,7 +21,7 @@ from typing import Any, Literal
 from . import _meta
 from ._scan import has_clean_end
 from ._summary import merge_topics, storage_files, summarize_file
-from .errors import BagFormatError, BagNotFoundError
+from .errors import BagFormatError
 
 __all__ = ["BagInfo", "FileInfo", "TopicInfo", "format_info", "info"]
 
@@ -232,12 +232,7 @@ def info(path: str | os.PathLike[str]) -> BagInfo:
     BagFormatError
         Not a bag: no metadata.yaml and no ``.mcap`` file, or unparsable.
     """
-    p = Path(path)
-    if not p.exists():
-        msg = f"bag not found: {p}"
-        raise BagNotFoundError(msg)
-    if p.is_file() and p.name == _meta.METADATA_FILE:
-        p = p.parent
+    p = _meta.locate(path)
     if p.is_file():
         return _from_files(p, [p])
     if (p / _meta.METADATA_FILE).is_file():

@@ -25,7 +25,7 @@ from rosbags.serde import SerdeError
 from ..interface.types import typestore
 from . import _meta
 from ._scan import MAGIC, has_clean_end
-from .errors import BagFormatError, BagNotFoundError
+from .errors import BagFormatError
 
 if TYPE_CHECKING:
     from collections.abc import Iterable, Iterator
@@ -121,12 +121,7 @@ def resolve_bag(path: str | os.PathLike[str]) -> tuple[Path, list[Path]]:
     BagFormatError
         ``path`` is not a readable, complete rosbag2/MCAP bag.
     """
-    p = Path(path)
-    if not p.exists():
-        msg = f"bag not found: {p}"
-        raise BagNotFoundError(msg)
-    if p.is_file() and p.name == _meta.METADATA_FILE:
-        p = p.parent
+    p = _meta.locate(path)
     if p.is_dir():
         if not (p / _meta.METADATA_FILE).is_file():
             if any(p.glob("*.mcap")):

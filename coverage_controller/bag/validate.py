@@ -16,7 +16,7 @@ from typing import Any
 
 from . import _meta
 from ._summary import FullScan, full_scan, storage_files
-from .errors import BagFormatError, BagNotFoundError
+from .errors import BagFormatError
 
 __all__ = ["FileCheck", "ValidationReport", "validate"]
 
@@ -259,12 +259,7 @@ def validate(path: str | os.PathLike[str]) -> ValidationReport:
     BagNotFoundError
         Nothing exists at ``path``.
     """
-    p = Path(path)
-    if not p.exists():
-        msg = f"bag not found: {p}"
-        raise BagNotFoundError(msg)
-    if p.is_file() and p.name == _meta.METADATA_FILE:
-        p = p.parent
+    p = _meta.locate(path)
     problems: list[str] = []
     if p.is_file():
         check, _scan = check_file(p)
