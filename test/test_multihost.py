@@ -266,8 +266,8 @@ def test_the_controller_killed_and_restarted_on_the_base_stops_the_robots_and_re
     run = split_run(lan, tmp_path / "run", faults=[{"kind": "restart", "child": "controller", "at": FAULT_AT,
                                                     "down_s": 1.0}],
                     node_parameters={"controller": {"state_file": str(tmp_path / "controller_state.npz")}})
-    # the maps resume, the allocation's seats do not (not checkpointed): with unexplored space left at the
-    # restart, a fresh allocation may send one agent exploring (docs/faults.md, "A crash and a restart")
+    # the maps and the seats resume as of the last checkpoint (checkpoint_period 1 s before the kill): what the
+    # allocation did since is lost, and one agent short is allowed if the last status sends it exploring
     covered_safely(run, [5, 5], short_by=1)
     (fault,) = run.faults
     stop, resume = run.stop_and_resume(fault["t_start"], fault["t_start"] + fault["down_s"])

@@ -286,7 +286,12 @@ def test_a_restarted_controller_resumes_the_checkpointed_map(rig, ctx, tmp_path,
     try:
         np.testing.assert_array_equal(again.core.map.detected, detected)
         np.testing.assert_array_equal(again.core.map.explored, explored)
-        assert "resumed the maps of" in capfd.readouterr().err
+        # the allocation's seats too (agent_1's report made a cluster: someone holds it)
+        with np.load(state) as z:
+            seats = z["seats"]
+        assert (seats >= 0).any()
+        np.testing.assert_array_equal(again.core.seats, seats)
+        assert re.search(r"resumed the maps of .*; \d+ agents' seats", capfd.readouterr().err)
     finally:
         ex2.shutdown()
         again.destroy_node()

@@ -1,4 +1,5 @@
-"""The detected and explored maps in a file, so that a restarted controller resumes where it was.
+"""The detected and explored maps, and the allocation's seats, in a file: a restarted controller resumes
+where it was.
 
 The controller node writes :func:`save_maps` every ``checkpoint_period`` while
 its map changes and reads :func:`load_maps` when it starts.  A file of its own,
@@ -14,7 +15,9 @@ from __future__ import annotations
 
 import os
 import zipfile
+from collections.abc import Sequence
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -22,7 +25,7 @@ from .detected import DetectedMap
 from .errors import StateError
 from .grid import Raster
 
-__all__ = ["load_maps", "save_maps"]
+__all__ = ["Resumed", "load_maps", "save_maps"]
 
 _FORMAT = 1
 
@@ -33,9 +36,15 @@ def _geometry(raster: Raster) -> np.ndarray:
                      float(raster.shape[0]), float(raster.shape[1])])
 
 
-def save_maps(path: str | Path, detected_map: DetectedMap, *, t: float, scenario: str = "") -> None:
+def save_maps(path: str | Path, detected_map: DetectedMap, *, t: float, scenario: str = "",
+              seats: np.ndarray | None = None, agents: Sequence[str] = ()) -> None:
     """Write the map's ``detected`` and ``explored`` rasters (and the time ``t``, s, and the scenario's name) to
     ``path`` atomically.
+
+    ``seats`` : (N,) int, optional
+        The allocation's seats (:attr:`~.controller.CoverageController.seats`) of the agents named
+        ``agents``, in that order: without them a restarted controller allocates afresh, and an agent that
+        covered a target may be sent exploring.
 
     Raises
     ------
@@ -44,18 +53,40 @@ def save_maps(path: str | Path, detected_map: DetectedMap, *, t: float, scenario
     """
     path = Path(path)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    arrays: dict[str, np.ndarray] = {
+        "format": np.array(_FORMAT), "t": np.array(float(t)), "scenario": np.array(str(scenario)),
+        "fine": _geometry(detected_map.fine), "coarse": _geometry(detected_map.coarse),
+        "detected": np.packbits(detected_map.detected.ravel()), "explored": np.packbits(detected_map.explored.ravel())}
+    if seats is not None:
+        arrays["seats"] = np.asarray(seats, dtype=np.int64)
+        arrays["agents"] = np.array([str(a) for a in agents], dtype=str)
     with tmp.open("wb") as f:
-        np.savez(f, format=np.array(_FORMAT), t=np.array(float(t)), scenario=np.array(str(scenario)),
-                 fine=_geometry(detected_map.fine), coarse=_geometry(detected_map.coarse),
-                 detected=np.packbits(detected_map.detected.ravel()),
-                 explored=np.packbits(detected_map.explored.ravel()))
+        # (numpy 2's stubs take **arrays as possibly its allow_pickle, which numpy 1.26, Ubuntu 24.04's, lacks)
+        np.savez(f, **arrays)  # type: ignore[arg-type]
     os.replace(tmp, path)
 
 
-def load_maps(path: str | Path, detected_map: DetectedMap, *, scenario: str = "") -> float:
-    """Set the map's ``detected`` and ``explored`` rasters from a file of :func:`save_maps`; returns its time.
+class Resumed(NamedTuple):
+    """What :func:`load_maps` read besides the maps.
+
+    Attributes
+    ----------
+    t : float
+        When the checkpoint was written (s, the controller's clock).
+    seats : (N,) int or None
+        The seats of the agents asked for; None when the file has none, or has them for other agents.
+    """
+
+    t: float
+    seats: np.ndarray | None
+
+
+def load_maps(path: str | Path, detected_map: DetectedMap, *, scenario: str = "",
+              agents: Sequence[str] = ()) -> Resumed:
+    """Set the map's ``detected`` and ``explored`` rasters from a file of :func:`save_maps`.
 
     A checkpoint of another scenario (its name, when both are given) is refused like one of other rasters.
+    Its seats come back when they are of ``agents`` (the same names in the same order).
 
     Raises
     ------
@@ -80,10 +111,15 @@ def load_maps(path: str | Path, detected_map: DetectedMap, *, scenario: str = ""
             t = float(z["t"])
             det = np.unpackbits(z["detected"], count=detected_map.detected.size).astype(bool)
             expl = np.unpackbits(z["explored"], count=detected_map.explored.size).astype(bool)
+            seats = None
+            if "seats" in z.files and [str(a) for a in z["agents"]] == [str(a) for a in agents]:
+                seats = np.asarray(z["seats"], dtype=np.intp)
+                if seats.shape != (len(agents),) or np.any((seats < -1) | (seats >= detected_map.detected.size)):
+                    raise StateError(f"{path}: its seats are not cells of this map")
     except FileNotFoundError:
         raise
     except (OSError, KeyError, ValueError, zipfile.BadZipFile) as exc:
         raise StateError(f"{path}: not a controller checkpoint ({' '.join(str(exc).split())})") from None
     detected_map.detected = det.reshape(detected_map.detected.shape)
     detected_map.explored = expl.reshape(detected_map.explored.shape)
-    return t
+    return Resumed(t, seats)

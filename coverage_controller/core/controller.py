@@ -180,6 +180,26 @@ class CoverageController:
                          period=config.period, workspace=config.workspace, settings=config.cbf,
                          extra_rows=self.extra_rows)
 
+    @property
+    def seats(self) -> np.ndarray:
+        """(N,) int: per agent, a fine-raster cell of the cluster last step seated it on (-1: exploring, or
+        not allocated); a step maps it to that step's cluster labels.  A copy."""
+        return self._prev_cell.copy()
+
+    def restore_seats(self, seats: np.ndarray) -> None:
+        """Take the seats of :attr:`seats` (a checkpoint's) as last step's allocation.
+
+        Raises
+        ------
+        StateError
+            Not (N,) integers from -1 to the number of fine cells - 1.
+        """
+        cells = np.asarray(seats)
+        if (cells.shape != (self.n,) or not np.issubdtype(cells.dtype, np.integer)
+                or np.any((cells < -1) | (cells >= self.fine.shape[0] * self.fine.shape[1]))):
+            raise StateError(f"seats must be {self.n} fine-raster cells or -1, got {cells!r}")
+        self._prev_cell[:] = cells
+
     def reconfigure(self, config: ControllerConfig) -> None:
         """Take new settings at run time, keeping the detected map and the agents' state.
 

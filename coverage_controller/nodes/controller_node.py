@@ -147,8 +147,8 @@ PEER_PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("graph_check_period", float, 1.0, "how often (wall s) the publishers of every agent's pose, "
               "detection and cmd_vel topics are counted (a second one is named in a warning); 0: never",
               read_only=True),
-    ParamSpec("state_file", str, "", "write the detected and explored maps to this file every checkpoint_period "
-              "and resume from it on start (empty: no checkpoint)", read_only=True),
+    ParamSpec("state_file", str, "", "write the detected and explored maps and the allocation's seats to this "
+              "file every checkpoint_period and resume from it on start (empty: no checkpoint)", read_only=True),
     ParamSpec("checkpoint_period", float, 1.0, "seconds (wall) between checkpoints of a changed map",
               read_only=True),
 )
@@ -654,31 +654,37 @@ class ControllerNode(Node):
                             f"period {period:g} s); {cause}")
 
     def _resume(self) -> None:
-        """Read the checkpoint of ``state_file`` (if any) into the detected map."""
+        """Read the checkpoint of ``state_file`` (if any) into the detected map and the allocation's seats."""
         if not self.state_file:
             return
         m = self.core.map
         try:
-            t = load_maps(self.state_file, m, scenario=self._scenario_name)
+            t, seats = load_maps(self.state_file, m, scenario=self._scenario_name, agents=self.agents)
         except FileNotFoundError:
             self.get_logger().info(f"no checkpoint in {self.state_file} yet: starting with an empty map")
             return
         except StateError as exc:
             self.get_logger().warn(f"not resuming: {exc}; starting with an empty map")
             return
+        if seats is not None:
+            self.core.restore_seats(seats)
         explored = int(np.count_nonzero(m.explored & m.coarse.inside))
         self.get_logger().info(
             f"resumed the maps of {self.state_file} (written at t = {t:.2f} s): {len(m.detected_index())} detected "
-            f"cells, {explored} of {int(np.count_nonzero(m.coarse.inside))} exploration cells explored")
+            f"cells, {explored} of {int(np.count_nonzero(m.coarse.inside))} exploration cells explored; "
+            + (f"{int(np.count_nonzero(seats >= 0))} agents' seats" if seats is not None else
+               "no seats of these agents (allocating afresh)"))
 
     def _checkpoint(self) -> None:
-        """Write the maps to ``state_file`` if they changed since the last checkpoint."""
+        """Write the maps and the seats to ``state_file`` if they changed since the last checkpoint."""
         m = self.core.map
-        key = hash((m.version, m.unexplored_area()))
+        seats = self.core.seats
+        key = hash((m.version, m.unexplored_area(), seats.tobytes()))
         if key == self._saved_version:
             return
         try:
-            save_maps(self.state_file, m, t=self._now(), scenario=self._scenario_name)
+            save_maps(self.state_file, m, t=self._now(), scenario=self._scenario_name, seats=seats,
+                      agents=self.agents)
         except OSError as exc:
             self._say("checkpoint", f"cannot write the checkpoint {self.state_file}: {exc}", level="error")
             return
