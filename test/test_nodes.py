@@ -257,33 +257,52 @@ def test_garbage_odometry_is_counted_and_dropped(graph) -> None:
     assert not np.isfinite(node.tracker.stamp[1])
 
 
+class SimRig:
+    """The simulator of paper_two_areas on its executor, and a fake controller on another: cmd_vel writers,
+    each agent's odometry to :meth:`on_odometry`'s callback, the /clock times in :attr:`clocks`."""
+
+    def __init__(self, context: Context, *, odom_qos: QoSProfile | int, clock_qos: QoSProfile | int,
+                 **parameters: object) -> None:
+        self.sim = SimAgentsNode(context=context, parameter_overrides=[
+            Parameter("scenario", value="paper_two_areas"), *(Parameter(k, value=v) for k, v in parameters.items())])
+        self.peer = Node("fake_controller", context=context)
+        self.names = self.sim.agents
+        self.cmd_pubs = [self.peer.create_publisher(Twist, f"/{a}/cmd_vel", AGENT_QOS) for a in self.names]
+        self.odom_qos = odom_qos
+        self.clocks: list[float] = []
+        self.peer.create_subscription(Clock, "/clock", lambda m: self.clocks.append(stamp_to_seconds(m.clock)),
+                                      clock_qos)
+        self.executors = [SingleThreadedExecutor(context=context), SingleThreadedExecutor(context=context)]
+        self.executors[0].add_node(self.sim)
+        self.executors[1].add_node(self.peer)
+
+    def on_odometry(self, callback: Callable[[str, Odometry], None]) -> None:
+        for a in self.names:
+            self.peer.create_subscription(Odometry, f"/{a}/odom", lambda m, a=a: callback(a, m), self.odom_qos)
+
+    def command(self, velocity: tuple[float, float, float]) -> None:
+        for p in self.cmd_pubs:
+            p.publish(velocity_to_twist(velocity, stamped=False))
+
+    def close(self) -> None:
+        for ex in self.executors:
+            ex.shutdown()
+        self.sim.destroy_node()
+        self.peer.destroy_node()
+
+
 def test_sim_node_integrates_commands_and_publishes_clock(ctx) -> None:
-    sim = SimAgentsNode(context=ctx, parameter_overrides=[
-        Parameter("scenario", value="paper_two_areas"), Parameter("real_time_factor", value=4.0),
-        Parameter("cmd_timeout", value=0.5)])
-    sim_ex = SingleThreadedExecutor(context=ctx)
-    sim_ex.add_node(sim)
-    peer = Node("fake_controller", context=ctx)
-    names = sim.agents
-    cmd_pubs = [peer.create_publisher(Twist, f"/{a}/cmd_vel", AGENT_QOS) for a in names]
+    rig = SimRig(ctx, odom_qos=AGENT_QOS, clock_qos=10, real_time_factor=4.0, cmd_timeout=0.5)
+    sim, names, clocks, executors = rig.sim, rig.names, rig.clocks, rig.executors
     odom: dict[str, Odometry] = {}
-    clocks: list[float] = []
-    for a in names:
-        peer.create_subscription(Odometry, f"/{a}/odom", lambda m, a=a: odom.__setitem__(a, m), AGENT_QOS)
-    peer.create_subscription(Clock, "/clock", lambda m: clocks.append(stamp_to_seconds(m.clock)), 10)
-    peer_ex = SingleThreadedExecutor(context=ctx)
-    peer_ex.add_node(peer)
+    rig.on_odometry(odom.__setitem__)
     try:
         # held at t = 0 until every cmd_vel has a publisher: poses flow, the clock does not
-        assert sim.holding and spin_until([sim_ex, peer_ex], lambda: len(odom) == len(names))
+        assert sim.holding and spin_until(executors, lambda: len(odom) == len(names))
         start = {a: odometry_to_pose(odom[a])[0] for a in names}
         np.testing.assert_allclose(start["agent_0"][:2], [3.0, 4.5])
-
-        def command() -> None:
-            for p in cmd_pubs:
-                p.publish(velocity_to_twist((0.2, 0.0, 0.0), stamped=False))
-
-        assert spin_until([sim_ex, peer_ex], lambda: bool(clocks) and clocks[-1] >= 1.0, between=command)
+        assert spin_until(executors, lambda: bool(clocks) and clocks[-1] >= 1.0,
+                          between=lambda: rig.command((0.2, 0.0, 0.0)))
         assert not sim.holding
         pose, _ = odometry_to_pose(odom["agent_0"])
         assert pose[0] > start["agent_0"][0] + 0.1 and pose[1] == pytest.approx(4.5)
@@ -292,41 +311,25 @@ def test_sim_node_integrates_commands_and_publishes_clock(ctx) -> None:
         # commands stop: after cmd_timeout of simulated time the agents stand still
         t_stop = clocks[-1]
         # (the simulator's own state: an odometry message in flight may be one step older than the world)
-        assert spin_until([sim_ex, peer_ex], lambda: clocks[-1] >= t_stop + 1.0)
+        assert spin_until(executors, lambda: clocks[-1] >= t_stop + 1.0)
         p1 = sim.world.positions[0].copy()
-        assert spin_until([sim_ex, peer_ex], lambda: clocks[-1] >= t_stop + 1.5)
+        assert spin_until(executors, lambda: clocks[-1] >= t_stop + 1.5)
         p2 = sim.world.positions[0].copy()
         np.testing.assert_allclose(p1, p2)
-        assert spin_until([sim_ex, peer_ex], lambda: odometry_to_pose(odom["agent_0"])[0][0] == pytest.approx(p2[0]))
+        assert spin_until(executors, lambda: odometry_to_pose(odom["agent_0"])[0][0] == pytest.approx(p2[0]))
     finally:
-        sim_ex.shutdown()
-        peer_ex.shutdown()
-        sim.destroy_node()
-        peer.destroy_node()
+        rig.close()
 
 
 def test_in_lockstep_the_sim_says_its_poses_again_until_the_controller_first_commands(ctx) -> None:
     """A controller's odometry readers are best effort: poses sent before they matched the simulator's writers
     are dropped unseen, though the simulator had matched them.  Until every agent has first been commanded the
     simulator sends the poses it waits on again (the same message) once a paced period; after that, never."""
-    sim = SimAgentsNode(context=ctx, parameter_overrides=[
-        Parameter("scenario", value="paper_two_areas"), Parameter("lockstep", value=True),
-        Parameter("lockstep_timeout", value=60.0)])
-    sim_ex = SingleThreadedExecutor(context=ctx)
-    sim_ex.add_node(sim)
-    peer = Node("fake_controller", context=ctx)
-    names = sim.agents
-    cmd_pubs = [peer.create_publisher(Twist, f"/{a}/cmd_vel", AGENT_QOS) for a in names]
     deep = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
-    stamps: dict[str, list[float]] = {a: [] for a in names}
-    clocks: list[float] = []
-    for a in names:
-        peer.create_subscription(Odometry, f"/{a}/odom",
-                                 lambda m, a=a: stamps[a].append(stamp_to_seconds(m.header.stamp)), deep)
-    peer.create_subscription(Clock, "/clock", lambda m: clocks.append(stamp_to_seconds(m.clock)), deep)
-    peer_ex = SingleThreadedExecutor(context=ctx)
-    peer_ex.add_node(peer)
-    executors = [sim_ex, peer_ex]
+    rig = SimRig(ctx, odom_qos=deep, clock_qos=deep, lockstep=True, lockstep_timeout=60.0)
+    sim, clocks, executors = rig.sim, rig.clocks, rig.executors
+    stamps: dict[str, list[float]] = {a: [] for a in rig.names}
+    rig.on_odometry(lambda a, m: stamps[a].append(stamp_to_seconds(m.header.stamp)))
     try:
         assert spin_until(executors, lambda: not sim.holding and bool(clocks))
         first = clocks[0]
@@ -334,19 +337,11 @@ def test_in_lockstep_the_sim_says_its_poses_again_until_the_controller_first_com
         # nobody commands: the time stays, and the poses of that time come again and again
         assert spin_until(executors, lambda: all(s.count(first) >= 3 for s in stamps.values()))
         assert set(clocks) == {first}
-
-        def command() -> None:
-            for p in cmd_pubs:
-                p.publish(velocity_to_twist((0.1, 0.0, 0.0), stamped=False))
-
-        assert spin_until(executors, lambda: len(set(clocks)) >= 2, between=command)
+        assert spin_until(executors, lambda: len(set(clocks)) >= 2, between=lambda: rig.command((0.1, 0.0, 0.0)))
         # commanded: waiting again once the commands in flight are used, the clock is said again, the poses not
         assert spin_until(executors, lambda: len(clocks) >= 5 and len(set(clocks[-5:])) == 1)
         last = clocks[-1]
         assert last > first
         assert all(s.count(last) == 1 for s in stamps.values()), {a: s.count(last) for a, s in stamps.items()}
     finally:
-        sim_ex.shutdown()
-        peer_ex.shutdown()
-        sim.destroy_node()
-        peer.destroy_node()
+        rig.close()

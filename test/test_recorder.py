@@ -84,6 +84,40 @@ class Graph:
         self.rclpy.try_shutdown(context=self.ctx)
 
 
+class InProcessRecorder:
+    """A recorder node in a context of its own beside the publishing :class:`Graph` ``g``: two DDS participants,
+    as two processes would be (one participant may not hold a Twist subscription and a TwistStamped
+    publisher of one topic)."""
+
+    def __init__(self, domain: int, bag_dir: Path, **parameters) -> None:
+        from rclpy.parameter import Parameter
+
+        self.g = Graph(domain)
+        self.r = Graph(domain, name="rt_recorder_host")
+        self.rec = RecorderNode(context=self.r.ctx, parameter_overrides=[
+            Parameter("bag_dir", value=str(bag_dir)), Parameter("scenario", value="paper_two_areas"),
+            *(Parameter(k, value=v) for k, v in parameters.items())])
+        self.r.executor.add_node(self.rec)
+
+    def spin_until(self, cond, what: str) -> None:
+        """Spin both contexts until ``cond()`` holds (60 s at most)."""
+        deadline = time.monotonic() + 60
+        while not cond():
+            assert time.monotonic() < deadline, f"timed out waiting for {what}"
+            self.g.executor.spin_once(timeout_sec=0.01)
+            self.r.executor.spin_once(timeout_sec=0.01)
+
+    def stop(self) -> None:
+        """The shutdown path of spin_node: drain, then close the bag."""
+        self.rec.on_shutdown(self.r.executor)
+
+    def close(self) -> None:
+        self.r.executor.remove_node(self.rec)
+        self.rec.destroy_node()
+        self.r.close()
+        self.g.close()
+
+
 def _qos(*, best_effort: bool = False, depth: int = 1000):
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -114,28 +148,14 @@ def test_recorder_in_process_records_every_message_and_describes_the_run(tmp_pat
     from coverage_interfaces.msg import CoverageStatus, Detection
     from geometry_msgs.msg import TwistStamped
     from nav_msgs.msg import Odometry
-    from rclpy.parameter import Parameter
     from rosgraph_msgs.msg import Clock
 
     domain, _ = graph(1)
-    # two contexts (two DDS participants, as two processes would be): one participant may not hold a
-    # Twist subscription and a TwistStamped publisher of one topic
-    g = Graph(domain)
-    r = Graph(domain, name="rt_recorder_host")
     bag_dir = tmp_path / "bag"
-    rec = RecorderNode(context=r.ctx, parameter_overrides=[
-        Parameter("bag_dir", value=str(bag_dir)), Parameter("scenario", value="paper_two_areas"),
-        Parameter("agents", value=["a0", "a1"]), Parameter("capture_parameters_of", value=["/rt_pub"]),
-        Parameter("discovery_period_s", value=0.1)])
-    r.executor.add_node(rec)
+    run = InProcessRecorder(domain, bag_dir, agents=["a0", "a1"], capture_parameters_of=["/rt_pub"],
+                            discovery_period_s=0.1)
+    g, rec, spin_until = run.g, run.rec, run.spin_until
     g.node.declare_parameter("gain", 1.5)
-
-    def spin_until(cond, what):
-        deadline = time.monotonic() + 60
-        while not cond():
-            assert time.monotonic() < deadline, f"timed out waiting for {what}"
-            g.executor.spin_once(timeout_sec=0.01)
-            r.executor.spin_once(timeout_sec=0.01)
 
     pubs = {
         "/a0/odom": g.node.create_publisher(Odometry, "/a0/odom", _qos()),
@@ -183,12 +203,9 @@ def test_recorder_in_process_records_every_message_and_describes_the_run(tmp_pat
         for k in range(rounds, rounds + burst):           # still in flight when the stop comes
             for topic, pub in pubs.items():
                 pub.publish(message(topic, k))
-        rec.on_shutdown(r.executor)                        # the shutdown path of spin_node: drain, then close
+        run.stop()
     finally:
-        r.executor.remove_node(rec)
-        rec.destroy_node()
-        r.close()
-        g.close()
+        run.close()
 
     report = validate(bag_dir)
     assert report.ok, report.summary()
@@ -216,26 +233,14 @@ def test_the_recorder_asks_for_parameters_only_once_a_nodes_services_answer(tmp_
     never answered, and the bag of a loaded two-team run had no controller parameters.  Here the node is
     first present without its services (``start_parameter_services=False``), then comes back with them."""
     import rclpy
-    from rclpy.parameter import Parameter
 
     domain, _ = graph(40)
-    g = Graph(domain)
-    r = Graph(domain, name="rt_recorder_host")
     bag_dir = tmp_path / "bag"
-    rec = RecorderNode(context=r.ctx, parameter_overrides=[
-        Parameter("bag_dir", value=str(bag_dir)), Parameter("scenario", value="paper_two_areas"),
-        Parameter("agents", value=["a0"]), Parameter("capture_parameters_of", value=["/late_params", "/absent"]),
-        Parameter("discovery_period_s", value=0.05)])
-    r.executor.add_node(rec)
+    run = InProcessRecorder(domain, bag_dir, agents=["a0"], capture_parameters_of=["/late_params", "/absent"],
+                            discovery_period_s=0.05)
+    g, rec, spin_until = run.g, run.rec, run.spin_until
     mute = rclpy.create_node("late_params", context=g.ctx, start_parameter_services=False)
     g.executor.add_node(mute)
-
-    def spin_until(cond, what):
-        deadline = time.monotonic() + 60
-        while not cond():
-            assert time.monotonic() < deadline, f"timed out waiting for {what}"
-            g.executor.spin_once(timeout_sec=0.01)
-            r.executor.spin_once(timeout_sec=0.01)
 
     def present() -> bool:
         return "late_params" in [name for name, _ in rec.get_node_names_and_namespaces()]
@@ -251,12 +256,9 @@ def test_the_recorder_asks_for_parameters_only_once_a_nodes_services_answer(tmp_
         talker.declare_parameter("gain", 2.5)
         g.executor.add_node(talker)
         spin_until(lambda: "/late_params" in rec._captured, "the parameters of the node with its services")
-        rec.on_shutdown(r.executor)
+        run.stop()
     finally:
-        r.executor.remove_node(rec)
-        rec.destroy_node()
-        r.close()
-        g.close()
+        run.close()
     with BagReader(bag_dir) as bag:
         desc = bag.metadata()
     assert json.loads(desc.metadata["parameters:/late_params"]["gain"]) == 2.5
