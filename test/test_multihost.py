@@ -63,6 +63,7 @@ class Split:
     t: np.ndarray
     positions: np.ndarray
     link: dict[str, int]
+    wall_clock: bool
 
     def moving(self) -> np.ndarray:
         """Per sample interval: whether any agent moved (true positions)."""
@@ -111,7 +112,7 @@ def split_run(lan: Lan, out: Path, *, scenario: str = "paper_two_areas", duratio
     with np.load(out / "run.npz") as z:
         t, positions = z["t"], z["positions"]
     return Split(out=out, metrics=result["metrics"], faults=result["faults"], t=t, positions=positions,
-                 link={k: after[k] - before[k] for k in after})
+                 link={k: after[k] - before[k] for k in after}, wall_clock=wall_clock)
 
 
 def _udp_errors(host: Host) -> dict[str, int]:
@@ -163,31 +164,53 @@ def report(name: str, run: Split, **figures: Any) -> None:
 
 
 def explorers_at_end(run: Split) -> list[str]:
-    """The agents the controller's last recorded step sent exploring (assignment -1)."""
+    """The agents the controller's last recorded step sent exploring (assignment -1).
+
+    Only agents the step had in hand count: a stale, missing, uncontrolled or inconsistent agent also has
+    assignment -1, because it takes no part in the allocation, and such an agent short of sensing is one a
+    fault lost.
+    """
     with BagReader(run.out / "bag") as reader:
         last = None
         for m in reader.messages(topics=["/coverage/status"]):
             last = m.message
     assert last is not None, "no /coverage/status in the bag"
-    return [a for a, seat in zip(last.agents, last.assignment) if seat < 0]
+    out_of_hand = {*last.stale_agents, *last.missing_agents, *last.uncontrolled_agents, *last.inconsistent_agents}
+    return [a for a, seat in zip(last.agents, last.assignment) if seat < 0 and a not in out_of_hand]
 
 
-def covered_safely(run: Split, targets: list[int], *, short_by: int = 0) -> None:
-    """Nobody within d_min, every child exited 0, and every agent sensing its share (``short_by``: all but).
+def every_pose_after(run: Split) -> float | None:
+    """Seconds from the controller's first recorded step to its first with a pose of every agent."""
+    with BagReader(run.out / "bag") as reader:
+        first = None
+        for m in reader.messages(topics=["/coverage/status"]):
+            stamp = m.message.header.stamp.sec + m.message.header.stamp.nanosec * 1e-9
+            first = stamp if first is None else first
+            if not m.message.missing_agents:
+                return stamp - first
+    return None
 
-    An agent short of sensing must be one the allocation sends exploring, never one a fault lost: while the
-    unexplored area is large enough the exploration bucket keeps a seat (``explore_weight``), and whether
-    the last seat goes to it turns on a rounding (docs/multihost.md, "A fault mid-allocation").
+
+def covered_safely(run: Split, targets: list[int]) -> None:
+    """Nobody within d_min, every child exited 0, and every agent sensing its share.
+
+    On the wall clock one agent may be short of sensing if the controller's last step sends it exploring:
+    while the unexplored area is large enough the exploration bucket keeps a seat (``explore_weight``), and
+    whether an agent is still uncommitted when the targets stop needing it turns on a timeline that a busy
+    machine moves (docs/multihost.md, "A fault mid-allocation"). A lockstep run is the same every time and
+    must reach ``targets`` exactly.
     """
     m = run.metrics
     summary = {k: m[k] for k in ("all_sensing", "sensing_at_end", "agents_per_target", "min_pairwise_distance_m",
                                  "d_min_violations", "exit_codes")}
     assert m["min_pairwise_distance_m"] >= m["d_min_m"] and m["d_min_violations"] == 0, summary
-    assert m["sensing_at_end"] >= sum(targets) - short_by, summary
-    if m["sensing_at_end"] < sum(targets):
+    short = sum(targets) - m["sensing_at_end"]
+    assert short <= (1 if run.wall_clock else 0), summary
+    if short:
         explorers = explorers_at_end(run)
-        assert len(explorers) >= sum(targets) - m["sensing_at_end"], (explorers, summary)
-    if short_by == 0:
+        assert len(explorers) >= short, (explorers, summary)
+        assert all(got >= want - 1 for got, want in zip(m["agents_per_target"], targets)), summary
+    else:
         assert m["agents_per_target"] == targets, summary
     assert all(code == 0 for code in m["exit_codes"].values()), summary
 
@@ -244,7 +267,7 @@ def test_split_graph_reaches_the_paper_outcome_and_the_base_records_every_topic(
 def test_a_link_down_for_2_s_stops_the_robots_holds_them_stale_and_the_team_resumes(
         lan: Lan, tmp_path: Path, host: str) -> None:
     run = split_run(lan, tmp_path / "run", faults=[{"kind": "link", "host": host, "at": FAULT_AT, "for_s": 2.0}])
-    covered_safely(run, [5, 5], short_by=1)       # [4, 5] and one explorer in one CI run of about ten
+    covered_safely(run, [5, 5])
     (fault,) = run.faults
     assert fault["state"] == "done"
     stop, resume = run.stop_and_resume(fault["t_start"], fault["t_end"])
@@ -267,8 +290,8 @@ def test_the_controller_killed_and_restarted_on_the_base_stops_the_robots_and_re
                                                     "down_s": 1.0}],
                     node_parameters={"controller": {"state_file": str(tmp_path / "controller_state.npz")}})
     # the maps and the seats resume as of the last checkpoint (checkpoint_period 1 s before the kill): what the
-    # allocation did since is lost, and one agent short is allowed if the last status sends it exploring
-    covered_safely(run, [5, 5], short_by=1)
+    # allocation did since is lost
+    covered_safely(run, [5, 5])
     (fault,) = run.faults
     stop, resume = run.stop_and_resume(fault["t_start"], fault["t_start"] + fault["down_s"])
     assert stop is not None and stop <= CMD_TIMEOUT + 2 * DT, (stop, fault)
@@ -283,12 +306,17 @@ def test_the_controller_killed_and_restarted_on_the_base_stops_the_robots_and_re
 
 def test_a_robot_host_joining_10_s_late_is_discovered_and_the_run_starts_then(lan: Lan, tmp_path: Path) -> None:
     run = split_run(lan, tmp_path / "run", sim_prefix=["sh", "-c", 'sleep 10 && exec "$@"', "sh"])
+    # here the controller had every pose 0.07 s after its first step and seated its last explorer at 14.6 s;
+    # a busy machine moves that timeline, and one CI run ended [4, 5] (covered_safely allows it for an explorer)
     covered_safely(run, [5, 5])
     matched = run.metrics["graph_matched_after_s"]
     assert matched > 10.0, matched
     assert "waiting for poses of 10 agents" in run.log("controller")
+    every_pose = every_pose_after(run)
+    assert every_pose is not None, "no step of the controller had a pose of every agent"
     bag_ok(run.out / "bag")
-    report("robots 10 s late", run, graph_matched_after_s=matched, bag=bag_loss(run.out / "bag", 10))
+    report("robots 10 s late", run, graph_matched_after_s=matched, every_pose_after_s=round(every_pose, 3),
+           bag=bag_loss(run.out / "bag", 10))
 
 
 # ---------------------------------------------------------------------------------------- loss and delay
@@ -302,7 +330,7 @@ def test_loss_on_the_robots_link_keeps_the_team_safe(lan: Lan, tmp_path: Path, p
     # of 2 runs, and at 5 and 20 % with the loss from the start: all but one sensing is what is required
     run = split_run(lan, tmp_path / "run", faults=[{"kind": "loss", "host": "robots", "at": FAULT_AT,
                                                     "percent": percent}])
-    covered_safely(run, [5, 5], short_by=1)
+    covered_safely(run, [5, 5])
     dropped = lan["robots"].run(["nft", "list", "table", "netdev", "covloss"]).stdout
     assert "packets 0 " not in dropped, dropped
     # the recorder and the controller are separate readers: each repairs its own losses, and what the recorder
