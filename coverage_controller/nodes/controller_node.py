@@ -16,10 +16,9 @@ other nodes on the domain (a second pose source, foreign commands, a ``/clock`` 
 from __future__ import annotations
 
 import math
-import re
 import sys
 import time
-from collections import Counter, deque
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import replace
 from functools import partial
@@ -40,9 +39,8 @@ from visualization_msgs.msg import MarkerArray
 from ..core.checkpoint import load_maps, save_maps
 from ..core.controller import CoverageController, StepDiagnostics
 from ..core.errors import ConfigError, StateError
-from ..core.geometry import closest_pair
-from ..core.health import AgentTracker, PeerChecks, TrackState
-from ..core.loop import ControlLoop, LoopStep, PoseVerdict, RefusedReport
+from ..core.health import AgentTracker, PeerChecks
+from ..core.loop import ControlLoop, PoseVerdict, RefusedReport
 from ..core.robot_model import HOLONOMIC, RobotModel
 from ..interface.detection import detection_origin, detection_problem, report_from_cdr
 from ..interface.frames import base_link
@@ -75,6 +73,7 @@ from ..interface.runtime import guard_clock, spin_node, stream_events
 from ..interface.status import diagnostics_message, status_message
 from ..interface.twist import twist_cdr
 from ..interface.viz import coverage_markers, density_grid
+from .events import StepEvents
 
 __all__ = ["ControllerNode", "NODE_PARAMETERS", "PEER_PARAMETERS", "SCENARIO_PARAMETER", "main", "parameter_names",
            "parameter_specs"]
@@ -174,10 +173,6 @@ BEHIND_MIN_S = 0.25
 GRAPH_TOPICS_PER_CHECK = 60
 
 
-def _any(mask: np.ndarray | None) -> bool:
-    return mask is not None and bool(np.any(mask))
-
-
 def parameter_specs() -> dict[str, ParamSpec]:
     """Every parameter the node declares (besides rclpy's own ``use_sim_time``), by name."""
     return {s.name: s for s in (SCENARIO_PARAMETER, *NODE_PARAMETERS, *PEER_PARAMETERS, *CONTROLLER_TABLE)}
@@ -211,34 +206,6 @@ def _peer_checks(v: dict[str, Any]) -> PeerChecks:
     return PeerChecks(pose_jump_tolerance=v["pose_jump_tolerance"], consistent_after=v["consistent_after"],
                       follow_window=v["follow_window"], follow_tolerance=v["follow_tolerance"],
                       detection_tolerance=v["detection_tolerance"], evade_horizon=v["evade_horizon"])
-
-
-class Throttle:
-    """One throttle per cause: a line per ``period_s`` per key, with the count of those held back since.
-
-    rclpy's ``throttle_duration_sec`` throttles a call site: one shared
-    5 s throttle hid 129 empty-frame drops behind other warnings.
-    """
-
-    def __init__(self, log: Any) -> None:
-        self._log = log
-        self._last: dict[str, float] = {}
-        self._held: Counter[str] = Counter()
-
-    def __call__(self, key: str, text: str, *, period_s: float = 5.0, level: str = "warn") -> bool:
-        now = time.monotonic()
-        if now - self._last.get(key, -math.inf) < period_s:
-            self._held[key] += 1
-            return False
-        self._last[key] = now
-        held = self._held.pop(key, 0)
-        getattr(self._log, level)(text + (f" ({held} more since the last such line)" if held else ""))
-        return True
-
-
-def _cause(text: str) -> str:
-    """A throttle key: the text with its numbers taken out (one key per kind of message, not per value)."""
-    return re.sub(r"[-+]?\d+(\.\d+)?(e[-+]?\d+)?", "#", text)
 
 
 def _node_value_problem(key: str, value: Any) -> str:
@@ -319,15 +286,16 @@ class ControllerNode(Node):
                                 future_stamp_tolerance=v["future_stamp_tolerance"], checks=checks)
         self._workspace = shapely.Polygon(config.workspace)
         shapely.prepare(self._workspace)
-        self._say = Throttle(self.get_logger())
         self.state_file: str = peer["state_file"]
         self._resume()
 
         # ---- state written by the callbacks (convert, then hand to the loop)
         self._pose_wall = np.full(self.n, np.nan)          # perf_counter() of the latest pose callback
         self._new_pose = np.zeros(self.n, dtype=bool)      # a pose arrived since the last step
-        self.drops: Counter[str] = Counter()
-        self.counts: Counter[str] = Counter()
+        self.events = StepEvents(log=self.get_logger(), agents=self.agents, hint=self._publisher_hint)
+        self.counts = self.events.counts                   # named counters, on /diagnostics
+        self.drops = self.events.drops                     # refused messages per kind of reason
+        self._say = self.events.say
         self.steps = 0
         self.last_latency_ms = math.nan
         self.step_wall: deque[float] = deque(maxlen=4096)
@@ -336,13 +304,8 @@ class ControllerNode(Node):
         self._last_viz = -math.inf
         self._last_step_t = -math.inf                      # node clock at the last step
         self._due_wall: float | None = None                # perf_counter() since a sim-time step waits for poses
-        self._stale_prev: tuple[int, ...] = ()
-        self._dropped_prev: tuple[int, ...] = ()
-        self._stale_logged: dict[tuple[int, str], float] = {}   # (agent, change): monotonic time last logged
         # ---- the other nodes (docs/faults.md)
         self._det_raw: dict[int, bytes] = {}               # newest checked detection bytes of each agent, decoded
-        self._held_prev: dict[str, tuple[int, ...]] = {"inconsistent": (), "uncontrolled": ()}   # at the step
-        self._refused_report_t: dict[int, float] = {}      # agent -> monotonic time its refused report was warned
         self._hold_until = -math.inf                       # node clock until which every agent is held (a /clock)
         self._hold_why = ""
         self._arrivals = np.zeros((2, self.n), dtype=np.int64)   # messages per (pose, detection) x agent
@@ -416,14 +379,6 @@ class ControllerNode(Node):
     def _now(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
 
-    def _drop(self, what: str, *, bad_stamp: bool = False, detail: str = "") -> None:
-        """Count a refused message under ``what`` (its kind of reason) and warn, one throttle per kind."""
-        self.drops[what] += 1
-        self.counts["dropped_messages"] += 1
-        if bad_stamp:
-            self.counts["bad_stamps"] += 1
-        self._say(_cause(what), f"dropped {what}{detail} ({self.counts['dropped_messages']} dropped so far)")
-
     def _note_clock(self, now: float) -> None:
         """Detect a clock that went back (a restarted simulation, a reset bag, a stray /clock): every agent stale
         until its next pose (the loop ages the old timeline's poses past stale_timeout) and held still until
@@ -467,23 +422,6 @@ class ControllerNode(Node):
         self._hold_why = ""
         return ""
 
-    def _log_stamp(self, i: int, note: str, stamp: float | None, now: float) -> None:
-        """Count and warn about a pose whose stamp the loop's stamp policy did not take as it is."""
-        if note in ("unstamped", "future"):
-            self.counts["bad_stamps"] += 1
-        if note == "unstamped":
-            self._say(f"unstamped:{i}", f"pose of {self.agents[i]} has a zero (unset) stamp: using the receipt time "
-                                        f"({self.counts['bad_stamps']} bad stamps so far)")
-        elif note == "future" and stamp is not None:
-            self._say(f"future:{i}",
-                      f"pose of {self.agents[i]} is stamped {stamp - now:.3f} s in the future: clocks not "
-                      f"synchronised? using the receipt time ({self.counts['bad_stamps']} bad stamps so far)")
-        elif note == "late" and stamp is not None:
-            self.counts["late_poses"] += 1
-            self._say(f"late:{i}",
-                      f"pose of {self.agents[i]} arrives {now - stamp:.3f} s old (stale_timeout "
-                      f"{self.tracker.stale_timeout:g} s): the agent is stale; clock skew or use_sim_time mismatch?")
-
     def _publisher_hint(self, i: int, kind: str) -> str:
         """``"; 2 publishers on /agent_3/odom: /a, /b"`` when an agent's topic has more than one publisher."""
         topic = self.resolve_topic_name(agent_name(self.agents[i], kind))
@@ -502,14 +440,14 @@ class ControllerNode(Node):
     def _refused_pose(self, i: int, verdict: PoseVerdict) -> None:
         agent = self.agents[i]
         if verdict.refused == "older":
-            self._drop(f"pose of {agent}: stamped before its previous pose", bad_stamp=True,
+            self.events.drop(f"pose of {agent}: stamped before its previous pose", bad_stamp=True,
                        detail=f" ({verdict.previous - verdict.time:.3f} s before it"
                               f"{self._publisher_hint(i, self._pose_kind)})")
             return
         c = verdict.check
         assert c is not None
         self.counts["implausible_poses"] += 1
-        self._drop(f"pose of {agent}: farther from its last pose than it can have moved",
+        self.events.drop(f"pose of {agent}: farther from its last pose than it can have moved",
                    detail=f" ({c.jump:.2f} m in {c.elapsed:.3f} s, at most {c.allowed:.2f} m"
                           f"{self._publisher_hint(i, self._pose_kind)}): {agent} held still as an obstacle until "
                           f"its poses are consistent for {self.loop.monitor.checks.consistent_after:g} s")
@@ -518,7 +456,7 @@ class ControllerNode(Node):
         self._arrivals[0, i] += 1
         pose, stamp, why = pose_from_cdr(data, msg_type=self._pose_type, expected_frame=self.world_frame)
         if pose is None:
-            self._drop(f"pose of {self.agents[i]}: {why}")
+            self.events.drop(f"pose of {self.agents[i]}: {why}")
             return
         now = self._now()
         self._note_clock(now)
@@ -526,10 +464,10 @@ class ControllerNode(Node):
         verdict = self.loop.pose(i, pose, stamp, now)
         if not verdict.accepted:
             if verdict.note in ("unstamped", "future"):
-                self._log_stamp(i, verdict.note, stamp, now)
+                self.events.stamp(i, verdict.note, stamp, now, stale_timeout=self.tracker.stale_timeout)
             self._refused_pose(i, verdict)
             return
-        self._log_stamp(i, verdict.note, stamp, now)
+        self.events.stamp(i, verdict.note, stamp, now, stale_timeout=self.tracker.stale_timeout)
         if verdict.check is not None and verdict.check.reanchored:
             self.get_logger().warn(
                 f"{self.agents[i]}: its poses now come from {verdict.check.jump:.2f} m away, and those of the old "
@@ -552,7 +490,7 @@ class ControllerNode(Node):
         self._arrivals[1, i] += 1
         why = detection_problem(data, expected_agent=self.agents[i], expected_frame=self.world_frame)
         if why is not None:
-            self._drop(f"detection of {self.agents[i]}: {why}")
+            self.events.drop(f"detection of {self.agents[i]}: {why}")
             return
         # its origin checked against the agent's pose now (the loop checks the one it folds again): a report of
         # another place must be said even when a newer one of the agent's own replaces it before the step
@@ -562,7 +500,7 @@ class ControllerNode(Node):
             ok, distance, allowed = self.loop.monitor.report_check(
                 i, origin, (stamp_ns if stamp_ns else self.get_clock().now().nanoseconds) * 1e-9)
             if not ok:
-                self._refused_report(RefusedReport(i, origin, distance, allowed))
+                self.events.refused_report(RefusedReport(i, origin, distance, allowed))
                 return
         if i in self._det_raw:
             self.counts["superseded_detections"] += 1
@@ -579,7 +517,7 @@ class ControllerNode(Node):
                 self.drops[f"polygons of {self.agents[i]}"] += bad
                 self.counts["dropped_polygons"] += bad
             if report is None:
-                self._drop(f"detection of {self.agents[i]}: {why}")
+                self.events.drop(f"detection of {self.agents[i]}: {why}")
                 continue
             # the loop keeps only the latest report of each agent until the step
             self.loop.report(i, report, stamp_ns if stamp_ns else self.get_clock().now().nanoseconds)
@@ -863,13 +801,14 @@ class ControllerNode(Node):
         self._decode_detections()
         out = self.loop.step(t, actuation_delay=delay, hold=self._hold_reason(t))
         self._publish_commands(out.velocities, stamp)     # commands first, everything else after
-        self._report_peers(out)
+        self.events.peers(out, checks=self.loop.monitor.checks, residual=self.loop.monitor.residual,
+                          max_speed=self.core.config.max_speed)
         if out.diagnostics is None:
             self.counts["step_errors"] += 1
             self.get_logger().error(f"controller step failed, every agent stopped: {out.error}",
                                     throttle_duration_sec=1.0)
             return
-        self._report_outputs(out.non_finite, out.clamped)
+        self.events.outputs(out.non_finite, out.clamped)
         diag, state = out.diagnostics, out.state
         wall_pub = time.perf_counter()
         heard = self._pose_wall[np.isfinite(self._pose_wall)]
@@ -877,7 +816,7 @@ class ControllerNode(Node):
         self._compute.append(max(self._now() - t, 0.0))
         self._step_wall_s.append(wall_pub - wall0)
         self.steps += 1
-        self._report_events(state, diag)
+        self.events.step(state, diag, config=self.core.config, workspace=self._workspace)
         stale = [self.agents[i] for i in state.stale]
         missing = [self.agents[i] for i in sorted(state.missing + state.dropped)]
         # what this step consumed is named in its status, so that a recording re-runs on exactly these inputs
@@ -891,8 +830,9 @@ class ControllerNode(Node):
             inconsistent=[self.agents[i] for i in state.inconsistent],
             uncontrolled=[self.agents[i] for i in state.uncontrolled], hold=out.hold, executor_lag_s=self._lag,
             overload=self._overload))
+        held = diag.held is not None and bool(diag.held.any())
         self.diag_pub.publish(diagnostics_message(
-            name=self._diagnostic_name, stamp=stamp, ok=bool(diag.qp_ok and state.active.all() and not _any(diag.held)),
+            name=self._diagnostic_name, stamp=stamp, ok=bool(diag.qp_ok and state.active.all() and not held),
             message=diag.qp_status,
             values={"step": self.steps, "step_time_ms": diag.step_time_s * 1e3,
                     "node_step_time_ms": (wall_pub - wall0) * 1e3,
@@ -904,119 +844,6 @@ class ControllerNode(Node):
         if t - self._last_viz >= self.viz_period - 1e-9 or t < self._last_viz:
             self._last_viz = t
             self._publish_viz(state.positions, diag, stamp)
-
-    def _report_outputs(self, non_finite: np.ndarray, clamped: np.ndarray) -> None:
-        """Count and log what the output guard changed (a bug either way: the CBF-QP keeps the limits)."""
-        if non_finite.any():
-            self.counts["non_finite_outputs"] += int(non_finite.sum())
-            self.get_logger().error(f"non-finite command for {[self.agents[i] for i in np.flatnonzero(non_finite)]}: "
-                                    "sent zero instead", throttle_duration_sec=1.0)
-        if clamped.any():
-            self.counts["clamped_outputs"] += int(clamped.sum())
-            self.get_logger().error(f"command beyond the speed limits for {int(clamped.sum())} agents: clamped "
-                                    "(a bug: the CBF-QP keeps the limits)", throttle_duration_sec=1.0)
-
-    def _report_peers(self, out: LoopStep) -> None:
-        """Count and log (once per change, one throttle per cause) what the loop's peer checks held or refused."""
-        log = self.get_logger()
-        checks = self.loop.monitor.checks
-        for ref in out.refused_reports:
-            self._refused_report(ref)
-        state = out.state
-        self.counts["inconsistent_steps"] += int(bool(state.inconsistent))
-        self.counts["uncontrolled_steps"] += int(bool(state.uncontrolled))
-        self.counts["held_steps"] += int(bool(out.hold))
-        for kind, now in (("inconsistent", state.inconsistent), ("uncontrolled", state.uncontrolled)):
-            before = self._held_prev[kind]
-            if now == before:
-                continue
-            went = sorted(set(now) - set(before))
-            back = sorted(set(before) - set(now))
-            self._held_prev[kind] = now
-            if went and kind == "uncontrolled":
-                for i in went:
-                    r = float(np.hypot(*self.loop.monitor.residual[i]))
-                    log.warn(f"{self.agents[i]} is not following its commands ({r:.2f} m off what it was commanded "
-                             f"over about {checks.follow_window:g} s{self._publisher_hint(i, 'cmd_vel')}): zero "
-                             f"command, an obstacle that may move at {self.core.config.max_speed:g} m/s, until it "
-                             f"follows for {checks.consistent_after:g} s")
-            elif went:
-                names = ", ".join(self.agents[i] for i in went)
-                log.warn(f"held still as obstacles, their poses inconsistent: {names}")
-            if back:
-                what = "following its commands again" if kind == "uncontrolled" else "poses consistent again"
-                log.info(f"{what}: {', '.join(self.agents[i] for i in back)}")
-
-    def _refused_report(self, ref: RefusedReport) -> None:
-        """Count a report dropped for its origin; warn once per agent and episode (again after 10 s without one)."""
-        i, agent = ref.agent, self.agents[ref.agent]
-        self.counts["implausible_reports"] += 1
-        self.drops[f"detection of {agent}: origin farther from its pose than it can have moved"] += 1
-        self.counts["dropped_messages"] += 1
-        wall = time.monotonic()
-        if wall - self._refused_report_t.get(i, -math.inf) >= 10.0:
-            unset = " (left at 0, 0: a driver that never sets it?)" if ref.origin == (0.0, 0.0) else ""
-            self.get_logger().warn(
-                f"dropped a detection of {agent}: its origin ({ref.origin[0]:.2f}, {ref.origin[1]:.2f}){unset} is "
-                f"{ref.distance:.2f} m from {agent}'s tracked pose (at most {ref.allowed:.2f} m)"
-                f"{self._publisher_hint(i, 'detection')}")
-        self._refused_report_t[i] = wall
-
-    def _report_events(self, state: TrackState, diag: StepDiagnostics) -> None:
-        """Log (throttled) and count what users must hear about: fallbacks, stale agents, near misses, escapes."""
-        log = self.get_logger()
-        cfg = self.core.config
-        if not diag.qp_ok:
-            self.counts["qp_fallbacks"] += 1
-            log.error(f"CBF-QP not solved ({diag.qp_status}): every agent stopped "
-                      f"({self.counts['qp_fallbacks']} fallbacks so far)", throttle_duration_sec=1.0)
-        elif _any(diag.held):
-            self.counts["qp_held_steps"] += 1
-            names = ", ".join(self.agents[i] for i in np.flatnonzero(diag.held))
-            log.warn(f"CBF-QP: no command meets the rows of {names} ({diag.qp_status}): held still, the others "
-                     f"move ({self.counts['qp_held_steps']} such steps so far)", throttle_duration_sec=1.0)
-        if state.stale != self._stale_prev or state.dropped != self._dropped_prev:
-            # one line per step on a change; an agent flapping is named at most once a second per kind of change
-            wall = time.monotonic()
-            was_out = set(self._stale_prev) | set(self._dropped_prev)
-            now_out = set(state.stale) | set(state.dropped)
-            changes = {"stale": set(state.stale) - was_out, "dropped": set(state.dropped) - set(self._dropped_prev),
-                       "fresh": was_out - now_out}      # a dropped agent heard again is fresh again too
-
-            def named(kind: str) -> list[int]:
-                return sorted(i for i in changes[kind] if wall - self._stale_logged.get((i, kind), -math.inf) >= 1.0)
-
-            went, lost, back = named("stale"), named("dropped"), named("fresh")
-            parts = []
-            if went:
-                parts.append(f"stale (no pose for {cfg.stale_timeout:g} s): {', '.join(self.agents[i] for i in went)}"
-                             " - zero command, held as a growing obstacle")
-            if lost:
-                parts.append(f"dropped (no pose for {cfg.dropout_timeout:g} s): "
-                             f"{', '.join(self.agents[i] for i in lost)} - its obstacle stops growing")
-            if back:
-                parts.append(f"fresh again: {', '.join(self.agents[i] for i in back)}")
-            if parts:
-                log.warn("; ".join(parts))
-            self._stale_logged.update({(i, kind): wall for kind, ids in (("stale", went), ("dropped", lost),
-                                                                          ("fresh", back)) for i in ids})
-            self._stale_prev, self._dropped_prev = state.stale, state.dropped
-        pos = state.positions
-        known = np.all(np.isfinite(pos), axis=1)
-        pair = closest_pair(pos) if diag.min_distance < cfg.d_min - 1e-6 else None
-        if pair is not None:
-            self.counts["too_close_steps"] += 1
-            a, b, d = pair
-            log.error(f"{self.agents[a]} and {self.agents[b]} are {d:.3f} m apart, closer than "
-                      f"d_min {cfg.d_min:g} m: the CBF-QP is separating them", throttle_duration_sec=1.0)
-        act = state.active & known
-        if act.any():
-            inside = shapely.contains_xy(self._workspace, pos[act, 0], pos[act, 1])
-            if not inside.all():
-                self.counts["outside_steps"] += 1
-                out = [self.agents[i] for i in np.flatnonzero(act)[~inside]]
-                log.warn(f"outside the workspace: {', '.join(out)} - commanded back inside",
-                         throttle_duration_sec=2.0)
 
     def _publish_viz(self, positions: np.ndarray, diag: StepDiagnostics, stamp: Any) -> None:
         fine = self.core.fine
