@@ -32,9 +32,11 @@ import numpy as np
 import pytest
 
 from coverage_controller.bag.reader import BagReader
+from coverage_controller.scenarios import load_scenario
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from hosts import Host, Lan, unavailable
+from outcome import short_of_sensing
 
 ROOT = Path(__file__).resolve().parents[1]
 DRIVER = ROOT / "test" / "multihost_driver.py"
@@ -64,6 +66,7 @@ class Split:
     positions: np.ndarray
     link: dict[str, int]
     wall_clock: bool
+    scenario: str
 
     def moving(self) -> np.ndarray:
         """Per sample interval: whether any agent moved (true positions)."""
@@ -112,7 +115,8 @@ def split_run(lan: Lan, out: Path, *, scenario: str = "paper_two_areas", duratio
     with np.load(out / "run.npz") as z:
         t, positions = z["t"], z["positions"]
     return Split(out=out, metrics=result["metrics"], faults=result["faults"], t=t, positions=positions,
-                 link={k: after[k] - before[k] for k in after}, wall_clock=wall_clock)
+                 link={k: after[k] - before[k] for k in after}, wall_clock=wall_clock,
+                 scenario=scenario)
 
 
 def _udp_errors(host: Host) -> dict[str, int]:
@@ -163,22 +167,6 @@ def report(name: str, run: Split, **figures: Any) -> None:
     print(f"multihost: {json.dumps(line)}")
 
 
-def explorers_at_end(run: Split) -> list[str]:
-    """The agents the controller's last recorded step sent exploring (assignment -1).
-
-    Only agents the step had in hand count: a stale, missing, uncontrolled or inconsistent agent also has
-    assignment -1, because it takes no part in the allocation, and such an agent short of sensing is one a
-    fault lost.
-    """
-    with BagReader(run.out / "bag") as reader:
-        last = None
-        for m in reader.messages(topics=["/coverage/status"]):
-            last = m.message
-    assert last is not None, "no /coverage/status in the bag"
-    out_of_hand = {*last.stale_agents, *last.missing_agents, *last.uncontrolled_agents, *last.inconsistent_agents}
-    return [a for a, seat in zip(last.agents, last.assignment) if seat < 0 and a not in out_of_hand]
-
-
 def every_pose_after(run: Split) -> float | None:
     """Seconds from the controller's first recorded step to its first with a pose of every agent."""
     with BagReader(run.out / "bag") as reader:
@@ -194,11 +182,11 @@ def every_pose_after(run: Split) -> float | None:
 def covered_safely(run: Split, targets: list[int]) -> None:
     """Nobody within d_min, every child exited 0, and every agent sensing its share.
 
-    On the wall clock one agent may be short of sensing if the controller's last step sends it exploring:
-    while the unexplored area is large enough the exploration bucket keeps a seat (``explore_weight``), and
-    whether an agent is still uncommitted when the targets stop needing it turns on a timeline that a busy
-    machine moves (docs/multihost.md, "A fault mid-allocation"). A lockstep run is the same every time and
-    must reach ``targets`` exactly.
+    On the wall clock one agent may be short of sensing if the controller still holds it (test/outcome.py):
+    sent exploring, or seated and on its way. Whether an agent is still uncommitted when the targets stop
+    needing it, and how long the last one seated has to travel, turn on a timeline that a busy machine
+    moves (docs/multihost.md, "A fault mid-allocation"). A lockstep run is the same every time and must
+    reach ``targets`` exactly.
     """
     m = run.metrics
     summary = {k: m[k] for k in ("all_sensing", "sensing_at_end", "agents_per_target", "min_pairwise_distance_m",
@@ -207,8 +195,11 @@ def covered_safely(run: Split, targets: list[int]) -> None:
     short = sum(targets) - m["sensing_at_end"]
     assert short <= (1 if run.wall_clock else 0), summary
     if short:
-        explorers = explorers_at_end(run)
-        assert len(explorers) >= short, (explorers, summary)
+        sc = load_scenario(run.scenario)
+        why = short_of_sensing(run.out / "bag", agents=list(sc.agents.names), t=run.t, positions=run.positions,
+                               targets=sc.targets, sensor_radius=sc.agents.sensor_radius)
+        assert len(why) == short, (why, summary)
+        print(f"multihost: short of sensing at the end: {why}")
         assert all(got >= want - 1 for got, want in zip(m["agents_per_target"], targets)), summary
     else:
         assert m["agents_per_target"] == targets, summary
@@ -307,7 +298,7 @@ def test_the_controller_killed_and_restarted_on_the_base_stops_the_robots_and_re
 def test_a_robot_host_joining_10_s_late_is_discovered_and_the_run_starts_then(lan: Lan, tmp_path: Path) -> None:
     run = split_run(lan, tmp_path / "run", sim_prefix=["sh", "-c", 'sleep 10 && exec "$@"', "sh"])
     # here the controller had every pose 0.07 s after its first step and seated its last explorer at 14.6 s;
-    # a busy machine moves that timeline, and one CI run ended [4, 5] (covered_safely allows it for an explorer)
+    # a busy machine moves that timeline, and one CI run ended [4, 5] (covered_safely allows that)
     covered_safely(run, [5, 5])
     matched = run.metrics["graph_matched_after_s"]
     assert matched > 10.0, matched

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from outcome import explorers_before, short_of_sensing
 
 from coverage_controller.bag import BagReader, validate
 from coverage_controller.cli import run as run_cli
@@ -119,7 +120,18 @@ def test_a_controller_killed_and_restarted_resumes_its_map(tmp_path) -> None:
     r, out, fault = _run("kill_restart", tmp_path, 7)
     assert r["events"] and "killed controller (exit -9), restarted it" in r["events"][0]
     assert (out / "logs/controller.log").is_file() and (out / "logs/controller.1.log").is_file()
-    assert r["sensing_at_end"] == 10
+    resumed = [ln for ln in _lines(out / "logs/controller.1.log") if "resumed the maps of" in ln]
+    assert resumed and "agents' seats" in resumed[0], resumed
+    # killed mid-allocation, at a wall-clock moment: the restarted controller goes on from the checkpoint before
+    # it, and agents still exploring then may be exploring at the end (2 of 4 in one CI run, at 25 s); every agent
+    # short of sensing must be one it holds, and no more than were exploring when the controller was killed
+    sc = load_scenario("paper_two_areas")
+    with np.load(out / "run.npz") as z:
+        why = short_of_sensing(out / "bag", agents=AGENTS, t=z["t"], positions=z["positions"], targets=sc.targets,
+                               sensor_radius=sc.agents.sensor_radius)
+    print(f"  short of sensing at the end: {why}")
+    assert len(why) == 10 - r["sensing_at_end"]
+    assert len(why) <= explorers_before(out / "bag", fault.start), why
 
 
 def test_covctl_run_keeps_the_logs_the_bag_and_the_metrics_when_a_node_dies(tmp_path, monkeypatch, capsys) -> None:
