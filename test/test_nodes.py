@@ -194,6 +194,32 @@ def test_sim_time_without_clock_gives_no_commands(ctx) -> None:
         fake.destroy()
 
 
+def test_the_first_step_waits_for_the_first_pose_of_every_agent(ctx) -> None:
+    # agents never heard from are not fresh, and without this the first pose to arrive completed the set: the
+    # first step ran on one agent, and two lockstep runs of covctl run paper_two_areas parted at t = 0.1 s
+    node, ex = make_controller(ctx, use_sim_time=True, input_grace=30.0)
+    fake = FakeAgents(ctx, clock=True)
+    try:
+        assert spin_until([ex, fake.executor], lambda: fake.matched())
+
+        def at(t: float, only: list[str]) -> Callable[[], None]:
+            def send() -> None:
+                fake.clock_pub.publish(clock_message(t))
+                fake.publish(t=t, only=only)
+            return send
+
+        spin_until([ex, fake.executor], lambda: False, limit_s=1.0, between=at(0.05, AGENTS[:1]))
+        assert np.isfinite(node.tracker.stamp[0]) and node.steps == 0, "stepped on agent_0's pose alone"
+        assert spin_until([ex, fake.executor], lambda: node.steps >= 1, between=at(0.05, AGENTS[1:]))
+        assert spin_until([ex, fake.executor], lambda: fake.status and fake.status[0].step == 1)
+        assert not fake.status[0].missing_agents
+        np.testing.assert_allclose(fake.status[0].pose_times, [0.05] * 3)
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+        fake.destroy()
+
+
 def test_under_sim_time_a_step_waits_for_a_pose_of_every_agent_then_for_input_grace(ctx) -> None:
     # the clock may reach a time before that time's poses (a simulator publishes its time first): the step of
     # that time must run on them, not on the previous time's poses of the agents still to come

@@ -303,6 +303,7 @@ class ControllerNode(Node):
         self._step_wall_s: deque[float] = deque(maxlen=20)  # wall duration of recent steps (s)
         self._last_viz = -math.inf
         self._last_step_t = -math.inf                      # node clock at the last step
+        self._stepped = False                              # a step has run (the first waits for every agent)
         self._due_wall: float | None = None                # perf_counter() since a sim-time step waits for poses
         # ---- the other nodes (docs/faults.md)
         self._det_raw: dict[int, bytes] = {}               # newest checked detection bytes of each agent, decoded
@@ -719,11 +720,18 @@ class ControllerNode(Node):
         return max(cfg.period, min(1.25 * cfg.period, 1.0 / cfg.gamma))
 
     def _pose_set_complete(self, now: float) -> bool:
-        """Every fresh agent has a new pose since the last step, and 0.8 of a period has passed."""
+        """Every fresh agent has a new pose since the last step, and 0.8 of a period has passed.
+
+        Before the first step every agent counts as fresh: the first step waits (up to the deadline, or
+        ``input_grace`` under simulated time) for each agent's first pose. Otherwise the first pose to arrive
+        completes the set, the first step runs on one agent, and two runs of the same lockstep graph part
+        at t = 0.1 s (measured: all sensing at 16.8 s in one run of ``covctl run paper_two_areas``, 15.85 s in
+        the next).
+        """
         if now - self._last_step_t < MIN_INTERVAL * self.core.config.period or (self.sim_time and now == 0.0):
             return False
         fresh = (now - self.tracker.stamp) <= self.tracker.stale_timeout
-        return bool(np.all(self._new_pose | ~fresh))
+        return bool(np.all(self._new_pose | ~fresh)) if self._stepped else bool(np.all(self._new_pose))
 
     def _poll(self) -> None:
         now = self._now()
@@ -798,6 +806,7 @@ class ControllerNode(Node):
         delay = self._actuation_delay()
         self._new_pose[:] = False
         self._last_step_t = t
+        self._stepped = True
         self._decode_detections()
         out = self.loop.step(t, actuation_delay=delay, hold=self._hold_reason(t))
         self._publish_commands(out.velocities, stamp)     # commands first, everything else after
