@@ -18,6 +18,7 @@ import shapely
 
 from coverage_controller.bag.reader import BagReader
 from coverage_controller.core.geometry import sensing
+from coverage_controller.interface.frames import stamp_to_seconds
 
 #: a seated agent not sensing is on its way if it came at least this much closer to a target (m) ...
 APPROACH_M = 0.5
@@ -35,7 +36,7 @@ def explorers_before(bag: Path, t: float) -> int:
     """Agents the last status stamped before ``t`` sent exploring (assignment -1 and in hand)."""
     last = None
     for s in statuses(bag):
-        if s.header.stamp.sec + s.header.stamp.nanosec * 1e-9 >= t:
+        if stamp_to_seconds(s.header.stamp) >= t:
             break
         last = s
     assert last is not None, f"no /coverage/status before t = {t:g} s"

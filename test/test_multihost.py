@@ -32,11 +32,12 @@ import numpy as np
 import pytest
 
 from coverage_controller.bag.reader import BagReader
+from coverage_controller.interface.frames import stamp_to_seconds
 from coverage_controller.scenarios import load_scenario
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from hosts import Host, Lan, unavailable
-from outcome import short_of_sensing
+from outcome import short_of_sensing, statuses
 
 ROOT = Path(__file__).resolve().parents[1]
 DRIVER = ROOT / "test" / "multihost_driver.py"
@@ -169,13 +170,11 @@ def report(name: str, run: Split, **figures: Any) -> None:
 
 def every_pose_after(run: Split) -> float | None:
     """Seconds from the controller's first recorded step to its first with a pose of every agent."""
-    with BagReader(run.out / "bag") as reader:
-        first = None
-        for m in reader.messages(topics=["/coverage/status"]):
-            stamp = m.message.header.stamp.sec + m.message.header.stamp.nanosec * 1e-9
-            first = stamp if first is None else first
-            if not m.message.missing_agents:
-                return stamp - first
+    steps = statuses(run.out / "bag")
+    first = stamp_to_seconds(steps[0].header.stamp) if steps else None
+    for s in steps:
+        if not s.missing_agents:
+            return stamp_to_seconds(s.header.stamp) - first
     return None
 
 
@@ -297,8 +296,8 @@ def test_the_controller_killed_and_restarted_on_the_base_stops_the_robots_and_re
 
 def test_a_robot_host_joining_10_s_late_is_discovered_and_the_run_starts_then(lan: Lan, tmp_path: Path) -> None:
     run = split_run(lan, tmp_path / "run", sim_prefix=["sh", "-c", 'sleep 10 && exec "$@"', "sh"])
-    # here the controller had every pose 0.07 s after its first step and seated its last explorer at 14.6 s;
-    # a busy machine moves that timeline, and one CI run ended [4, 5] (covered_safely allows that)
+    # the controller's last explorer was seated at 14.6 s here; a busy machine moves that timeline, and one CI
+    # run ended [4, 5] (covered_safely allows that)
     covered_safely(run, [5, 5])
     matched = run.metrics["graph_matched_after_s"]
     assert matched > 10.0, matched
