@@ -12,6 +12,7 @@ import numpy as np
 import shapely
 
 from coverage_controller.core.detected import SensorReport
+from coverage_controller.core.dynamics import Dynamics, Plant
 from coverage_controller.core.geometry import footprints, sensing
 from coverage_controller.core.robot_model import RobotModel, saturate, single_integrator_step
 
@@ -34,6 +35,10 @@ class World:
         Standard deviation (m) of the noise on *reported* positions.
     robot : RobotModel
         How body-frame commands move the agents (:meth:`drive`).
+    dynamics : Dynamics, optional
+        How the bases' velocities follow their commands (latency, rate
+        limits, lag, speed factor: a :class:`~coverage_controller.core.dynamics.Plant`);
+        default the single integrator (the command is the velocity).
 
     Attributes
     ----------
@@ -44,7 +49,7 @@ class World:
 
     def __init__(self, *, targets: Sequence[Sequence[Sequence[float]]], positions: np.ndarray,
                  sensor_radius: float, max_speed: float, seed: int = 0, position_noise: float = 0.0,
-                 robot: RobotModel | None = None) -> None:
+                 robot: RobotModel | None = None, dynamics: Dynamics | None = None) -> None:
         self.targets = [shapely.Polygon(t) for t in targets]
         for t in self.targets:
             shapely.prepare(t)
@@ -57,6 +62,9 @@ class World:
         self.robot = robot if robot is not None else RobotModel()
         self.yaws = np.zeros(len(self.positions))
         self.t = 0.0
+        self.dynamics = dynamics if dynamics is not None else Dynamics()
+        self.plant = (None if self.dynamics.single_integrator
+                      else Plant(self.dynamics, len(self.positions), unicycle=self.robot.unicycle))
 
     @property
     def n(self) -> int:
@@ -73,8 +81,10 @@ class World:
         Returns
         -------
         (N, 3) float
-            The body-frame velocity applied (after the limits), as odometry reports it.
+            The body-frame velocity applied (after the dynamics and the limits), as odometry reports it.
         """
+        if self.plant is not None:
+            velocities = self.plant.step(velocities, dt)
         self.positions, self.yaws, applied = self.robot.integrate(self.positions, self.yaws, velocities, dt,
                                                                   max_speed=self.max_speed)
         self.t += dt

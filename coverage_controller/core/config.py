@@ -19,7 +19,9 @@ import shapely
 
 from .checks import finite_positive as _finite_positive
 from .checks import require as _check
+from .dynamics import DYNAMICS_KEYS, Dynamics
 from .errors import ConfigError, ScenarioError
+from .robot_model import RobotModel
 from .workspace import Workspace, is_convex
 
 __all__ = [
@@ -380,6 +382,17 @@ class ScenarioConfig:
     agents: AgentsConfig
     controller: ControllerConfig
     simulation: SimulationConfig
+    #: the robot model of the agents (``robot:``; default holonomic, the paper's)
+    robot: RobotModel = field(default_factory=RobotModel)
+    #: the bases' dynamics, integrated by the simulator (``dynamics:``; default the single integrator)
+    dynamics: Dynamics = field(default_factory=Dynamics)
+    #: whether the controller is told :attr:`dynamics` (``dynamics.declared``; false: it knows nothing of them)
+    dynamics_declared: bool = True
+
+    @property
+    def declared_dynamics(self) -> Dynamics:
+        """What the controller is told: :attr:`dynamics` without the plant-only ``speed_factor``, or nothing."""
+        return replace(self.dynamics, speed_factor=1.0) if self.dynamics_declared else Dynamics()
 
     def with_overrides(self, *, duration: float | None = None, seed: int | None = None) -> ScenarioConfig:
         """Copy with the command-line overrides applied (validated)."""
@@ -575,7 +588,43 @@ def controller_from_mapping(
     )
 
 
-_TOP_KEYS = ("name", "workspace", "targets", "agents", "controller", "simulation", "description")
+_TOP_KEYS = ("name", "workspace", "targets", "agents", "controller", "simulation", "description", "robot",
+             "dynamics")
+_ROBOT_KEYS = {"model": "kind", "lookahead": "lookahead", "max_angular_speed": "max_angular_speed",
+               "max_reverse_speed": "max_reverse_speed", "goal_deadband": "goal_deadband"}
+
+
+def _robot(data: Any) -> RobotModel:
+    raw = _section(data, "robot")
+    kwargs: dict[str, Any] = {}
+    for key, value in raw.items():
+        _check(key in _ROBOT_KEYS, f"robot.{key}", f"unknown key (known: {', '.join(_ROBOT_KEYS)})", ScenarioError)
+        name = _ROBOT_KEYS[key]
+        kwargs[name] = _coerce(value, getattr(RobotModel, name), f"robot.{key}")
+    try:
+        return RobotModel(**kwargs)
+    except ConfigError as exc:
+        key = next((k for k, v in _ROBOT_KEYS.items() if v == exc.key), exc.key)
+        raise ScenarioError(f"robot.{key}", exc.problem) from exc
+
+
+def _dynamics(data: Any) -> tuple[Dynamics, bool]:
+    raw = dict(_section(data, "dynamics"))
+    declared = raw.pop("declared", True)
+    _check(isinstance(declared, bool), "dynamics.declared", f"must be true or false, got {declared!r}", ScenarioError)
+    kwargs: dict[str, Any] = {}
+    for key, value in raw.items():
+        _check(key in DYNAMICS_KEYS, f"dynamics.{key}",
+               f"unknown key (known: declared, {', '.join(DYNAMICS_KEYS)})", ScenarioError)
+        if isinstance(value, str) and value.strip().lower() in ("inf", ".inf"):
+            value = math.inf
+        _check(isinstance(value, (int, float)) and not isinstance(value, bool), f"dynamics.{key}",
+               f"must be a number, got {value!r}", ScenarioError)
+        kwargs[key] = float(value)
+    try:
+        return Dynamics(**kwargs), declared
+    except ConfigError as exc:
+        raise ScenarioError(f"dynamics.{exc.key}", exc.problem) from exc
 
 
 def scenario_from_mapping(data: Any, *, default_name: str = "scenario") -> ScenarioConfig:
@@ -656,8 +705,11 @@ def scenario_from_mapping(data: Any, *, default_name: str = "scenario") -> Scena
     for i, t in enumerate(simulation.snapshot_times):
         _check(0 <= t, f"simulation.snapshot_times[{i}]", "must be >= 0", ScenarioError)
     _finite_positive_s(simulation.position_noise, "simulation.position_noise", allow_zero=True)
+    robot = _robot(data.get("robot"))
+    dynamics, declared = _dynamics(data.get("dynamics"))
     return ScenarioConfig(name=name, workspace=workspace, targets=tuple(targets), agents=agents,
-                          controller=controller, simulation=simulation)
+                          controller=controller, simulation=simulation, robot=robot, dynamics=dynamics,
+                          dynamics_declared=declared)
 
 
 def _finite_positive_s(value: float, key: str, *, allow_zero: bool = False) -> None:

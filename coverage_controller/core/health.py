@@ -43,7 +43,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from .checks import finite_positive, non_negative
+from .checks import finite_positive, non_negative, require
 
 __all__ = ["AgentTracker", "PeerChecks", "PeerMonitor", "TrackState", "UNCONTROLLED_REACTION_S"]
 
@@ -190,6 +190,22 @@ class PeerChecks:
         measured before this rule, a teleop at 0.5 m/s brought its victim to
         0.478 m and 0.556 m (d_min 0.64).  3 s: the victim needs about
         ``1.5 d_min / max_speed`` (1.9 s at 0.64 m and 0.5 m/s) to clear the path.
+    min_speed_ratio : float
+        A robot moving along its command at any speed between this fraction
+        of it and the command follows it (a slow or loaded base keeps its
+        half of every barrier row at any speed between 0 and its command);
+        slower than that fraction of every command in force, it is judged
+        against its command in full (a stuck wheel, a teleop holding it).
+        0.2: below the slowest base of the dynamics campaign (0.5) by more
+        than its accelerating lag.
+    assumed_accel, assumed_latency : float
+        The response the check allows when no dynamics are declared (m/s^2,
+        s): after a command change the velocity may lie between the old and
+        the new command for ``assumed_latency + 2 max_speed / assumed_accel``
+        seconds.  ``inf`` and 0 (the defaults): the single integrator (a
+        headless run, a simulator); the controller node sets 0.5 m/s^2 and
+        0.15 s on the wall clock, the slowest base and the longest latency
+        the issue measured (docs/faults.md).  Declared dynamics replace them.
     """
 
     pose_jump_tolerance: float = 0.3
@@ -198,12 +214,25 @@ class PeerChecks:
     follow_tolerance: float = 0.15
     detection_tolerance: float = 0.3
     evade_horizon: float = 3.0
+    min_speed_ratio: float = 0.2
+    assumed_accel: float = math.inf
+    assumed_latency: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("pose_jump_tolerance", "follow_tolerance", "detection_tolerance", "consistent_after",
-                     "evade_horizon"):
+                     "evade_horizon", "assumed_latency"):
             non_negative(getattr(self, name), name)
         finite_positive(self.follow_window, "follow_window")
+        require(isinstance(self.min_speed_ratio, (int, float)) and 0.0 <= self.min_speed_ratio <= 1.0,
+                "min_speed_ratio", f"must be in [0, 1], got {self.min_speed_ratio!r}")
+        require(isinstance(self.assumed_accel, (int, float)) and self.assumed_accel > 0, "assumed_accel",
+                f"must be a positive number (inf: the single integrator), got {self.assumed_accel!r}")
+
+
+def _rotate(v: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """Rows of ``v`` (A, 2) rotated by ``angle`` (A,) rad."""
+    c, s = np.cos(angle), np.sin(angle)
+    return np.column_stack([c * v[:, 0] - s * v[:, 1], s * v[:, 0] + c * v[:, 1]])
 
 
 class PoseCheck(NamedTuple):
@@ -249,11 +278,25 @@ class PeerMonitor:
     period : float
         Control period (s): the growth of an uncontrolled agent's radius is ``max_speed * period``.
     checks : PeerChecks
+    window : float
+        The response window (s, :meth:`~.dynamics.Dynamics.response_window`):
+        how long after a command change the velocity may still lie between
+        the old and the new command (0: the single integrator).
+    body_frame : bool
+        Judge velocities in the body frame ``(v, l w)`` (a unicycle's look-ahead
+        point, whose two axes respond independently).
 
     Attributes
     ----------
     residual : (N, 2) float
-        Observed minus commanded displacement, decaying with ``follow_window``.
+        The displacement outside what the commands and the dynamics allow
+        (:meth:`_admissible`), decaying with ``follow_window``.
+    speed_ratio : (N,) float
+        The response along the command in force over it (1: as commanded),
+        averaged over ``follow_window``.
+    lag : (N,) float
+        Seconds of commanded motion the response trails the commands (its
+        along-track deficit over the commanded speed; 0 at rest).
     velocity : (N, 2) float
         Observed velocity of the controlled point, averaged over about :data:`VELOCITY_WINDOW_S`.
     uncontrolled : (N,) bool
@@ -268,11 +311,23 @@ class PeerMonitor:
     #: the residual's 1 s the heading of a robot turned round by a teleop still pointed backwards 0.3 s later)
     VELOCITY_WINDOW_S = 0.25
 
-    def __init__(self, n_agents: int, *, max_speed: float, period: float, checks: PeerChecks | None = None) -> None:
+    #: a command slower than this (m/s) is "at rest": no speed ratio, no lag, no stuck verdict
+    MOVING_SPEED = 0.05
+
+    def __init__(self, n_agents: int, *, max_speed: float, period: float, checks: PeerChecks | None = None,
+                 window: float = 0.0, body_frame: bool = False) -> None:
         n = self.n = int(n_agents)
         self.max_speed = float(max_speed)
         self.period = float(period)
         self.checks = checks if checks is not None else PeerChecks()
+        non_negative(window, "window")
+        self.window = float(window) if math.isfinite(window) else self.HISTORY_S
+        self.body_frame = bool(body_frame)
+        # a unicycle's (v, l w) respond independently: its admissible set is a box (4 directions); a holonomic
+        # base's velocity moves on the segment between commands: its hull, to within cos(pi/16) (16 directions)
+        m = 4 if self.body_frame else 16
+        ang = 2.0 * np.pi * np.arange(m) / m
+        self._dirs = np.column_stack([np.cos(ang), np.sin(ang)])
         inf, nan = -math.inf, math.nan
         # the last accepted pose (body position), the candidate stream, the last implausible pose's time
         self._bt, self._bx, self._by = [inf] * n, [nan] * n, [nan] * n
@@ -282,7 +337,12 @@ class PeerMonitor:
         self.sources = np.ones(n, dtype=np.int64)
         # following: the controlled point at the last accepted pose (lists), and at the last evaluation (arrays)
         self._pt, self._px, self._py = [inf] * n, [nan] * n, [nan] * n
+        self._pyaw = [0.0] * n
         self._eval = np.full((n, 2), np.nan)
+        self._eval_yaw = np.zeros(n)
+        self.speed_ratio = np.ones(n)
+        self.lag = np.zeros(n)
+        self._behind = np.zeros(n)
         self._eval_t = np.full(n, -np.inf)
         self.residual = np.zeros((n, 2))
         self.velocity = np.zeros((n, 2))
@@ -290,10 +350,9 @@ class PeerMonitor:
         self._follow_t = np.full(n, -np.inf)         # last time an uncontrolled agent's residual was high
         self._first_command_t = math.inf             # the first command that moved anyone (see follow_window)
         self._moved = np.zeros(n, dtype=bool)        # the agent's poses have shown it moving
-        # command history: times (K,), commands (K, N, 2), their integral up to each time (K, N, 2)
+        # command history: times (K,), commands (K, N, 2) (world frame, or body (v, l w): body_frame)
         self._t = np.zeros(0)
         self._u = np.zeros((0, n, 2))
-        self._c = np.zeros((0, n, 2))
 
     @property
     def body(self) -> np.ndarray:
@@ -342,10 +401,12 @@ class PeerMonitor:
         return PoseCheck(False, jump, allowed, elapsed)
 
     def accepted(self, agent: int, t: float, xy: Any, point: Any) -> None:
-        """Record an accepted pose: body position ``xy`` (2,) and the controlled point ``point`` (2,)."""
+        """Record an accepted pose: body position ``xy`` (2,) or pose ``(x, y, yaw)``, and the controlled point."""
         self._bt[agent], self._bx[agent], self._by[agent] = t, float(xy[0]), float(xy[1])
         self._rebased[agent] = False
         self._pt[agent], self._px[agent], self._py[agent] = t, float(point[0]), float(point[1])
+        if len(xy) > 2:
+            self._pyaw[agent] = float(xy[2])
 
     def rebase(self) -> None:
         """The clock went back: the next pose of every agent starts its stream afresh (old times are meaningless)."""
@@ -360,41 +421,78 @@ class PeerMonitor:
         self.uncontrolled[:] = False
         self.residual[:] = 0.0
         self.velocity[:] = 0.0
-        self._t, self._u, self._c = self._t[:0], self._u[:0], self._c[:0]
+        self.speed_ratio[:] = 1.0
+        self.lag[:] = 0.0
+        self._behind[:] = 0.0
+        self._t, self._u = self._t[:0], self._u[:0]
 
     # ------------------------------------------------------------------ commands
 
-    def commanded(self, t: float, u: np.ndarray) -> None:
-        """The world-frame commands ``u`` (N, 2) sent at time ``t`` (held until the next call)."""
+    def commanded(self, t: float, u: np.ndarray, yaws: np.ndarray | None = None) -> None:
+        """The world-frame commands ``u`` (N, 2) of the controlled points sent at time ``t`` (held until the next).
+
+        ``yaws`` (N,): the headings they were computed for; a body-frame
+        monitor (:attr:`body_frame`) keeps each command as ``(v, l w)``, the
+        frame in which a unicycle's two axes respond independently.
+        """
         u = np.where(np.isfinite(u), u, 0.0)
         if self._first_command_t == math.inf and np.any(u != 0.0):
             self._first_command_t = t
         if len(self._t) and t < self._t[-1]:
-            self._t, self._u, self._c = self._t[:0], self._u[:0], self._c[:0]
-        if len(self._t):
-            c = self._c[-1] + self._u[-1] * (t - self._t[-1])
-        else:
-            c = np.zeros((self.n, 2))
-        keep = self._t >= t - self.HISTORY_S
+            self._t, self._u = self._t[:0], self._u[:0]
+        if self.body_frame and yaws is not None:
+            u = _rotate(u, -np.asarray(yaws, dtype=float).reshape(self.n))
+        keep = self._t >= t - self.HISTORY_S - self.window
         keep[-1:] = True                               # the newest entry always stays
         self._t = np.append(self._t[keep], t)
         self._u = np.concatenate([self._u[keep], u[None]])
-        self._c = np.concatenate([self._c[keep], c[None]])
 
-    def _integral(self, t: np.ndarray, agents: np.ndarray) -> np.ndarray:
-        """Commanded displacement of ``agents`` from the first command up to times ``t`` (A,): (A, 2)."""
-        k = np.searchsorted(self._t, t, side="right") - 1
-        before = k < 0
-        k = np.maximum(k, 0)
-        out = self._c[k, agents] + self._u[k, agents] * (t - self._t[k])[:, None]
-        out[before] = 0.0                              # before the first command: commanded nothing
-        return out
+    def _admissible(self, v: np.ndarray, a: np.ndarray, b: np.ndarray, agents: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray]:
+        """How far the mean velocities ``v`` (A, 2) over ``[a, b]`` lie outside what the commands allow.
+
+        The admissible set is the convex hull of every command in force in
+        ``[a - window, b]`` and of ``min_speed_ratio`` times each (a base
+        between its old and its new command, or slower along it); a velocity
+        below ``min_speed_ratio`` of the command in force at ``b`` is judged
+        against that command in full (a stuck or opposed robot).
+
+        Returns
+        -------
+        excess : (A, 2) float
+            Judge-frame velocity outside the set (0 inside).
+        current : (A, 2) float
+            The command in force at ``b``.
+        """
+        ratio = self.checks.min_speed_ratio
+        if not len(self._t):
+            return v.copy(), np.zeros_like(v)
+        k = np.searchsorted(self._t, b, side="right") - 1
+        current = np.where((k >= 0)[:, None], self._u[np.maximum(k, 0), agents], 0.0)
+        ends = np.append(self._t[1:], math.inf)
+        live = (self._t[:, None] <= b[None, :]) & (ends[:, None] > (a - self.window)[None, :])   # (K, A)
+        dirs = self._dirs                                                                         # (M, 2)
+        proj = np.einsum("kad,md->kam", self._u[:, agents], dirs)                                 # (K, A, M)
+        proj = np.maximum(proj, ratio * proj)
+        support = np.where(live[:, :, None], proj, -np.inf).max(axis=0)                           # (A, M)
+        none = ~live.any(axis=0)
+        support[none] = 0.0                                                                       # nothing: at rest
+        out = np.einsum("ad,md->am", v, dirs) - support
+        worst = np.argmax(out, axis=1)
+        size = np.maximum(out[np.arange(len(v)), worst], 0.0)
+        excess = dirs[worst] * size[:, None]
+        speed = np.hypot(current[:, 0], current[:, 1])
+        along = np.sum(v * current, axis=1) / np.maximum(speed, 1e-12)
+        slow = (size > 0) & (speed > self.MOVING_SPEED) & (along < ratio * speed)
+        excess[slow] = v[slow] - current[slow]
+        return excess, current
 
     def follow(self, now: float) -> None:
         """Update the residual of every agent with a pose since the last call, and the uncontrolled flags."""
         c = self.checks
         point_t = np.asarray(self._pt, dtype=float)
         point = np.column_stack([self._px, self._py])
+        yaw = np.asarray(self._pyaw, dtype=float)
         new = point_t > self._eval_t
         first = new & ~np.isfinite(self._eval_t)
         seen = new & np.isfinite(self._eval_t)
@@ -406,11 +504,25 @@ class PeerMonitor:
         upd = np.flatnonzero(new & ~first)
         if len(upd):
             a, b = self._eval_t[upd], point_t[upd]
-            commanded = self._integral(b, upd) - self._integral(a, upd)
             observed = point[upd] - self._eval[upd]
-            decay = np.exp(-(b - a) / c.follow_window)[:, None]
-            self.residual[upd] = decay * self.residual[upd] + (observed - commanded)
             dt = np.maximum(b - a, 1e-9)[:, None]
+            mean = observed / dt
+            heading = np.angle(np.exp(1j * self._eval_yaw[upd]) + np.exp(1j * yaw[upd])) if self.body_frame else None
+            judged = _rotate(mean, -heading) if heading is not None else mean
+            excess, current = self._admissible(judged, a, b, upd)
+            if heading is not None:
+                excess = _rotate(excess, heading)
+            decay = np.exp(-(b - a) / c.follow_window)[:, None]
+            self.residual[upd] = decay * self.residual[upd] + excess * dt
+            # the response along the command in force: speed ratio and how far (s of commanded motion) it trails
+            speed = np.hypot(current[:, 0], current[:, 1])
+            moving = speed > self.MOVING_SPEED
+            along = np.sum(judged * current, axis=1) / np.maximum(speed, 1e-12)
+            d1 = decay[:, 0]
+            rate = np.where(moving, along / np.maximum(speed, 1e-12), self.speed_ratio[upd])
+            self.speed_ratio[upd] = d1 * self.speed_ratio[upd] + (1.0 - d1) * rate
+            self._behind[upd] = d1 * self._behind[upd] + np.where(moving, (speed - along) * dt[:, 0], 0.0)
+            self.lag[upd] = np.where(moving, np.maximum(self._behind[upd], 0.0) / np.maximum(speed, 1e-12), 0.0)
             fast = np.exp(-(b - a) / self.VELOCITY_WINDOW_S)[:, None]
             self.velocity[upd] = np.where(b[:, None] > a[:, None],
                                           fast * self.velocity[upd] + (1.0 - fast) * observed / dt,
@@ -418,7 +530,9 @@ class PeerMonitor:
         start = np.flatnonzero(first)
         self.residual[start] = 0.0
         self.velocity[start] = 0.0
+        self._behind[start] = 0.0
         self._eval[new] = point[new]
+        self._eval_yaw[new] = yaw[new]
         self._eval_t[new] = point_t[new]
         size = np.hypot(self.residual[:, 0], self.residual[:, 1])
         high = size > c.follow_tolerance

@@ -24,6 +24,7 @@ import numpy as np
 from .config import ControllerConfig
 from .controller import CoverageController, StepDiagnostics
 from .detected import SensorReport
+from .dynamics import Dynamics
 from .errors import ConfigError, StateError
 from .health import UNCONTROLLED_REACTION_S, AgentTracker, PeerChecks, PeerMonitor, PoseCheck, TrackState
 from .robot_model import RobotModel
@@ -189,6 +190,14 @@ class ControlLoop:
         Seconds (stamp policy).
     checks : PeerChecks, optional
         The tolerances of the peer checks (default :class:`PeerChecks`).
+    dynamics : Dynamics, optional
+        The robots' declared dynamics (default: none declared, the single
+        integrator).  Declared, they set the follow check's response window,
+        grow every agent's safety radius by its braking distance from its
+        speed (:meth:`braking_margin`), and rate-limit the commands sent.
+    braking_margin : bool
+        Whether the braking distance is added (True; False only to show what
+        it holds, in tests).
 
     Attributes
     ----------
@@ -204,16 +213,24 @@ class ControlLoop:
     """
 
     def __init__(self, config: ControllerConfig, *, robot: RobotModel | None = None, sim_time: bool = True,
-                 future_stamp_tolerance: float = 0.1, checks: PeerChecks | None = None) -> None:
+                 future_stamp_tolerance: float = 0.1, checks: PeerChecks | None = None,
+                 dynamics: Dynamics | None = None, braking_margin: bool = True) -> None:
         self.robot = robot if robot is not None else RobotModel()
+        self.dynamics = dynamics if dynamics is not None else Dynamics()
+        self.use_braking_margin = bool(braking_margin)
         self.controller = CoverageController(config, extra_rows=self.robot.extra_rows)
         self.n = config.n_agents
         self.tracker = AgentTracker(self.n, stale_timeout=config.stale_timeout,
                                     dropout_timeout=config.dropout_timeout, max_speed=config.max_speed)
         self.stamps = StampPolicy(sim_time=sim_time, future_tolerance=float(future_stamp_tolerance),
                                   stale_timeout=config.stale_timeout)
-        self.monitor = PeerMonitor(self.n, max_speed=config.max_speed, period=config.period, checks=checks)
+        self.monitor = PeerMonitor(self.n, max_speed=config.max_speed, period=config.period, checks=checks,
+                                   body_frame=self.robot.unicycle)
+        self._set_window()
         self.yaws = np.zeros(self.n)
+        self._sent = np.zeros((self.n, 3))           # the body-frame commands last sent (the rate limit's start)
+        self._at_goal = np.zeros(self.n, dtype=bool)  # inside the goal deadband (hysteresis state)
+        self._goals = np.full((self.n, 2), np.nan)
         self.counts: Counter[str] = Counter()
         self._reports: dict[int, tuple[SensorReport, int]] = {}
         self._last_now = -math.inf
@@ -221,6 +238,35 @@ class ControlLoop:
     @property
     def config(self) -> ControllerConfig:
         return self.controller.config
+
+    def _set_window(self) -> None:
+        """The follow check's response window: of the declared dynamics, else of the checks' assumed response."""
+        c = self.monitor.checks
+        # undeclared: a turn rate as slow as the point's lateral speed at the assumed acceleration
+        turn = c.assumed_accel / self.robot.lookahead
+        response = self.dynamics if self.dynamics.limited else Dynamics(
+            max_accel=c.assumed_accel, max_decel=c.assumed_accel, max_angular_accel=turn, max_angular_decel=turn,
+            latency=c.assumed_latency)
+        w_max = self.robot.max_angular_speed if self.robot.unicycle else 0.0
+        self.monitor.window = response.response_window(max_speed=self.config.max_speed, max_angular_speed=w_max)
+
+    def braking_margin(self) -> np.ndarray:
+        """(N,) float: metres each agent may still cover once told to stop (0 without declared dynamics).
+
+        :meth:`~.dynamics.Dynamics.braking_distance` from the speed it may have
+        when this step's command starts to act: the larger of its measured
+        speed and the speed last sent, plus what it can gain over one period
+        and the latency, at most ``max_speed``.
+        """
+        d = self.dynamics
+        if not (d.limited and self.use_braking_margin):
+            return np.zeros(self.n)
+        cfg = self.config
+        measured = np.hypot(self.monitor.velocity[:, 0], self.monitor.velocity[:, 1])
+        sent = np.hypot(*self.robot.point_velocity(self._sent, self.yaws).T)
+        gain = d.max_accel * (cfg.period + d.latency) if math.isfinite(d.max_accel) else math.inf
+        speed = np.minimum(np.maximum(measured, sent) + gain, cfg.max_speed)
+        return np.asarray(d.braking_distance(speed), dtype=float)
 
     @property
     def last_clock(self) -> float:
@@ -248,6 +294,8 @@ class ControlLoop:
             self.monitor.period = config.period
         if checks is not None:
             self.monitor.checks = checks
+        if checks is not None or config is not None:
+            self._set_window()
         if future_stamp_tolerance is not None:
             self.stamps = replace(self.stamps, future_tolerance=float(future_stamp_tolerance))
 
@@ -389,6 +437,25 @@ class ControlLoop:
                 out[i] = radial * los + np.sqrt(max(w * w - radial * radial, 0.0)) * tangent
         return out if np.isfinite(out).any() else None
 
+    def _nominal(self, state: TrackState) -> np.ndarray | None:
+        """The nominal commands the loop sets (NaN: the controller's own): evasion, and zero inside the goal deadband.
+
+        The deadband uses the previous step's goals (they move slowly; the
+        barrier filters the zero as any command).
+        """
+        nominal = self._evasion(state)
+        band = self.robot.goal_deadband
+        if band <= 0:
+            return nominal
+        gap = np.hypot(*(state.positions - self._goals).T)
+        ok = np.isfinite(gap)
+        self._at_goal = ok & np.where(self._at_goal, gap <= 2.0 * band, gap <= band)
+        if not self._at_goal.any():
+            return nominal
+        out = np.full((self.n, 2), np.nan) if nominal is None else nominal
+        out[self._at_goal & ~np.all(np.isfinite(out), axis=1)] = 0.0
+        return out
+
     def _checked_reports(self) -> tuple[tuple[SensorReport, ...], np.ndarray, tuple[RefusedReport, ...]]:
         """The reports to fold now: those of agents with a pose, whose origin fits it; the others' wait."""
         folded = np.zeros(self.n, dtype=np.int64)
@@ -434,13 +501,16 @@ class ControlLoop:
         self.note_clock(now)
         self.monitor.follow(now)
         state = self._held_state(self.tracker.state(now, actuation_delay=actuation_delay), now, hold)
+        margin = self.braking_margin()
+        if margin.any():
+            state = replace(state, extra_radius=state.extra_radius + margin)
         pose_times = self.tracker.stamp.copy()
         reports, folded, refused = self._checked_reports()
         zero = np.zeros((self.n, 3))
         try:
             u, diag = self.controller.step(state.positions, reports, now, active=state.active,
                                            extra_radius=state.extra_radius,
-                                           agent_rows=self.robot.qp_rows(self.yaws), nominal=self._evasion(state))
+                                           agent_rows=self.robot.qp_rows(self.yaws), nominal=self._nominal(state))
         except StateError as exc:
             # raised while checking the positions, before the reports were folded: keep what they saw
             self.controller.observe(reports)
@@ -448,11 +518,21 @@ class ControlLoop:
         except Exception as exc:  # noqa: BLE001 - the last line before the robots: a failed step stops them, says why
             return self._failed(now, state, reports, pose_times, folded, actuation_delay, zero, exc, refused, hold)
         u[~state.active] = 0.0
+        self._goals = np.array(diag.goal, dtype=float, copy=True)
         guarded = self.robot.guard(self.robot.to_body(u, self.yaws), max_speed=self.config.max_speed)
         self.counts["non_finite_outputs"] += int(guarded.non_finite.sum())
         self.counts["clamped_outputs"] += int(guarded.clamped.sum())
-        self.monitor.commanded(now, np.where(guarded.non_finite[:, None], 0.0, u))
-        return LoopStep(t=float(now), velocities=guarded.velocities, commands=u, diagnostics=diag, state=state,
+        velocities = guarded.velocities
+        if self.dynamics.limited:
+            # what the base can follow from the last command (nav2's velocity_smoother, open loop); the braking margin
+            # of the barrier covers the difference to the QP's command (docs/safety.md)
+            velocities = self.dynamics.rate_limit(self._sent, velocities, self.config.period,
+                                                  unicycle=self.robot.unicycle)
+        self._sent = velocities.copy()
+        sent = np.where(guarded.non_finite[:, None], 0.0, self.robot.point_velocity(velocities, self.yaws)
+                        if self.dynamics.limited else u)
+        self.monitor.commanded(now, sent, self.yaws)
+        return LoopStep(t=float(now), velocities=velocities, commands=u, diagnostics=diag, state=state,
                         reports=reports, pose_times=pose_times, detection_stamps_ns=folded,
                         actuation_delay=float(actuation_delay), non_finite=guarded.non_finite,
                         clamped=guarded.clamped, refused_reports=refused, hold=hold)
@@ -462,7 +542,8 @@ class ControlLoop:
                 refused: tuple[RefusedReport, ...], hold: str) -> LoopStep:
         self.counts["step_errors"] += 1
         none = np.zeros(self.n, dtype=bool)
-        self.monitor.commanded(now, np.zeros((self.n, 2)))
+        self._sent = zero.copy()
+        self.monitor.commanded(now, np.zeros((self.n, 2)), self.yaws)
         return LoopStep(t=float(now), velocities=zero, commands=np.zeros((self.n, 2)), diagnostics=None,
                         state=state, reports=reports, pose_times=pose_times, detection_stamps_ns=folded,
                         actuation_delay=float(delay), non_finite=none, clamped=none.copy(),

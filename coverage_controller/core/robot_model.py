@@ -146,6 +146,19 @@ class RobotModel:
         Look-ahead distance ``l`` (m) of the unicycle mapping (> 0; unused for holonomic robots).
     max_angular_speed : float
         Unicycle turn-rate limit (rad/s, > 0).
+    max_reverse_speed : float
+        Unicycle reverse-speed limit (m/s, >= 0; ``inf``: none): one more
+        linear QP row ``-(cos th, sin th) . u <= max_reverse_speed`` (zero
+        stays feasible, so the barrier's argument is untouched).  A goal
+        behind the robot is then reached by turning first, as a
+        torque-limited base can, instead of reversing at full speed while
+        turning (which such a base does as a reverse that barely turns).
+    goal_deadband : float
+        Metres (>= 0; 0: none): once a controlled point is this close to its
+        goal its nominal command is zero until it is twice as far (hysteresis),
+        so that a unicycle at rest does not dither its heading (a look-ahead
+        point 1 cm off its goal otherwise turns the body back and forth every
+        step).  The barrier still acts on it.
 
     Raises
     ------
@@ -156,6 +169,8 @@ class RobotModel:
     kind: str = HOLONOMIC
     lookahead: float = 0.1
     max_angular_speed: float = 2.0
+    max_reverse_speed: float = math.inf
+    goal_deadband: float = 0.0
 
     def __post_init__(self) -> None:
         if self.kind not in ROBOT_MODELS:
@@ -164,6 +179,17 @@ class RobotModel:
             value = getattr(self, key)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ConfigError(key, f"must be a positive finite number, got {value!r}")
+        for key in ("max_reverse_speed", "goal_deadband"):
+            value = getattr(self, key)
+            if not (isinstance(value, (int, float)) and not isinstance(value, bool) and value >= 0):
+                raise ConfigError(key, f"must be a number >= 0, got {value!r}")
+        if not math.isfinite(self.goal_deadband):
+            raise ConfigError("goal_deadband", f"must be finite, got {self.goal_deadband!r}")
+
+    @property
+    def reverse_row(self) -> bool:
+        """Whether the unicycle's reverse speed is bounded by a QP row."""
+        return self.unicycle and math.isfinite(self.max_reverse_speed)
 
     @property
     def unicycle(self) -> bool:
@@ -176,8 +202,8 @@ class RobotModel:
 
     @property
     def extra_rows(self) -> int:
-        """Linear QP rows per agent of :meth:`qp_rows` (the unicycle's turn-rate limit: 2)."""
-        return 2 if self.unicycle else 0
+        """Linear QP rows per agent of :meth:`qp_rows` (the unicycle's turn-rate limit: 2; its reverse limit: 1)."""
+        return (2 + int(self.reverse_row)) if self.unicycle else 0
 
     def core_points(self, poses: np.ndarray) -> np.ndarray:
         """The points the core controls, ``(N, 2)``, of poses ``(N, 3)`` ``(x, y, yaw)``.
@@ -193,7 +219,27 @@ class RobotModel:
         """The per-agent rows ``a . u_i <= b`` of this step (:func:`turn_rate_rows`), or None (holonomic)."""
         if not self.unicycle:
             return None
-        return turn_rate_rows(yaws, lookahead=self.lookahead, max_angular_speed=self.max_angular_speed)
+        dirs, bounds = turn_rate_rows(yaws, lookahead=self.lookahead, max_angular_speed=self.max_angular_speed)
+        if not self.reverse_row:
+            return dirs, bounds
+        th = np.asarray(yaws, dtype=float).reshape(-1)
+        back = -np.column_stack([np.cos(th), np.sin(th)])[:, None, :]
+        return (np.concatenate([dirs, back], axis=1),
+                np.concatenate([bounds, np.full((len(th), 1), float(self.max_reverse_speed))], axis=1))
+
+    def point_velocity(self, velocities: np.ndarray, yaws: np.ndarray) -> np.ndarray:
+        """World-frame velocity of each controlled point, ``(N, 2)``, of body-frame ``(vx, vy, wz)``.
+
+        The inverse of :meth:`to_body` (where no limit clipped): holonomic ``(vx, vy)``; unicycle
+        ``v (cos th, sin th) + l w (-sin th, cos th)``.
+        """
+        v = np.nan_to_num(np.asarray(velocities, dtype=float).reshape(-1, 3))
+        if not self.unicycle:
+            return v[:, :2].copy()
+        th = np.asarray(yaws, dtype=float).reshape(-1)
+        c, s = np.cos(th), np.sin(th)
+        lw = self.lookahead * v[:, 2]
+        return np.column_stack([c * v[:, 0] - s * lw, s * v[:, 0] + c * lw])
 
     def to_body(self, commands: np.ndarray, yaws: np.ndarray) -> np.ndarray:
         """Body-frame ``(vx, vy, wz)`` per agent, ``(N, 3)``, of the core's world-frame commands ``(N, 2)``.

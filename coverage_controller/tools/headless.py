@@ -22,6 +22,7 @@ from ..core.config import ScenarioConfig
 from ..core.controller import StepDiagnostics
 from ..core.detected import SensorReport
 from ..core.geometry import min_pairwise_distance
+from ..core.health import PeerChecks
 from ..core.loop import ControlLoop, LoopStep
 from ..results import RunData, Snapshot
 
@@ -107,7 +108,8 @@ def _seconds_to_ns(t: float) -> int:
 def run_headless(scenario: ScenarioConfig, *, scenario_text: str = "",
                  progress: Callable[[float, float, int, int, float], None] | None = None,
                  on_step: Callable[[StepRecord], None] | None = None,
-                 faults: tuple[Fault, ...] = ()) -> RunData:
+                 faults: tuple[Fault, ...] = (), checks: PeerChecks | None = None,
+                 braking_margin: bool = True) -> RunData:
     """Run a scenario headless and return its time series.
 
     Poses and detections reach the controller through the same
@@ -124,20 +126,29 @@ def run_headless(scenario: ScenarioConfig, *, scenario_text: str = "",
     on_step : callable, optional
         Called with a :class:`StepRecord` after every control step.
     faults : tuple of Fault
+    checks : PeerChecks, optional
+        The peer checks' tolerances (default :class:`PeerChecks`).
+    braking_margin : bool
+        Whether the barrier counts the braking distance of declared dynamics (False only to show what it holds).
 
     Returns
     -------
     RunData
         ``extra`` holds ``non_finite_commands``, ``dropped_poses``, ``killed``, ``held_agent_steps``
-        (agent-steps held still because the agent's own part of the QP had no solution) and ``step_errors``.
+        (agent-steps held still because the agent's own part of the QP had no solution), ``step_errors``,
+        ``uncontrolled_agent_steps`` and ``inconsistent_agent_steps`` (agent-steps the peer checks held).
     """
     sim = scenario.simulation
     # a headless run is deterministic: no wall-clock time limit on the QP (live nodes keep theirs)
     ctl_cfg = replace(scenario.controller, cbf=replace(scenario.controller.cbf, time_limit_fraction=0.0))
-    loop = ControlLoop(ctl_cfg)
+    robot = scenario.robot
+    if robot.unicycle:
+        ctl_cfg = replace(ctl_cfg, d_min=ctl_cfg.d_min + robot.d_min_inflation)
+    loop = ControlLoop(ctl_cfg, robot=robot, checks=checks, dynamics=scenario.declared_dynamics,
+                       braking_margin=braking_margin)
     world = World(targets=scenario.targets, positions=np.array(scenario.agents.positions),
                   sensor_radius=scenario.agents.sensor_radius, max_speed=scenario.agents.max_speed,
-                  seed=sim.seed, position_noise=sim.position_noise)
+                  seed=sim.seed, position_noise=sim.position_noise, robot=robot, dynamics=scenario.dynamics)
     n = world.n
     fault_rng = np.random.default_rng(sim.seed + 7919)
     dt = sim.dt
@@ -150,7 +161,7 @@ def run_headless(scenario: ScenarioConfig, *, scenario_text: str = "",
     vel = np.zeros((n, 3))
     cost, ok, step_ms = float("nan"), True, float("nan")
     last_progress = -1
-    non_finite = dropped = held = 0
+    non_finite = dropped = held = uncontrolled = inconsistent = 0
     dead = np.zeros(n, dtype=bool)
     for k in range(steps + 1):
         t = k * dt
@@ -171,7 +182,7 @@ def run_headless(scenario: ScenarioConfig, *, scenario_text: str = "",
                 if any(f.kind == "nan_pose" and f.agent == i and f.active(t) for f in faults):
                     dropped += 1                      # the interface drops a non-finite pose
                     continue
-                loop.pose_at(i, (measured[i, 0], measured[i, 1], 0.0), t)
+                loop.pose_at(i, (measured[i, 0], measured[i, 1], world.yaws[i]), t)
                 delivered[i] = measured[i]
             stamp_ns = _seconds_to_ns(t)
             for rep in reports:
@@ -184,6 +195,8 @@ def run_headless(scenario: ScenarioConfig, *, scenario_text: str = "",
             out = loop.step(t)
             step_ms = (time.perf_counter() - wall) * 1e3
             non_finite += int(out.non_finite.any())
+            uncontrolled += len(out.state.uncontrolled)
+            inconsistent += len(out.state.inconsistent)
             u, vel = out.commands, out.velocities
             if out.diagnostics is not None:
                 cost, ok = out.diagnostics.cost, out.diagnostics.qp_ok
@@ -216,12 +229,13 @@ def run_headless(scenario: ScenarioConfig, *, scenario_text: str = "",
             break
     return RunData(
         scenario=scenario.name, scenario_text=scenario_text, workspace=np.asarray(scenario.workspace),
-        targets=[np.asarray(tg) for tg in scenario.targets], d_min=ctl_cfg.d_min,
+        targets=[np.asarray(tg) for tg in scenario.targets], d_min=scenario.controller.d_min,
         sensor_radius=scenario.agents.sensor_radius, dt=dt, t=np.asarray(ts), positions=np.asarray(pos_log),
         commands=np.asarray(cmd_log), sensing=np.asarray(sense_log), min_distance=np.asarray(md_log),
         cost=np.asarray(cost_log), qp_ok=np.asarray(ok_log), step_ms=np.asarray(ms_log)[::per_control],
         snapshots=snapshots,
         extra={"non_finite_commands": non_finite, "dropped_poses": dropped,
                "killed": np.flatnonzero(dead).tolist(), "held_agent_steps": held,
-               "step_errors": int(loop.counts["step_errors"])},
+               "step_errors": int(loop.counts["step_errors"]), "uncontrolled_agent_steps": uncontrolled,
+               "inconsistent_agent_steps": inconsistent},
     )
