@@ -54,7 +54,15 @@ from coverage_controller.interface.names import (
     TRUTH_QOS,
     agent_name,
 )
-from coverage_controller.interface.params import EXECUTOR_PARAMETER, Guard, ParamSpec, declare, loosening
+from coverage_controller.interface.params import (
+    DYNAMICS_PARAMETERS,
+    EXECUTOR_PARAMETER,
+    Guard,
+    ParamSpec,
+    declare,
+    dynamics_from_values,
+    loosening,
+)
 from coverage_controller.interface.pose import odometry_cdr, pose_array_cdr
 from coverage_controller.interface.runtime import spin_node, stream_events
 from coverage_controller.interface.twist import velocity_from_cdr
@@ -79,6 +87,9 @@ NODE_PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("robot_model", str, HOLONOMIC, "holonomic (cmd linear.x/y) or unicycle (linear.x, angular.z)",
               read_only=True),
     ParamSpec("max_angular_speed", float, 2.0, "unicycle turn-rate limit (rad/s)", read_only=True),
+    *DYNAMICS_PARAMETERS,
+    ParamSpec("speed_factor", float, 1.0, "the bases reach this fraction of their commands, in (0, 1] (a worn or "
+              "loaded drive; default: the scenario's)", read_only=True),
     ParamSpec("cmd_vel_stamped", bool, False, "subscribe TwistStamped instead of Twist", read_only=True),
     ParamSpec("world_frame", str, "world", "fixed frame of odometry poses and detections", read_only=True),
     ParamSpec("seed", int, 0, "seed of the odometry noise (default: the scenario's)", read_only=True),
@@ -127,7 +138,10 @@ class SimAgentsNode(Node):
         sim = scenario.simulation
         v = declare(self, NODE_PARAMETERS, defaults={
             "agents": list(scenario.agents.names), "rate_hz": 1.0 / sim.dt, "seed": sim.seed,
-            "position_noise": sim.position_noise})
+            "position_noise": sim.position_noise, "robot_model": scenario.robot.kind,
+            "max_angular_speed": scenario.robot.max_angular_speed,
+            **{spec.name: getattr(scenario.dynamics, spec.name) for spec in DYNAMICS_PARAMETERS},
+            "speed_factor": scenario.dynamics.speed_factor})
         agents = [a.strip("/") for a in v["agents"] or []]     # `-p agents:=[]` gives no value
         if len(agents) != scenario.agents.n or len(set(agents)) != len(agents) or not all(agents):
             raise ConfigError("agents", f"must be {scenario.agents.n} distinct namespaces (one per agent of "
@@ -156,7 +170,8 @@ class SimAgentsNode(Node):
 
         self.world = World(targets=scenario.targets, positions=np.array(scenario.agents.positions),
                            sensor_radius=scenario.agents.sensor_radius, max_speed=scenario.agents.max_speed,
-                           seed=v["seed"], position_noise=self.position_noise, robot=self.robot)
+                           seed=v["seed"], position_noise=self.position_noise, robot=self.robot,
+                           dynamics=dynamics_from_values(v, speed_factor=v["speed_factor"]))
         self._cmd = np.zeros((self.n, 3))
         self._cmd_at = np.full(self.n, -np.inf)
         self._heard = np.zeros(self.n, dtype=bool)            # a command since the last state was published

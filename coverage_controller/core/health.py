@@ -45,7 +45,10 @@ import numpy as np
 
 from .checks import finite_positive, non_negative, require
 
-__all__ = ["AgentTracker", "PeerChecks", "PeerMonitor", "TrackState", "UNCONTROLLED_REACTION_S"]
+__all__ = ["AgentTracker", "PeerChecks", "PeerMonitor", "TrackState", "UNCONTROLLED_REACTION_S", "response_report"]
+
+#: an agent whose response along its commands is below this fraction of them is reported (status, diagnostics)
+SLOW_RATIO = 0.9
 
 #: seconds an uncontrolled agent's obstacle radius allows it to move at full speed: about how late the residual
 #: shows what it does (0.25-0.47 s from a teleop's start to the warning, in the live campaign), so that the others
@@ -562,3 +565,29 @@ class PeerMonitor:
         distance = math.hypot(float(origin[0]) - self._bx[agent], float(origin[1]) - self._by[agent])
         allowed = self.max_speed * abs(t - stamp) + self.checks.detection_tolerance
         return distance <= allowed, distance, allowed
+
+
+def response_report(agents: list[str], speed_ratio: np.ndarray, lag: np.ndarray, *,
+                    below: float = SLOW_RATIO) -> dict[str, float | int]:
+    """The ``/diagnostics`` key-values of the agents slower than commanded (they stay commanded).
+
+    Parameters
+    ----------
+    agents : list of str
+        Names, one per agent.
+    speed_ratio, lag : (N,) float
+        :attr:`PeerMonitor.speed_ratio` and :attr:`PeerMonitor.lag`.
+    below : float
+        Agents whose speed ratio is below this are listed.
+
+    Returns
+    -------
+    dict
+        ``slow_agents`` (count), and per slow agent ``<name>.speed_ratio`` and ``<name>.lag_s``.
+    """
+    slow = np.flatnonzero(np.asarray(speed_ratio) < below)
+    out: dict[str, float | int] = {"slow_agents": int(len(slow))}
+    for i in slow:
+        out[f"{agents[i]}.speed_ratio"] = round(float(speed_ratio[i]), 3)
+        out[f"{agents[i]}.lag_s"] = round(float(lag[i]), 3)
+    return out

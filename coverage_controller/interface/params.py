@@ -48,11 +48,13 @@ from ..core.config import (
     controller_from_mapping,
     scenario_from_mapping,
 )
+from ..core.dynamics import Dynamics
 from ..core.errors import ConfigError, ScenarioError
 from ..scenarios import scenario_text
 
 __all__ = [
-    "CONTROLLER_TABLE", "EXECUTORS", "EXECUTOR_PARAMETER", "Guard", "ParamSpec", "config_from_values",
+    "CONTROLLER_TABLE", "DYNAMICS_PARAMETERS", "EXECUTORS", "EXECUTOR_PARAMETER", "Guard", "ParamSpec",
+    "config_from_values", "dynamics_from_values",
     "controller_values", "declare", "hold_problem", "load_controller_view", "loosening", "parameter_names_of",
     "parameter_values_of", "ros_literal", "validate_update",
 ]
@@ -499,3 +501,32 @@ def parameter_values_of(names: Sequence[str], response: Any) -> dict[str, Any]:
         v = parameter_value_to_python(value)
         out[name] = list(v) if isinstance(v, (list, tuple)) or hasattr(v, "tolist") else v
     return out
+
+
+#: a robot's dynamics as node parameters (nav2 velocity_smoother's names; the controller declares them to its
+#: loop, the simulator integrates them); each default is the single integrator's (no limit, no latency)
+DYNAMICS_PARAMETERS: tuple[ParamSpec, ...] = (
+    ParamSpec("max_accel", float, float("inf"), "linear acceleration limit of the bases (m/s^2; inf: none)",
+              read_only=True),
+    ParamSpec("max_decel", float, float("inf"), "linear deceleration limit of the bases (m/s^2, positive; inf: "
+              "none)", read_only=True),
+    ParamSpec("max_angular_accel", float, float("inf"), "turn-rate acceleration limit (rad/s^2; inf: none)",
+              read_only=True),
+    ParamSpec("max_angular_decel", float, float("inf"), "turn-rate deceleration limit (rad/s^2; inf: none)",
+              read_only=True),
+    ParamSpec("latency", float, 0.0, "seconds from a command's publication until the base follows it",
+              read_only=True),
+    ParamSpec("time_constant", float, 0.0, "first-order lag (s) of the bases' velocity (0: none)", read_only=True),
+)
+
+
+def dynamics_from_values(values: Mapping[str, Any], *, speed_factor: float = 1.0) -> Dynamics:
+    """The :class:`~coverage_controller.core.dynamics.Dynamics` of :data:`DYNAMICS_PARAMETERS`' values.
+
+    Raises
+    ------
+    ConfigError
+        A bad value, naming its parameter (one line).
+    """
+    return Dynamics(**{spec.name: float(values[spec.name]) for spec in DYNAMICS_PARAMETERS},
+                    speed_factor=float(speed_factor))

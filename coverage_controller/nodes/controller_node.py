@@ -39,7 +39,7 @@ from visualization_msgs.msg import MarkerArray
 from ..core.checkpoint import load_maps, save_maps
 from ..core.controller import CoverageController, StepDiagnostics
 from ..core.errors import ConfigError, StateError
-from ..core.health import AgentTracker, PeerChecks
+from ..core.health import AgentTracker, PeerChecks, response_report
 from ..core.loop import ControlLoop, PoseVerdict, RefusedReport
 from ..core.robot_model import HOLONOMIC, RobotModel
 from ..interface.detection import detection_origin, detection_problem, report_from_cdr
@@ -57,12 +57,14 @@ from ..interface.names import (
 )
 from ..interface.params import (
     CONTROLLER_TABLE,
+    DYNAMICS_PARAMETERS,
     EXECUTOR_PARAMETER,
     Guard,
     ParamSpec,
     config_from_values,
     controller_values,
     declare,
+    dynamics_from_values,
     hold_problem,
     load_controller_view,
     loosening,
@@ -96,6 +98,11 @@ NODE_PARAMETERS: tuple[ParamSpec, ...] = (
               "core is d_min + 2 l", read_only=True),
     ParamSpec("max_angular_speed", float, 2.0, "unicycle angular speed limit (rad/s) the robots can follow",
               guard=Guard("higher", "the turn-rate limit the robots can follow")),
+    ParamSpec("max_reverse_speed", float, float("inf"), "unicycle reverse-speed limit (m/s), a QP row: a goal "
+              "behind is reached by turning first (inf: none; 0.1 suits a torque-limited base)", read_only=True),
+    ParamSpec("goal_deadband", float, 0.0, "metres from its goal within which a point's nominal command is zero "
+              "until it is twice as far (no heading dither at rest; 0: none, 0.03 suits a unicycle)",
+              read_only=True),
     ParamSpec("pose_source", str, "odom", "odom: <ns>/odom (nav_msgs/Odometry); pose: <ns>/pose "
               "(geometry_msgs/PoseStamped)", read_only=True),
     ParamSpec("publish_markers", bool, True, "publish coverage/markers (MarkerArray)"),
@@ -143,6 +150,12 @@ PEER_PARAMETERS: tuple[ParamSpec, ...] = (
               "(inf: no check)", read_only=True),
     ParamSpec("evade_horizon", float, PeerChecks.evade_horizon, "seconds ahead of a moving uncontrolled agent "
               "within which the others step out of its path (0: they only keep the barrier)", read_only=True),
+    ParamSpec("min_speed_ratio", float, PeerChecks.min_speed_ratio, "an agent moving along its command at this "
+              "fraction of it or more follows it (slower: judged against the command in full)", read_only=True),
+    ParamSpec("follow_assumed_accel", float, 0.5, "with no dynamics declared: the slowest base acceleration "
+              "(m/s^2) the follow check allows (inf: the single integrator)", read_only=True),
+    ParamSpec("follow_assumed_latency", float, 0.15, "with no dynamics declared: the longest command latency (s) "
+              "the follow check allows", read_only=True),
     ParamSpec("graph_check_period", float, 1.0, "how often (wall s) the publishers of every agent's pose, "
               "detection and cmd_vel topics are counted (a second one is named in a warning); 0: never",
               read_only=True),
@@ -205,7 +218,9 @@ def _peer_checks(v: dict[str, Any]) -> PeerChecks:
             raise ConfigError(key, f"must be a non-negative finite number of seconds, got {v[key]!r}")
     return PeerChecks(pose_jump_tolerance=v["pose_jump_tolerance"], consistent_after=v["consistent_after"],
                       follow_window=v["follow_window"], follow_tolerance=v["follow_tolerance"],
-                      detection_tolerance=v["detection_tolerance"], evade_horizon=v["evade_horizon"])
+                      detection_tolerance=v["detection_tolerance"], evade_horizon=v["evade_horizon"],
+                      min_speed_ratio=v["min_speed_ratio"], assumed_accel=v["follow_assumed_accel"],
+                      assumed_latency=v["follow_assumed_latency"])
 
 
 def _node_value_problem(key: str, value: Any) -> str:
@@ -253,7 +268,11 @@ class ControllerNode(Node):
         scenario_name = declare(self, [SCENARIO_PARAMETER])["scenario"]
         view = load_controller_view(scenario_name)
         self._scenario_name: str = view.name
-        v = declare(self, NODE_PARAMETERS, defaults={"agents": list(view.agents.names)})
+        robot = view.robot                                  # a scenario's robot and dynamics are the defaults
+        v = declare(self, NODE_PARAMETERS, defaults={
+            "agents": list(view.agents.names), "robot_model": robot.kind, "lookahead": robot.lookahead,
+            "max_angular_speed": robot.max_angular_speed, "max_reverse_speed": robot.max_reverse_speed,
+            "goal_deadband": robot.goal_deadband})
         _check_node_values(v)
         peer = declare(self, PEER_PARAMETERS)
         checks = _peer_checks(peer)
@@ -262,7 +281,11 @@ class ControllerNode(Node):
         self.world_frame: str = v["world_frame"]
         self.stamped: bool = v["cmd_vel_stamped"]
         self.robot = RobotModel(kind=v["robot_model"], lookahead=v["lookahead"],
-                                max_angular_speed=v["max_angular_speed"])
+                                max_angular_speed=v["max_angular_speed"], max_reverse_speed=v["max_reverse_speed"],
+                                goal_deadband=v["goal_deadband"])
+        declared = view.declared_dynamics
+        dynamics = dynamics_from_values(declare(self, DYNAMICS_PARAMETERS, defaults={
+            spec.name: getattr(declared, spec.name) for spec in DYNAMICS_PARAMETERS}))
         self.publish_markers: bool = v["publish_markers"]
         self.publish_density: bool = v["publish_density"]
         self.viz_period: float = 1.0 / v["viz_rate_hz"]
@@ -283,7 +306,7 @@ class ControllerNode(Node):
         # a unicycle's turn-rate limit is two rows per agent inside the CBF-QP (clipping it afterwards would
         # move the look-ahead point off the filtered command and break its barrier)
         self.loop = ControlLoop(config, robot=self.robot, sim_time=self.sim_time,
-                                future_stamp_tolerance=v["future_stamp_tolerance"], checks=checks)
+                                future_stamp_tolerance=v["future_stamp_tolerance"], checks=checks, dynamics=dynamics)
         self._workspace = shapely.Polygon(config.workspace)
         shapely.prepare(self._workspace)
         self.state_file: str = peer["state_file"]
@@ -849,7 +872,8 @@ class ControllerNode(Node):
                     "actuation_delay_s": self._actuation_delay(),
                     "stale_agents": len(stale), "missing_agents": len(missing),
                     "executor_lag_s": self._lag,
-                    **{k: int(self.counts[k]) for k in _COUNTERS}}))
+                    **{k: int(self.counts[k]) for k in _COUNTERS},
+                    **response_report(self.agents, self.loop.monitor.speed_ratio, self.loop.monitor.lag)}))
         if t - self._last_viz >= self.viz_period - 1e-9 or t < self._last_viz:
             self._last_viz = t
             self._publish_viz(state.positions, diag, stamp)
