@@ -1,6 +1,7 @@
 """``covctl campaign``: the randomized safety campaign over headless runs with injected faults, or instead
 ``--fuzz N`` (inputs through the codecs), ``--scenarios N`` (random workspaces, targets and layouts through
-simulate, validate and check) or ``--peer-faults N`` (live graphs with a faulty or hostile peer)."""
+simulate, validate and check), ``--peer-faults N`` (live graphs with a faulty or hostile peer) or
+``--dynamics N`` (random scenarios crossed with random robot dynamics, headless)."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ import argparse
 from pathlib import Path
 
 from ..tools.campaign import run_campaign, run_fuzz_campaign
+from ..tools.dynamics_campaign import run_dynamics_campaign
 from ..tools.peer_campaign import PEER_FAULTS, run_peer_campaign
 from .common import UsageError, default_out, domain_id, nonneg_int, positive_float
 from .scenario_campaign import run_scenario_campaign
@@ -23,8 +25,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--fuzz", type=nonneg_int, default=0, metavar="N",
                    help="instead: N seeded random inputs through the message codecs and the controller step")
     p.add_argument("--duration", type=positive_float, default=None, metavar="S",
-                   help="with --scenarios or --peer-faults: simulated seconds per run (default: --scenarios from "
-                        "each scenario's seed, about the time to cross its workspace once; --peer-faults 30)")
+                   help="with --scenarios, --dynamics or --peer-faults: simulated seconds per run (default: "
+                        "--scenarios and --dynamics from each scenario's seed, about the time to cross its "
+                        "workspace once; --peer-faults 30)")
     p.add_argument("--out", metavar="DIR",
                    help="with --scenarios or --peer-faults: where run directories go (default: "
                         "bags/scenarios_<seed>_<time> or bags/peer_campaign_<scenario>_<time>)")
@@ -38,6 +41,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     s.add_argument("--isolated", action="store_true",
                    help="run every command in its own interpreter (slower; by default the commands run through the "
                         "CLI entry point inside the worker processes)")
+    p.add_argument("--dynamics", type=nonneg_int, default=0, metavar="N",
+                   help="instead: N random scenarios crossed with random dynamics (acceleration 0.3-3 m/s^2, "
+                        "latency 0-150 ms, speed factor 0.5-1, holonomic or unicycle, declared or not), headless")
     f = p.add_argument_group("peer faults (--peer-faults N)")
     f.add_argument("--peer-faults", type=nonneg_int, default=0, metavar="N",
                    help=f"instead: N live runs, each with a peer fault injected from another node (in turn: "
@@ -50,7 +56,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     scenario_mode = bool(args.scenarios) or args.scenario_seed is not None
     modes = [name for name, on in (("--fuzz", bool(args.fuzz)), ("--scenarios", scenario_mode),
-                                   ("--peer-faults", bool(args.peer_faults))) if on]
+                                   ("--peer-faults", bool(args.peer_faults)),
+                                   ("--dynamics", bool(args.dynamics))) if on]
     if len(modes) > 1:
         raise UsageError(f"{' and '.join(modes)} are different campaigns: give one")
     if args.peer_faults:
@@ -65,6 +72,12 @@ def run(args: argparse.Namespace) -> int:
                                    domain_id=args.domain_id)
         return 1 if (totals["violations"] or totals["controller_exits"] or totals["outputs_lost"]
                      or totals["not_said"]) else 0
+    if args.dynamics:
+        if args.out is not None:
+            raise UsageError("--out belongs to --scenarios or --peer-faults")
+        totals = run_dynamics_campaign(runs=args.dynamics, seed=args.seed, duration=args.duration,
+                                       json_lines=args.json)
+        return 1 if totals["d_min_violations"] else 0
     if args.fuzz:
         fuzzed = run_fuzz_campaign(inputs=args.fuzz, seed=args.seed, json_lines=args.json, jobs=args.jobs)
         return 1 if fuzzed["failures"] else 0

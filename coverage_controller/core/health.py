@@ -300,6 +300,10 @@ class PeerMonitor:
     lag : (N,) float
         Seconds of commanded motion the response trails the commands (its
         along-track deficit over the commanded speed; 0 at rest).
+    lag_peak : (N,) float
+        The largest recent :attr:`lag`, forgotten over :data:`LAG_MEMORY_S`: an
+        online estimate of how late the robot responds (latency and
+        acceleration), used for its braking margin when nothing is declared.
     velocity : (N, 2) float
         Observed velocity of the controlled point, averaged over about :data:`VELOCITY_WINDOW_S`.
     uncontrolled : (N,) bool
@@ -316,6 +320,9 @@ class PeerMonitor:
 
     #: a command slower than this (m/s) is "at rest": no speed ratio, no lag, no stuck verdict
     MOVING_SPEED = 0.05
+    #: time constant (s) over which the peak lag is forgotten (many command changes: a robot's response is
+    #: measured at each start and stop)
+    LAG_MEMORY_S = 10.0
 
     def __init__(self, n_agents: int, *, max_speed: float, period: float, checks: PeerChecks | None = None,
                  window: float = 0.0, body_frame: bool = False) -> None:
@@ -345,6 +352,7 @@ class PeerMonitor:
         self._eval_yaw = np.zeros(n)
         self.speed_ratio = np.ones(n)
         self.lag = np.zeros(n)
+        self.lag_peak = np.zeros(n)
         self._behind = np.zeros(n)
         self._eval_t = np.full(n, -np.inf)
         self.residual = np.zeros((n, 2))
@@ -426,6 +434,7 @@ class PeerMonitor:
         self.velocity[:] = 0.0
         self.speed_ratio[:] = 1.0
         self.lag[:] = 0.0
+        self.lag_peak[:] = 0.0
         self._behind[:] = 0.0
         self._t, self._u = self._t[:0], self._u[:0]
 
@@ -526,6 +535,7 @@ class PeerMonitor:
             self.speed_ratio[upd] = d1 * self.speed_ratio[upd] + (1.0 - d1) * rate
             self._behind[upd] = d1 * self._behind[upd] + np.where(moving, (speed - along) * dt[:, 0], 0.0)
             self.lag[upd] = np.where(moving, np.maximum(self._behind[upd], 0.0) / np.maximum(speed, 1e-12), 0.0)
+            self.lag_peak[upd] = np.maximum(self.lag_peak[upd] * np.exp(-(b - a) / self.LAG_MEMORY_S), self.lag[upd])
             fast = np.exp(-(b - a) / self.VELOCITY_WINDOW_S)[:, None]
             self.velocity[upd] = np.where(b[:, None] > a[:, None],
                                           fast * self.velocity[upd] + (1.0 - fast) * observed / dt,

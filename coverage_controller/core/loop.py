@@ -251,27 +251,32 @@ class ControlLoop:
         self.monitor.window = response.response_window(max_speed=self.config.max_speed, max_angular_speed=w_max)
 
     def braking_margin(self) -> np.ndarray:
-        """(N,) float: metres each agent may still cover once told to stop (0 without declared dynamics).
+        """(N,) float: metres each agent may still cover once told to stop.
 
-        :meth:`~.dynamics.Dynamics.braking_distance` from the speed it may have
-        when this step's command starts to act: the larger of its measured
-        speed and the speed last sent, plus what it can gain over one period
-        and the latency, at most ``max_speed``.
+        Declared dynamics: :meth:`~.dynamics.Dynamics.braking_distance` from
+        the speed it may have when this step's command starts to act (the
+        larger of its measured speed and the speed last sent, plus what it can
+        gain over one period and the latency, at most ``max_speed``).
+        Nothing declared, but a response envelope assumed (the checks'
+        ``assumed_accel`` / ``assumed_latency``, as on a live node): that speed
+        times the robot's measured peak lag (:attr:`~.health.PeerMonitor.lag_peak`),
+        at most the envelope's braking time.  Neither: 0 (the single integrator).
         """
-        d = self.dynamics
-        if not (d.limited and self.use_braking_margin):
+        d, c, cfg = self.dynamics, self.monitor.checks, self.config
+        if not self.use_braking_margin:
             return np.zeros(self.n)
-        cfg = self.config
+        declared = d.limited
+        if not declared and not (math.isfinite(c.assumed_accel) or c.assumed_latency > 0):
+            return np.zeros(self.n)
+        accel, latency = (d.max_accel, d.latency) if declared else (c.assumed_accel, c.assumed_latency)
         measured = np.hypot(self.monitor.velocity[:, 0], self.monitor.velocity[:, 1])
         sent = np.hypot(*self.robot.point_velocity(self._sent, self.yaws).T)
-        gain = d.max_accel * (cfg.period + d.latency) if math.isfinite(d.max_accel) else math.inf
+        gain = accel * (cfg.period + latency) if math.isfinite(accel) else math.inf
         speed = np.minimum(np.maximum(measured, sent) + gain, cfg.max_speed)
-        return np.asarray(d.braking_distance(speed), dtype=float)
-
-    @property
-    def last_clock(self) -> float:
-        """The latest clock reading (s; -inf before the first)."""
-        return self._last_now
+        if declared:
+            return np.asarray(d.braking_distance(speed), dtype=float)
+        envelope = latency + speed / (2.0 * accel)
+        return speed * np.minimum(self.monitor.lag_peak, envelope)
 
     def reconfigure(self, config: ControllerConfig | None = None, *, robot: RobotModel | None = None,
                     future_stamp_tolerance: float | None = None, checks: PeerChecks | None = None) -> None:
