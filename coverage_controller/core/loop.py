@@ -278,6 +278,11 @@ class ControlLoop:
         envelope = latency + speed / (2.0 * accel)
         return speed * np.minimum(self.monitor.lag_peak, envelope)
 
+    @property
+    def last_clock(self) -> float:
+        """The latest clock reading (s; -inf before the first)."""
+        return self._last_now
+
     def reconfigure(self, config: ControllerConfig | None = None, *, robot: RobotModel | None = None,
                     future_stamp_tolerance: float | None = None, checks: PeerChecks | None = None) -> None:
         """Take new settings at run time, keeping the maps and the agents' state.
