@@ -9,7 +9,8 @@ import yaml
 from coverage_controller.core.config import scenario_from_mapping
 from coverage_controller.core.dynamics import Dynamics, Plant
 from coverage_controller.core.errors import ConfigError, ScenarioError
-from coverage_controller.core.health import PeerChecks
+from coverage_controller.cli.main import main
+from coverage_controller.core.health import PeerChecks, response_report
 from coverage_controller.core.loop import ControlLoop
 from coverage_controller.core.robot_model import RobotModel
 from coverage_controller.scenarios import scenario_text
@@ -208,3 +209,16 @@ def test_a_small_dynamics_campaign_is_clean(capsys) -> None:
     assert totals["runs"] == 2 and totals["d_min_violations"] == 0
     assert totals["held_agent_steps"]["uncontrolled"] == 0
     assert "2 runs: 0 d_min violations" in capsys.readouterr().out
+
+
+def test_covctl_campaign_dynamics_runs_and_refuses_a_second_campaign(capsys) -> None:
+    assert main(["campaign", "--dynamics", "1", "--seed", "7", "--duration", "4"]) == 0
+    assert "1 runs: 0 d_min violations" in capsys.readouterr().out
+    assert main(["campaign", "--dynamics", "1", "--fuzz", "3"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "different campaigns" in err
+
+
+def test_slow_agents_are_reported_with_their_speed_ratio_and_lag() -> None:
+    out = response_report(["a", "b", "c"], np.array([1.0, 0.55, 0.95]), np.array([0.0, 0.4, 0.1]))
+    assert out == {"slow_agents": 1, "b.speed_ratio": 0.55, "b.lag_s": 0.4}
