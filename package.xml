@@ -37,8 +37,9 @@
   <exec_depend>python3-rosbags-pip</exec_depend>
   <!-- No rosdep key exists for these (rosdistro has none; a key that does not resolve would make
        `rosdep install` fail for the whole workspace), so they are not declared here: install them with
-       pip at the versions requirements.txt pins (docs/ros.md, "Building with colcon").
-       no-rosdep-key: osqp mcap lz4 zstandard -->
+       pip at the versions requirements.txt pins (docs/ros.md, "Building with colcon"). mujoco (pip:
+       mujoco-core) is needed only by the simulator's MuJoCo plant (plant:=mujoco).
+       no-rosdep-key: osqp mcap lz4 zstandard mujoco -->
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>

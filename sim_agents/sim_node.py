@@ -9,7 +9,9 @@ and, with ``publish_clock``, ``/clock``.  The names are relative to the node's
 namespace, but ``/clock`` (:mod:`~coverage_controller.interface.names`).
 
 Dynamics and sensing are :class:`~sim_agents.world.World`'s; unicycle
-kinematics are the core's :class:`~coverage_controller.core.robot_model.RobotModel`'s.  With ``publish_clock`` the
+kinematics are the core's :class:`~coverage_controller.core.robot_model.RobotModel`'s.  With
+``plant:=mujoco`` the agents are MuJoCo bodies with mass and torque-limited wheels instead
+(:mod:`sim_agents.plants`, parameters ``mujoco.*``); the topics are the same.  With ``publish_clock`` the
 node owns simulated time: every ``1 / (rate_hz * real_time_factor)`` wall
 seconds it advances the world by ``1 / rate_hz`` and publishes the new time,
 then the detections and the odometry of that time.  With ``lockstep`` it
@@ -29,6 +31,7 @@ import math
 import sys
 import time
 from collections.abc import Sequence
+from dataclasses import fields
 from functools import partial
 from typing import Any
 
@@ -60,9 +63,14 @@ from coverage_controller.interface.runtime import spin_node, stream_events
 from coverage_controller.interface.twist import velocity_from_cdr
 from coverage_controller.scenarios import load_scenario
 
-from .world import World
+from .plants import BODY_DESCRIPTIONS, KINEMATIC, PLANTS, MujocoBodies, bodies_of, make_world
 
 __all__ = ["NODE_PARAMETERS", "SimAgentsNode", "main", "parameter_names", "parameter_specs"]
+
+#: the MuJoCo bodies' parameters, ``mujoco.<field of MujocoBodies>``
+MUJOCO_PARAMETERS: tuple[ParamSpec, ...] = tuple(
+    ParamSpec(f"mujoco.{f.name}", float, float(f.default), BODY_DESCRIPTIONS[f.name], read_only=True)
+    for f in fields(MujocoBodies))
 
 SCENARIO_PARAMETER = ParamSpec("scenario", str, "paper_two_areas", "built-in scenario name or YAML path "
                                "(targets, initial positions, sensor radius, speed limit, dt)", read_only=True)
@@ -97,6 +105,9 @@ NODE_PARAMETERS: tuple[ParamSpec, ...] = (
               read_only=True),
     ParamSpec("lockstep_timeout", float, 2.0, "wall seconds to wait for the commands of a lockstep step before "
               "advancing anyway"),
+    ParamSpec("plant", str, KINEMATIC, f"how the agents move: {' or '.join(PLANTS)} (rigid bodies with mass and "
+              "torque-limited wheels, parameters mujoco.*)", read_only=True),
+    *MUJOCO_PARAMETERS,
     EXECUTOR_PARAMETER,
 )
 
@@ -154,9 +165,11 @@ class SimAgentsNode(Node):
         if self.publish_clock and self.get_parameter("use_sim_time").value:
             raise ConfigError("use_sim_time", "must be false when publish_clock is true (this node is the clock)")
 
-        self.world = World(targets=scenario.targets, positions=np.array(scenario.agents.positions),
-                           sensor_radius=scenario.agents.sensor_radius, max_speed=scenario.agents.max_speed,
-                           seed=v["seed"], position_noise=self.position_noise, robot=self.robot)
+        self.plant: str = v["plant"]
+        self.world = make_world(self.plant, targets=scenario.targets, positions=np.array(scenario.agents.positions),
+                                sensor_radius=scenario.agents.sensor_radius, max_speed=scenario.agents.max_speed,
+                                seed=v["seed"], position_noise=self.position_noise, robot=self.robot,
+                                bodies=bodies_of(v))
         self._cmd = np.zeros((self.n, 3))
         self._cmd_at = np.full(self.n, -np.inf)
         self._heard = np.zeros(self.n, dtype=bool)            # a command since the last state was published
@@ -189,7 +202,8 @@ class SimAgentsNode(Node):
         self.add_post_set_parameters_callback(self._after_set_parameters)
         self._timer = self._make_timer()
         self.get_logger().info(f"{scenario.name}: {self.n} agents, {len(scenario.targets)} targets, "
-                               f"{1 / self.dt:g} Hz, real-time factor {self.real_time_factor:g}, {self.robot.kind}")
+                               f"{1 / self.dt:g} Hz, real-time factor {self.real_time_factor:g}, {self.robot.kind}, "
+                               f"{self.plant} plant")
 
     # ------------------------------------------------------------------ configuration
 

@@ -28,6 +28,8 @@ PYTHON_KEYS = {
 ROS_PACKAGES = {"rclpy", "rcl_interfaces", "builtin_interfaces", "std_msgs", "geometry_msgs", "nav_msgs",
                 "diagnostic_msgs", "visualization_msgs", "rosgraph_msgs", "ament_index_python", "coverage_interfaces",
                 "launch", "launch_ros"}
+#: the pip distribution of an import whose name differs (requirements.txt pins the distribution)
+DISTRIBUTIONS = {"mujoco": "mujoco-core"}
 #: needed by files, not imports: the XML launch file (launch_xml) and the `ros2 launch` verb (ros2launch)
 NOT_IMPORTED = {"launch_xml": "launch/coverage.launch.xml", "ros2launch": "launch/coverage.launch.py"}
 
@@ -102,12 +104,12 @@ def test_nothing_is_declared_that_nothing_uses() -> None:
 
 def test_packages_without_a_key_are_pinned_and_documented() -> None:
     _, no_key = manifest()
-    assert no_key == {"osqp", "mcap", "lz4", "zstandard"}
+    assert no_key == {"osqp", "mcap", "lz4", "zstandard", "mujoco"}
     pinned = {re.split(r"[=<>\[ ]", ln.strip())[0].lower() for ln in
               (ROOT / "requirements.txt").read_text(encoding="utf-8").splitlines() if ln.strip()
               and not ln.startswith("#")}
     docs = (ROOT / "docs" / "ros.md").read_text(encoding="utf-8")
     for name in no_key:
-        assert name in pinned, f"{name} has no rosdep key and is not pinned in requirements.txt"
+        assert DISTRIBUTIONS.get(name, name) in pinned, f"{name} has no rosdep key and is not pinned in requirements.txt"
         assert f"`{name}`" in docs, f"docs/ros.md does not say that {name} has no rosdep key"
         assert name in imports(runtime_files()), f"{name} is listed without a key but nothing imports it"

@@ -6,6 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from sim_agents.plants import PLANTS
+
 from ..interface.dds import server_locator
 from ..results import compute_metrics
 from ..scenarios import load_scenario, scenario_text
@@ -32,6 +34,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="simulated seconds per wall second (default 1)")
     p.add_argument("--robot-model", choices=("holonomic", "unicycle"), default="holonomic",
                    help="agent kinematics (default holonomic)")
+    p.add_argument("--sim", choices=PLANTS, metavar="PLANT",
+                   help="how the simulated agents move: kinematic (at the commanded velocity) or mujoco (MuJoCo "
+                        "bodies with mass and torque-limited wheels, parameters mujoco.* of sim_agents; "
+                        "docs/ros.md); default: the params file's, else kinematic")
     p.add_argument("--free-running", action="store_true",
                    help="the simulator does not wait for the controller's commands (default: lockstep)")
     p.add_argument("--domain-id", type=domain_id, metavar="ID", help="ROS domain id (default: from the pid)")
@@ -72,7 +78,7 @@ def run(args: argparse.Namespace) -> int:
                                robot_model=args.robot_model, lockstep=not args.free_running, progress=show,
                                bag_dir=None if args.no_bag else staging.tmp / "bag", namespace=args.namespace,
                                params_file=args.params_file, discovery_server=args.discovery_server,
-                               start_discovery_server=args.start_discovery_server)
+                               start_discovery_server=args.start_discovery_server, plant=args.sim)
         if show is not None:
             print(file=sys.stderr)
         metrics = compute_metrics(data, seed=scenario.simulation.seed, scenario_source=source, mode="graph", **info)

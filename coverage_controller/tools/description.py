@@ -8,7 +8,8 @@ ways of starting the graph cannot drift apart.
 Launch arguments (:data:`LAUNCH_ARGUMENTS`): ``scenario``, ``params_file`` (default the package's
 ``config/params.yaml``), ``namespace`` (one namespace moves the whole team: every node and topic under it),
 ``sim`` (true: simulated agents and the controller; false: the controller alone, for real robots named by its
-``agents`` parameter or the scenario), ``use_sim_time`` (auto: with ``sim``), ``record`` with ``bag_dir``
+``agents`` parameter or the scenario; ``mujoco`` or ``kinematic``: simulated agents with that plant, see
+:mod:`sim_agents.plants`), ``use_sim_time`` (auto: with ``sim``), ``record`` with ``bag_dir``
 (default a new ``bags/run_<scenario>_<time>/``, as ``covctl run`` names its output) and ``team_clock``.
 
 The clock: every ROS node's time source listens on ``/clock``, so the code keeps it absolute.  A simulated
@@ -28,6 +29,8 @@ from pathlib import Path
 from typing import Any
 
 import yaml
+
+from sim_agents.plants import PLANTS
 
 from ..core.errors import ConfigError
 from ..interface.dds import package_file
@@ -64,7 +67,8 @@ LAUNCH_ARGUMENTS: tuple[LaunchArgument, ...] = (
     LaunchArgument("namespace", "", "namespace of the whole team: every node and every topic (but /diagnostics) "
                    "under it; relative names go under an enclosing launch's namespace"),
     LaunchArgument("sim", "true", "true: simulated agents and the controller; false: the controller (and the "
-                   "recorder) for real robots named by the controller's agents parameter or the scenario"),
+                   "recorder) for real robots named by the controller's agents parameter or the scenario; mujoco "
+                   "(or kinematic): simulated agents moved by that plant (true: the params file's, else kinematic)"),
     LaunchArgument("use_sim_time", "auto", "auto: true with sim (the simulator owns the clock), false without; "
                    "false with sim: the simulator runs on the wall clock too"),
     LaunchArgument("record", "false", "also start the recorder"),
@@ -217,7 +221,7 @@ def describe_graph(scenario: str = "paper_two_areas", *, params_file: str | Path
                    enclosing_namespace: str = "", sim: bool = True, use_sim_time: bool | None = None,
                    record: bool = False, bag_dir: str | Path | None = None, team_clock: bool | None = None,
                    robot_model: str | None = None, real_time_factor: float | None = None,
-                   lockstep: bool | None = None, observers: int = 0) -> GraphDescription:
+                   lockstep: bool | None = None, observers: int = 0, plant: str | None = None) -> GraphDescription:
     """The nodes of a coverage graph.
 
     Parameters
@@ -248,6 +252,8 @@ def describe_graph(scenario: str = "paper_two_areas", *, params_file: str | Path
     observers : int
         Further subscribers of the ground truth the simulator waits for before time starts (``covctl run``'s
         observer: 1).
+    plant : {"kinematic", "mujoco"}, optional
+        The simulator's plant (its ``plant`` parameter), given when set; with ``sim`` only.
 
     Raises
     ------
@@ -259,6 +265,10 @@ def describe_graph(scenario: str = "paper_two_areas", *, params_file: str | Path
         use_sim_time = sim
     if observers and not sim:
         raise DescriptionError("observers", "only a simulated graph has a ground truth to observe")
+    if plant is not None and plant not in PLANTS:
+        raise DescriptionError("sim", f"the plant must be one of {', '.join(PLANTS)}, got {plant!r}")
+    if plant is not None and not sim:
+        raise DescriptionError("sim", "a plant is only for simulated agents")
     sc = load_scenario(scenario)
     scenario_arg = str(Path(scenario).resolve()) if Path(scenario).is_file() else str(scenario)
     params = str(Path(params_file).resolve()) if params_file else str(package_file(DEFAULT_PARAMS))
@@ -288,6 +298,8 @@ def describe_graph(scenario: str = "paper_two_areas", *, params_file: str | Path
         sim_params: dict[str, Any] = {"scenario": scenario_arg, "publish_clock": use_sim_time}
         if robot_model is not None:
             sim_params["robot_model"] = robot_model
+        if plant is not None:
+            sim_params["plant"] = plant
         if real_time_factor is not None:
             sim_params["real_time_factor"] = float(real_time_factor)
         if lockstep is not None:
@@ -320,7 +332,7 @@ def describe_graph(scenario: str = "paper_two_areas", *, params_file: str | Path
 _TRUE, _FALSE = ("true", "1", "yes", "on"), ("false", "0", "no", "off")
 
 
-def _bool(name: str, text: str, *, auto: bool = False) -> bool | None:
+def _bool(name: str, text: str, *, auto: bool = False, plants: bool = False) -> bool | None:
     value = text.strip().lower()
     if auto and value in ("auto", ""):
         return None
@@ -328,7 +340,7 @@ def _bool(name: str, text: str, *, auto: bool = False) -> bool | None:
         return True
     if value in _FALSE:
         return False
-    choices = "true, false" + (" or auto" if auto else "")
+    choices = "true, false" + (" or auto" if auto else "") + (f", {', '.join(PLANTS)}" if plants else "")
     raise DescriptionError(name, f"must be {choices}, got {text!r}")
 
 
@@ -357,9 +369,11 @@ def describe_from_launch(values: Mapping[str, str], *, enclosing_namespace: str 
     record = bool(_bool("record", v["record"]))
     if v["bag_dir"] and not record:
         raise DescriptionError("bag_dir", "given without record:=true (no recorder would write it)")
+    plant = v["sim"].strip().lower() if v["sim"].strip().lower() in PLANTS else None
     return describe_graph(
         v["scenario"], params_file=v["params_file"] or None, namespace=namespace,
-        enclosing_namespace=enclosing_namespace, sim=bool(_bool("sim", v["sim"])),
+        enclosing_namespace=enclosing_namespace, sim=plant is not None or bool(_bool("sim", v["sim"], plants=True)),
+        plant=plant,
         use_sim_time=_bool("use_sim_time", v["use_sim_time"], auto=True), record=record,
         bag_dir=v["bag_dir"] or None, team_clock=_bool("team_clock", v["team_clock"], auto=True))
 

@@ -39,6 +39,8 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
+from sim_agents.plants import KINEMATIC
+
 from ..core.errors import CoverageError
 from ..core.geometry import min_distances, min_pairwise_distance, sensing
 from ..core.grid import Raster
@@ -66,7 +68,7 @@ from ..interface.twist import twist_to_velocity
 from ..interface.viz import grid_to_density
 from ..results import RunData, Snapshot
 from ..scenarios import load_scenario, scenario_text
-from .description import NodeDescription, describe_graph
+from .description import NodeDescription, describe_graph, params_file_values
 
 __all__ = ["CommandSpec", "GraphControl", "GraphError", "ProcessSpec", "pick_domain_id", "run_graph"]
 
@@ -339,7 +341,7 @@ def run_graph(scenario_name: str, *, log_dir: Path, duration: float | None = Non
               stop_timeout_s: float = 10.0, node_parameters: Mapping[str, Mapping[str, Any]] | None = None,
               during: Callable[[float, GraphControl], None] | None = None, discovery_server: str | None = None,
               start_discovery_server: bool = False, prefixes: Mapping[str, Sequence[str]] | None = None,
-              use_sim_time: bool = True) -> tuple[RunData, dict[str, Any]]:
+              use_sim_time: bool = True, plant: str | None = None) -> tuple[RunData, dict[str, Any]]:
     """Run a scenario on the live graph and measure it.
 
     Parameters
@@ -392,6 +394,8 @@ def run_graph(scenario_name: str, *, log_dir: Path, duration: float | None = Non
         False: no ``/clock``, as with real robots: the simulator stamps with its host's clock and the
         controller runs on its own (free-running, ``real_time_factor`` 1); the run's time 0 is the first
         ground truth after the graph is matched.
+    plant : {"kinematic", "mujoco"}, optional
+        The simulator's plant (:mod:`sim_agents.plants`; default: the params file's, else kinematic).
 
     Returns
     -------
@@ -425,8 +429,13 @@ def run_graph(scenario_name: str, *, log_dir: Path, duration: float | None = Non
     # simulator and the controller at one rate (one command per simulated step), else they run free
     graph = describe_graph(scenario_name, params_file=params_file, namespace=namespace, sim=True,
                            use_sim_time=use_sim_time, record=bag_dir is not None, bag_dir=bag_dir,
-                           robot_model=robot_model, real_time_factor=real_time_factor, lockstep=lockstep, observers=1)
+                           robot_model=robot_model, real_time_factor=real_time_factor, lockstep=lockstep, observers=1,
+                           plant=plant)
     stepped = bool(graph.node("sim_agents").parameters["lockstep"])
+    sim_node = graph.node("sim_agents")
+    from_file = (params_file_values(sim_node.params_file, qualify(sim_node.name, normalize_namespace(namespace)))
+                 if sim_node.params_file else {})
+    sim_plant = str(sim_node.parameters.get("plant") or from_file.get("plant", KINEMATIC))
     agents = list(graph.agents)
     # the recorder first in the list: stopped last, after the simulator; the extras after the controller
     more = dict(node_parameters or {})
@@ -509,7 +518,7 @@ def run_graph(scenario_name: str, *, log_dir: Path, duration: float | None = Non
     wall = time.perf_counter() - wall0
     info = {
         "domain_id": domain, "namespace": normalize_namespace(namespace), "real_time_factor": float(real_time_factor),
-        "robot_model": robot_model, "lockstep": stepped, "discovery_server": discovery_server,
+        "robot_model": robot_model, "plant": sim_plant, "lockstep": stepped, "discovery_server": discovery_server,
         "wall_time_s": round(wall, 3),
         "graph_matched_after_s": round(matched_s, 3) if math.isfinite(matched_s) else None,
         "exit_codes": codes, "events": list(control.events) if control is not None else [],
