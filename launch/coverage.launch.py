@@ -3,6 +3,7 @@
     ros2 launch coverage_controller coverage.launch.py scenario:=paper_three_areas
     ros2 launch coverage_controller coverage.launch.py namespace:=team1 record:=true bag_dir:=/tmp/team1_bag
     ros2 launch coverage_controller coverage.launch.py sim:=false params_file:=my_robots.yaml
+    ros2 launch coverage_controller coverage.launch.py sim:=mujoco      # agents that are MuJoCo bodies with mass
 
 ``ros2 launch coverage_controller coverage.launch.py --show-args`` lists the arguments.  The nodes, their
 parameters, remappings and the recorder's settings are not written here: they are

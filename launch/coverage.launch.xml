@@ -5,6 +5,7 @@
   (scenario, params_file, namespace, sim, use_sim_time, record, bag_dir, team_clock) pass through:
 
     ros2 launch coverage_controller coverage.launch.xml scenario:=paper_three_areas record:=true
+    ros2 launch coverage_controller coverage.launch.xml sim:=mujoco
 
   Without a ROS installation `covctl run SCENARIO` starts the same graph as processes.
 -->

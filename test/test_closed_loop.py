@@ -5,6 +5,7 @@
   5/5 split of the agents between the two areas, no pair closer than d_min.
 * A controller process stopped with SIGINT or SIGTERM leaves every agent with a
   zero command.
+* ``covctl run --sim mujoco`` runs the same graph on MuJoCo bodies (skipped, with the reason, without MuJoCo).
 
 No test asserts a time; waits are bounded loops on conditions.
 """
@@ -33,6 +34,9 @@ from coverage_controller.interface.frames import base_link, time_message
 from coverage_controller.interface.names import COMMAND_QOS as AGENT_QOS
 from coverage_controller.interface.pose import odometry_message
 from coverage_controller.interface.twist import twist_to_velocity
+from coverage_controller.recording.reader import read_recorded
+from coverage_controller.results import load_run
+from sim_agents.plants import mujoco_missing
 
 ROOT = Path(__file__).resolve().parents[1]
 DOMAIN = 160 + os.getpid() % 30  # domains of a test process: DOMAIN and DOMAIN + 31 to + 34
@@ -151,3 +155,31 @@ def test_unicycle_graph_covers_safely(tmp_path: Path) -> None:
     assert metrics["min_pairwise_distance_m"] >= 0.64 and metrics["d_min_violations"] == 0, summary
     assert metrics["sensing_at_end"] >= 8 and min(metrics["agents_per_target"]) >= 4, summary
     assert metrics["exit_codes"]["controller"] == 0 and metrics["exit_codes"]["sim_agents"] == 0, summary
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(mujoco_missing() is not None, reason=mujoco_missing() or "")
+def test_mujoco_plant_runs_the_graph_on_the_same_topics(tmp_path: Path) -> None:
+    """``covctl run --sim mujoco``: the simulator with MuJoCo bodies publishes what the kinematic one does, and
+    its robots accelerate (a kinematic robot is at full speed from the first step)."""
+    out = tmp_path / "mj"
+    proc = subprocess.run(
+        [sys.executable, "-m", "coverage_controller.cli", "run", "paper_two_areas", "--sim", "mujoco",
+         "--robot-model", "unicycle", "--duration", "6", "--real-time-factor", "2", "--out", str(out), "--quiet",
+         "--domain-id", str(DOMAIN + 34)],
+        cwd=tmp_path, env=_env(DOMAIN + 34), capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["plant"] == "mujoco" and metrics["lockstep"] and metrics["d_min_violations"] == 0, metrics
+    assert "mujoco plant" in (out / "logs" / "sim_agents.log").read_text()
+    topics = read_recorded(out / "bag").topics
+    for name, msgtype in [("/clock", "rosgraph_msgs/msg/Clock"), ("/sim/ground_truth", "geometry_msgs/msg/PoseArray"),
+                          *[(f"/agent_{i}/{k}", t) for i in range(10) for k, t in (
+                              ("odom", "nav_msgs/msg/Odometry"), ("detection", "coverage_interfaces/msg/Detection"),
+                              ("cmd_vel", "geometry_msgs/msg/Twist"))]]:
+        assert topics.get(name, ("", 0))[0] == msgtype and topics[name][1] > 0, (name, topics.get(name))
+    run = load_run(out)
+    first = np.searchsorted(run.t, 0.5)
+    moved = np.linalg.norm(run.positions[first] - run.positions[0], axis=1)
+    # at most a t^2 / 2 = 6 cm at the default 0.5 m/s^2 in the first 0.5 s, where 0.5 m/s would give 25 cm
+    assert moved.max() < 0.1 and np.linalg.norm(run.positions[-1] - run.positions[0], axis=1).max() > 0.3, moved

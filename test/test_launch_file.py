@@ -303,3 +303,20 @@ def test_the_launch_description_runs_into_the_described_nodes(tmp_path: Path) ->
     expected = describe_from_launch(args)
     assert [(n.node_package, n.node_executable) for n in nodes] == [("coverage_controller", e.executable)
                                                                     for e in expected.nodes]
+
+
+def test_sim_mujoco_starts_the_simulator_with_the_mujoco_plant() -> None:
+    graph = describe_from_launch({"sim": "mujoco"})
+    assert [n.name for n in graph.nodes] == ["sim_agents", "controller"] and graph.sim and graph.use_sim_time
+    assert graph.node("sim_agents").parameters["plant"] == "mujoco"
+    assert describe_from_launch({"sim": "kinematic"}).node("sim_agents").parameters["plant"] == "kinematic"
+    assert "plant" not in describe_from_launch({}).node("sim_agents").parameters   # the params file's, or kinematic
+    assert describe_graph("paper_two_areas", plant="mujoco").node("sim_agents").parameters["plant"] == "mujoco"
+    for bad, words in (({"sim": "bullet"}, "sim: must be true, false, kinematic, mujoco"),):
+        with pytest.raises(ValueError, match=words):
+            describe_from_launch(bad)
+    with pytest.raises(ValueError, match="sim: a plant is only for simulated agents"):
+        describe_graph("paper_two_areas", sim=False, plant="mujoco")
+    specs = node_specs("sim_agents.sim_node")
+    assert specs["plant"].default == "kinematic" and specs["plant"].read_only
+    assert {"mujoco.mass", "mujoco.max_accel", "mujoco.wheel_torque"} <= set(specs)

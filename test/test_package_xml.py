@@ -110,6 +110,7 @@ def test_packages_without_a_key_are_pinned_and_documented() -> None:
               and not ln.startswith("#")}
     docs = (ROOT / "docs" / "ros.md").read_text(encoding="utf-8")
     for name in no_key:
-        assert DISTRIBUTIONS.get(name, name) in pinned, f"{name} has no rosdep key and is not pinned in requirements.txt"
+        assert DISTRIBUTIONS.get(name, name) in pinned, f"{name} has no rosdep key and is not pinned in " \
+                                                        "requirements.txt"
         assert f"`{name}`" in docs, f"docs/ros.md does not say that {name} has no rosdep key"
         assert name in imports(runtime_files()), f"{name} is listed without a key but nothing imports it"

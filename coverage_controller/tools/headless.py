@@ -11,12 +11,12 @@ ROS run differs only in transport and timing: the same
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
 
 import numpy as np
 
-from sim_agents.world import World
+from sim_agents.plants import KINEMATIC, make_world
 
 from ..core.config import ScenarioConfig
 from ..core.controller import StepDiagnostics
@@ -107,7 +107,8 @@ def _seconds_to_ns(t: float) -> int:
 def run_headless(scenario: ScenarioConfig, *, scenario_text: str = "",
                  progress: Callable[[float, float, int, int, float], None] | None = None,
                  on_step: Callable[[StepRecord], None] | None = None,
-                 faults: tuple[Fault, ...] = ()) -> RunData:
+                 faults: tuple[Fault, ...] = (), plant: str = KINEMATIC,
+                 bodies: Mapping[str, float] | None = None) -> RunData:
     """Run a scenario headless and return its time series.
 
     Poses and detections reach the controller through the same
@@ -124,6 +125,10 @@ def run_headless(scenario: ScenarioConfig, *, scenario_text: str = "",
     on_step : callable, optional
         Called with a :class:`StepRecord` after every control step.
     faults : tuple of Fault
+    plant : {"kinematic", "mujoco"}
+        How the (holonomic) agents move (:func:`sim_agents.plants.make_world`); kinematic: the paper's.
+    bodies : mapping, optional
+        With ``plant="mujoco"``: the bodies' values (:class:`sim_agents.plants.MujocoBodies` fields).
 
     Returns
     -------
@@ -135,9 +140,9 @@ def run_headless(scenario: ScenarioConfig, *, scenario_text: str = "",
     # a headless run is deterministic: no wall-clock time limit on the QP (live nodes keep theirs)
     ctl_cfg = replace(scenario.controller, cbf=replace(scenario.controller.cbf, time_limit_fraction=0.0))
     loop = ControlLoop(ctl_cfg)
-    world = World(targets=scenario.targets, positions=np.array(scenario.agents.positions),
-                  sensor_radius=scenario.agents.sensor_radius, max_speed=scenario.agents.max_speed,
-                  seed=sim.seed, position_noise=sim.position_noise)
+    world = make_world(plant, targets=scenario.targets, positions=np.array(scenario.agents.positions),
+                       sensor_radius=scenario.agents.sensor_radius, max_speed=scenario.agents.max_speed,
+                       seed=sim.seed, position_noise=sim.position_noise, bodies=bodies)
     n = world.n
     fault_rng = np.random.default_rng(sim.seed + 7919)
     dt = sim.dt
