@@ -59,6 +59,8 @@ def test_bad_scenario_file_is_one_line_exit_2_and_writes_nothing(tmp_path, name)
     (["simulate", "paper_two_areas", "--duration", "-1"], "--duration"),
     (["simulate", "paper_two_areas", "--seed", "x"], "--seed"),
     (["simulate", "/nonexistent/dir/s.yaml"], "cannot read"),
+    (["simulate", "paper_two_areas", "--max-accel", "1"], "--max-accel is a body value of --sim mujoco"),
+    (["run", "paper_two_areas", "--sim", "bullet"], "--sim"),
     (["frobnicate"], "invalid choice"),
     ([], "required"),
 ])
