@@ -11,12 +11,12 @@ ROS run differs only in transport and timing: the same
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
 
 import numpy as np
 
-from sim_agents.world import World
+from sim_agents.plants import KINEMATIC, make_world
 
 from ..core.config import ScenarioConfig
 from ..core.controller import StepDiagnostics
@@ -109,7 +109,8 @@ def run_headless(scenario: ScenarioConfig, *, scenario_text: str = "",
                  progress: Callable[[float, float, int, int, float], None] | None = None,
                  on_step: Callable[[StepRecord], None] | None = None,
                  faults: tuple[Fault, ...] = (), checks: PeerChecks | None = None,
-                 braking_margin: bool = True) -> RunData:
+                 braking_margin: bool = True, plant: str = KINEMATIC,
+                 bodies: Mapping[str, float] | None = None) -> RunData:
     """Run a scenario headless and return its time series.
 
     Poses and detections reach the controller through the same
@@ -130,6 +131,10 @@ def run_headless(scenario: ScenarioConfig, *, scenario_text: str = "",
         The peer checks' tolerances (default :class:`PeerChecks`).
     braking_margin : bool
         Whether the barrier counts the braking distance of declared dynamics (False only to show what it holds).
+    plant : {"kinematic", "mujoco"}
+        How the agents move (:func:`sim_agents.plants.make_world`); kinematic: the paper's.
+    bodies : mapping, optional
+        With ``plant="mujoco"``: the bodies' values (:class:`sim_agents.plants.MujocoBodies` fields).
 
     Returns
     -------
@@ -146,9 +151,10 @@ def run_headless(scenario: ScenarioConfig, *, scenario_text: str = "",
         ctl_cfg = replace(ctl_cfg, d_min=ctl_cfg.d_min + robot.d_min_inflation)
     loop = ControlLoop(ctl_cfg, robot=robot, checks=checks, dynamics=scenario.declared_dynamics,
                        braking_margin=braking_margin)
-    world = World(targets=scenario.targets, positions=np.array(scenario.agents.positions),
-                  sensor_radius=scenario.agents.sensor_radius, max_speed=scenario.agents.max_speed,
-                  seed=sim.seed, position_noise=sim.position_noise, robot=robot, dynamics=scenario.dynamics)
+    world = make_world(plant, targets=scenario.targets, positions=np.array(scenario.agents.positions),
+                       sensor_radius=scenario.agents.sensor_radius, max_speed=scenario.agents.max_speed,
+                       seed=sim.seed, position_noise=sim.position_noise, robot=robot, bodies=bodies,
+                       dynamics=scenario.dynamics)
     n = world.n
     fault_rng = np.random.default_rng(sim.seed + 7919)
     dt = sim.dt
