@@ -27,7 +27,10 @@ from .grid import Raster
 
 __all__ = ["Resumed", "load_maps", "save_maps"]
 
-_FORMAT = 1
+#: 2: the evidence of each cell (sparse: the flat indices and values of the cells whose evidence is not 0) beside
+#: the detected bits; 1 (read still): the detected bits alone, each detected cell taken as hit once
+_FORMAT = 2
+_READ_FORMATS = (1, 2)
 
 
 def _geometry(raster: Raster) -> np.ndarray:
@@ -38,8 +41,8 @@ def _geometry(raster: Raster) -> np.ndarray:
 
 def save_maps(path: str | Path, detected_map: DetectedMap, *, t: float, scenario: str = "",
               seats: np.ndarray | None = None, agents: Sequence[str] = ()) -> None:
-    """Write the map's ``detected`` and ``explored`` rasters (and the time ``t``, s, and the scenario's name) to
-    ``path`` atomically.
+    """Write the map's ``detected``, ``evidence`` and ``explored`` rasters (and the time ``t``, s, and the
+    scenario's name) to ``path`` atomically.
 
     ``seats`` : (N,) int, optional
         The allocation's seats (:attr:`~.controller.CoverageController.seats`) of the agents named
@@ -57,6 +60,10 @@ def save_maps(path: str | Path, detected_map: DetectedMap, *, t: float, scenario
         "format": np.array(_FORMAT), "t": np.array(float(t)), "scenario": np.array(str(scenario)),
         "fine": _geometry(detected_map.fine), "coarse": _geometry(detected_map.coarse),
         "detected": np.packbits(detected_map.detected.ravel()), "explored": np.packbits(detected_map.explored.ravel())}
+    ev = detected_map.evidence.ravel()
+    held = np.flatnonzero(ev)
+    arrays["evidence_index"] = held.astype(np.int64)
+    arrays["evidence_value"] = ev[held].astype(np.int16)
     if seats is not None:
         arrays["seats"] = np.asarray(seats, dtype=np.int64)
         arrays["agents"] = np.array([str(a) for a in agents], dtype=str)
@@ -83,7 +90,9 @@ class Resumed(NamedTuple):
 
 def load_maps(path: str | Path, detected_map: DetectedMap, *, scenario: str = "",
               agents: Sequence[str] = ()) -> Resumed:
-    """Set the map's ``detected`` and ``explored`` rasters from a file of :func:`save_maps`.
+    """Set the map's ``detected`` (and evidence) and ``explored`` rasters from a file of :func:`save_maps`.
+
+    A file of format 1 (detected bits, no evidence) is read with each detected cell's evidence as one hit.
 
     A checkpoint of another scenario (its name, when both are given) is refused like one of other rasters.
     Its seats come back when they are of ``agents`` (the same names in the same order).
@@ -99,8 +108,10 @@ def load_maps(path: str | Path, detected_map: DetectedMap, *, scenario: str = ""
     path = Path(path)
     try:
         with np.load(path, allow_pickle=False) as z:
-            if int(z["format"]) != _FORMAT:
-                raise StateError(f"{path}: checkpoint format {int(z['format'])}, expected {_FORMAT}")
+            fmt = int(z["format"])
+            if fmt not in _READ_FORMATS:
+                raise StateError(f"{path}: checkpoint format {fmt}, expected one of "
+                                 f"{', '.join(map(str, _READ_FORMATS))}")
             theirs = str(z["scenario"])
             if scenario and theirs and theirs != scenario:
                 raise StateError(f"{path}: a checkpoint of scenario {theirs!r}, not {scenario!r}")
@@ -111,15 +122,27 @@ def load_maps(path: str | Path, detected_map: DetectedMap, *, scenario: str = ""
             t = float(z["t"])
             det = np.unpackbits(z["detected"], count=detected_map.detected.size).astype(bool)
             expl = np.unpackbits(z["explored"], count=detected_map.explored.size).astype(bool)
+            evidence = None
+            if fmt >= 2:
+                index, value = np.asarray(z["evidence_index"]), np.asarray(z["evidence_value"])
+                if (index.shape != value.shape or index.ndim != 1 or not np.issubdtype(index.dtype, np.integer)
+                        or not np.issubdtype(value.dtype, np.integer)
+                        or np.any((index < 0) | (index >= detected_map.detected.size))):
+                    raise StateError(f"{path}: its evidence is not of cells of this map")
+                evidence = np.zeros(detected_map.detected.size, dtype=np.int64)
+                evidence[index] = value
             seats = None
             if "seats" in z.files and [str(a) for a in z["agents"]] == [str(a) for a in agents]:
                 seats = np.asarray(z["seats"], dtype=np.intp)
                 if seats.shape != (len(agents),) or np.any((seats < -1) | (seats >= detected_map.detected.size)):
                     raise StateError(f"{path}: its seats are not cells of this map")
-    except FileNotFoundError:
+    except (FileNotFoundError, StateError):
         raise
     except (OSError, KeyError, ValueError, zipfile.BadZipFile) as exc:
         raise StateError(f"{path}: not a controller checkpoint ({' '.join(str(exc).split())})") from None
-    detected_map.detected = det.reshape(detected_map.detected.shape)
+    if evidence is None:
+        detected_map.detected = det.reshape(detected_map.detected.shape)
+    else:
+        detected_map.set_evidence(evidence.reshape(detected_map.detected.shape))
     detected_map.explored = expl.reshape(detected_map.explored.shape)
     return Resumed(t, seats)

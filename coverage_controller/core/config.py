@@ -28,8 +28,10 @@ __all__ = [
     "CBFConfig",
     "ControllerConfig",
     "DensityConfig",
+    "EvidenceConfig",
     "ExplorationConfig",
     "ScenarioConfig",
+    "SensorNoiseConfig",
     "SimulationConfig",
     "WORKSPACE_BARRIERS",
     "controller_from_mapping",
@@ -119,6 +121,50 @@ class AllocationConfig:
     hysteresis: float = 0.3
     keep_seats: bool = True
     settled_band: float = 1.5
+
+
+@dataclass(frozen=True)
+class EvidenceConfig:
+    """How sensor reports become the detected map: evidence per cell, not a latch (docs/design.md, "Evidence").
+
+    Every fine cell holds an integer evidence ``e`` in ``[floor, cap]`` and is
+    detected while ``e >= threshold``.  A report adds ``hit`` to each cell
+    it claims as target and takes ``miss`` from each cell of its footprint
+    it does not claim, misses before hits.  A cell on the footprint's rim
+    (within one fine cell of its edge) within ``rim_guard`` cells of a cell
+    the same report claims is left as it is (a polygonised disk edge cuts
+    off a sliver of what is seen); any other rim cell counts as a miss, so
+    a footprint's edge clears as well as it sets.  The defaults give the
+    map of the old latch in a noise-free run: a hit detects at once
+    (``floor`` 0), and a miss reaches a detected cell only where a report
+    contradicts an earlier one (a false claim, a noisy sensor).
+
+    Attributes
+    ----------
+    hit : int
+        Evidence a report adds to a cell it claims as target (>= 1).
+    miss : int
+        Evidence a report takes from a cell of its footprint that it does not claim (>= 1).
+    cap : int
+        Most evidence a cell holds: a cell claimed often is cleared by ``cap / miss`` reports that see it empty.
+    floor : int
+        Least evidence a cell holds (<= 0); below 0 a place seen empty needs more than one hit to be believed.
+    threshold : int
+        A cell is detected while its evidence is at least this (>= 1).
+    rim_guard : int
+        Fine cells: rim cells this close to a cell the same report claims are not cleared by it (0: none).
+    reexamine_after : float
+        Seconds an agent covering a cluster may sit near its goal sensing nothing before it heads for the
+        cluster's nearest cell to look at it again (0: never).
+    """
+
+    hit: int = 1
+    miss: int = 1
+    cap: int = 8
+    floor: int = 0
+    threshold: int = 1
+    rim_guard: int = 1
+    reexamine_after: float = 2.0
 
 
 @dataclass(frozen=True)
@@ -334,6 +380,7 @@ class ControllerConfig:
     exploration: ExplorationConfig = field(default_factory=ExplorationConfig)
     allocation: AllocationConfig = field(default_factory=AllocationConfig)
     cbf: CBFConfig = field(default_factory=CBFConfig)
+    evidence: EvidenceConfig = field(default_factory=EvidenceConfig)
 
     @property
     def period(self) -> float:
@@ -359,8 +406,53 @@ class AgentsConfig:
 
 
 @dataclass(frozen=True)
+class SensorNoiseConfig:
+    """The simulated sensor's errors (simulator only; :mod:`sim_agents.sensor_noise`).  All off by default.
+
+    Attributes
+    ----------
+    false_positive_rate : float
+        Probability that a report carries a false blob: a disk of ``blob_radius`` at a random point of the
+        footprint, less the targets (a claim where no target is).
+    false_negative_rate : float
+        Probability that a report of an agent that senses a target says it senses nothing.
+    vertex_sigma : float
+        Standard deviation (m) of the noise on every vertex of the reported polygons.
+    origin_sigma : float
+        Standard deviation (m) of the noise on the reported footprint centre.
+    blob_radius : float
+        Radius (m) of a false blob.
+    seed : int
+        Seeds the noise (its own generator: the odometry noise is the same with and without it).
+    """
+
+    false_positive_rate: float = 0.0
+    false_negative_rate: float = 0.0
+    vertex_sigma: float = 0.0
+    origin_sigma: float = 0.0
+    blob_radius: float = 0.2
+    seed: int = 0
+
+    @property
+    def active(self) -> bool:
+        """Whether any error is on."""
+        return bool(self.false_positive_rate or self.false_negative_rate or self.vertex_sigma or self.origin_sigma)
+
+    def __post_init__(self) -> None:
+        for name in ("false_positive_rate", "false_negative_rate"):
+            value = getattr(self, name)
+            _check(isinstance(value, (int, float)) and 0.0 <= value <= 1.0, name,
+                   f"must be a probability from 0 to 1, got {value!r}")
+        for name in ("vertex_sigma", "origin_sigma"):
+            _finite_positive(getattr(self, name), name, allow_zero=True)
+        _finite_positive(self.blob_radius, "blob_radius")
+        _check(isinstance(self.seed, int) and not isinstance(self.seed, bool) and self.seed >= 0, "seed",
+               f"must be an integer >= 0, got {self.seed!r}")
+
+
+@dataclass(frozen=True)
 class SimulationConfig:
-    """Headless-run settings: integration step, duration, figure snapshots, seed."""
+    """Headless-run settings: integration step, duration, figure snapshots, seed, the sensor's noise."""
 
     dt: float = 0.05
     duration: float = 64.0
@@ -368,6 +460,7 @@ class SimulationConfig:
     seed: int = 0
     position_noise: float = 0.0
     stop_when_all_sensing: bool = False
+    sensor_noise: SensorNoiseConfig = field(default_factory=SensorNoiseConfig)
 
 
 @dataclass(frozen=True)
@@ -433,6 +526,19 @@ def validate_controller(cfg: ControllerConfig) -> None:
     for name in ("explore_weight", "merge_distance", "switch_penalty", "stick_bonus", "hysteresis", "settled_band"):
         _finite_positive(getattr(a, name), f"allocation.{name}", allow_zero=True)
     _check(a.hysteresis < 1.0, "allocation.hysteresis", "must be < 1")
+    ev = cfg.evidence
+    for name, low in (("hit", 1), ("miss", 1), ("threshold", 1), ("rim_guard", 0)):
+        value = getattr(ev, name)
+        _check(isinstance(value, int) and not isinstance(value, bool) and low <= value <= 1000, f"evidence.{name}",
+               f"must be an integer from {low} to 1000, got {value!r}")
+    for name in ("cap", "floor"):
+        value = getattr(ev, name)
+        _check(isinstance(value, int) and not isinstance(value, bool) and abs(value) <= 30000, f"evidence.{name}",
+               f"must be an integer from -30000 to 30000, got {value!r}")
+    _check(ev.floor <= 0, "evidence.floor", f"must be <= 0, got {ev.floor!r}")
+    _check(ev.cap >= ev.threshold, "evidence.cap", f"must be >= evidence.threshold {ev.threshold}, got {ev.cap!r}")
+    _check(ev.rim_guard <= 8, "evidence.rim_guard", f"must be at most 8 cells, got {ev.rim_guard!r}")
+    _finite_positive(ev.reexamine_after, "evidence.reexamine_after", allow_zero=True)
     c = cfg.cbf
     _finite_positive(c.margin, "cbf.margin", allow_zero=True)
     _check(isinstance(c.speed_sides, int) and c.speed_sides >= 4, "cbf.speed_sides", "must be an integer >= 4")
@@ -567,7 +673,7 @@ def controller_from_mapping(
     data = dict(_section(data, prefix))
     sub = {}
     for name, cls in (("density", DensityConfig), ("exploration", ExplorationConfig),
-                      ("allocation", AllocationConfig), ("cbf", CBFConfig)):
+                      ("allocation", AllocationConfig), ("cbf", CBFConfig), ("evidence", EvidenceConfig)):
         sub[name] = _build(cls, _section(data.pop(name, None), f"{prefix}.{name}"), f"{prefix}.{name}")
     return _build(
         ControllerConfig, data, prefix,
@@ -645,8 +751,10 @@ def scenario_from_mapping(data: Any, *, default_name: str = "scenario") -> Scena
             raise ScenarioError("agents.positions",
                                 f"agents {i} and {j} start {gap:.3f} m apart, closer than d_min {controller.d_min}")
 
-    sim_raw = _section(data.get("simulation"), "simulation")
-    simulation = _build(SimulationConfig, sim_raw, "simulation")
+    sim_raw = dict(_section(data.get("simulation"), "simulation"))
+    noise = _build(SensorNoiseConfig, _section(sim_raw.pop("sensor_noise", None), "simulation.sensor_noise"),
+                   "simulation.sensor_noise")
+    simulation = _build(SimulationConfig, sim_raw, "simulation", sensor_noise=noise)
     _finite_positive_s(simulation.dt, "simulation.dt")
     _finite_positive_s(simulation.duration, "simulation.duration")
     steps_per_control = controller.period / simulation.dt

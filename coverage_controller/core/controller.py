@@ -157,7 +157,7 @@ class CoverageController:
         self.workspace = Workspace(config.workspace)
         self.fine = Raster.over(config.workspace, config.grid_resolution)
         self.coarse = Raster.over(config.workspace, config.exploration.resolution)
-        self.map = DetectedMap(self.fine, self.coarse, min_shift=config.report_min_shift)
+        self.map = DetectedMap(self.fine, self.coarse, min_shift=config.report_min_shift, evidence=config.evidence)
         self.cbf = self._make_cbf(config)
         self.rho = np.zeros(self.n, dtype=bool)
         self._det_centre = np.full((self.n, 2), np.nan)
@@ -165,6 +165,8 @@ class CoverageController:
         self._coarse_idx = np.flatnonzero(self.coarse.inside.ravel())
         self._coarse_pts = self.coarse.centres(self._coarse_idx)
         self._frontier = np.full(self.n, -1, dtype=np.intp)    # sticky frontier goal per explorer
+        self._blind_since = np.full(self.n, np.nan)           # since when a covering agent senses nothing at its goal
+        self._reexamining = np.zeros(self.n, dtype=bool)       # heading for its cluster's nearest cell to look again
         self._coarse_pos = np.full(self.coarse.shape[0] * self.coarse.shape[1], -1, dtype=np.intp)
         self._coarse_pos[self._coarse_idx] = np.arange(len(self._coarse_idx))   # flat cell -> row of _coarse_pts
         self._boundary_trees: dict[bytes, cKDTree] = {}      # k-d tree of each cluster's boundary cells, by cells
@@ -218,6 +220,9 @@ class CoverageController:
             raise ConfigError("exploration.resolution", "cannot change while the controller runs")
         self.cbf = self._make_cbf(config)
         self.map.min_shift = float(config.report_min_shift)
+        if config.evidence != self.map.evidence_rule:
+            self.map.evidence_rule = config.evidence
+            self.map.set_evidence(self.map.evidence)          # clamped to the new range, detected re-derived
         self.config = config
 
     # ------------------------------------------------------------------ inputs
@@ -388,6 +393,8 @@ class CoverageController:
             centroid_c = np.column_stack([mx_ac[seated, c] / m, my_ac[seated, c] / m])
         goal[seated] = np.where(cover_here[:, None], self._inside(centroid_c), near[seated, c])
         mode[seated] = np.where(cover_here, _COVER, _RECRUIT)
+        if cfg.evidence.reexamine_after > 0:
+            self._reexamine(t, idx, pos, assign, near, goal, mode)
         explorers = np.flatnonzero(assign < 0)
         marks.append(time.perf_counter())
         if len(explorers):
@@ -412,6 +419,43 @@ class CoverageController:
         return self._finish(t0, t, pos_all, present, act, goal_all, mode_all, assign_all, extra_radius,
                             agent_rows, cost=float(cover.cost.sum()), mass=mass_all, centroid=centroid_all, k=k,
                             quotas=alloc.quotas, explorers=int(len(explorers)), nominal=nominal)
+
+    def _reexamine(self, t: float, idx: np.ndarray, pos: np.ndarray, assign: np.ndarray, near: np.ndarray,
+                   goal: np.ndarray, mode: np.ndarray) -> None:
+        """Send a covering agent that senses nothing at its goal to look at its cluster again.
+
+        An agent seated on a cluster whose goal (the centroid of its part) lies within half a footprint
+        of it, and whose reports have said "nothing here" for ``evidence.reexamine_after`` s, heads for
+        the cluster's nearest cell instead (mode ``recruit``) until it senses something or loses its
+        seat: its reports clear the cells it finds empty, and the cluster goes when they all are.  A
+        cluster whose centroid lies outside it (a ring a false claim left, two pieces an agent sits
+        between) would otherwise hold it where it never looks.
+
+        Parameters
+        ----------
+        t : float
+        idx : (n,) int
+            The active agents (rows of the other arrays).
+        pos : (n, 2) float
+        assign : (n,) int
+        near : (n, K, 2) float
+            Each agent's nearest point of each cluster.
+        goal : (n, 2) float
+            Changed in place.
+        mode : (n,) int
+            Changed in place.
+        """
+        rho = self.rho[idx]
+        seated = assign >= 0
+        reach = 0.5 * self.config.sensor_radius
+        blind = (mode == _COVER) & ~rho & (np.hypot(*(pos - goal).T) <= reach)
+        since = np.where(blind, np.where(np.isnan(self._blind_since[idx]), t, self._blind_since[idx]), np.nan)
+        look = seated & ~rho & (self._reexamining[idx] | (blind & (t - since >= self.config.evidence.reexamine_after)))
+        rows = np.flatnonzero(look)
+        goal[rows] = near[rows, assign[rows]]
+        mode[rows] = _RECRUIT
+        self._blind_since[idx] = since
+        self._reexamining[idx] = look
 
     def _detected_cells(self, k: int, flat_labels: np.ndarray,
                         ca: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

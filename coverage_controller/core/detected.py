@@ -4,13 +4,20 @@ The controller never sees the targets.  Each agent reports, for its disk
 footprint, whether it sees a target (the paper's ``rho_i``) and the polygons
 of what it sees (footprint intersected with the targets).  This module keeps
 
-* ``detected``: fine-raster cells reported as target, and
+* ``evidence``: per fine-raster cell, an integer count of hits and misses,
+* ``detected``: the fine cells whose evidence reaches the threshold, and
 * ``explored``: coarse-raster cells that have been inside some footprint.
 
-The latest observation of a cell wins: a cell inside a report's polygons is
-set to "target", and a cell inside the footprint but outside the polygons to
-"not target" (cells within one fine cell of the footprint's rim are only ever
-set, never cleared, so a polygonised disk edge does not erase what was seen).
+Evidence, not a latch (:class:`~.config.EvidenceConfig`, docs/design.md
+"Evidence"): a cell inside a report's polygons gains ``hit``, a cell inside
+the footprint but outside them loses ``miss``, clamped to ``[floor, cap]``.
+On the footprint's rim (within one fine cell of its edge) a cell next to
+what the same report claims is left as it is, so a polygonised disk edge
+does not erase what was seen; any other rim cell counts as a miss, so a
+footprint's edge clears a false claim as well as it sets a true one.  With
+the defaults a noise-free run gives the map the old latch gave (a hit
+detects at once; misses reach detected cells only where a report
+contradicts an earlier one).
 
 Folding a report touches only the cells of its footprint window, and what
 is derived from the map (the sorted detected cells, their bounds, the
@@ -31,6 +38,7 @@ import numpy as np
 import shapely
 
 from .clusters import ClusterState, label_full
+from .config import EvidenceConfig
 from .grid import Raster
 
 __all__ = ["DetectedMap", "SensorReport", "clean_polygons"]
@@ -105,24 +113,59 @@ def _origin(origin: Any) -> tuple[float, float] | None:
 
 
 class DetectedMap:
-    """Accumulated detected region (fine raster) and explored space (coarse raster)."""
+    """Accumulated detected region (fine raster) and explored space (coarse raster).
 
-    def __init__(self, fine: Raster, coarse: Raster, *, min_shift: float = 0.0) -> None:
+    Parameters
+    ----------
+    fine, coarse : Raster
+    min_shift : float
+        Metres: a report of an agent that moved less than this since its last folded one, with the same
+        rho, is skipped, unless that last one left a cell it saw empty still detected.
+    evidence : EvidenceConfig, optional
+        The evidence rule (default :class:`~.config.EvidenceConfig`).
+    """
+
+    def __init__(self, fine: Raster, coarse: Raster, *, min_shift: float = 0.0,
+                 evidence: EvidenceConfig | None = None) -> None:
         self.fine = fine
         self.coarse = coarse
         self.min_shift = float(min_shift)
+        self.evidence_rule = evidence if evidence is not None else EvidenceConfig()
         self._version = 0
         self._last: dict[int, tuple[float, float, bool]] = {}   # agent -> last folded origin and rho
+        self._unsettled: set[int] = set()     # agents whose last fold left a cell it saw empty still detected
         self._clusters_of: dict[int, tuple[ClusterState, int]] = {}   # grow -> state, log position it is at
         self.detected = np.zeros(fine.shape, dtype=bool)
         self.explored = np.zeros(coarse.shape, dtype=bool)
 
     def copy(self) -> DetectedMap:
-        other = DetectedMap(self.fine, self.coarse, min_shift=self.min_shift)
-        other.detected = self.detected.copy()
+        other = DetectedMap(self.fine, self.coarse, min_shift=self.min_shift, evidence=self.evidence_rule)
+        other.set_evidence(self.evidence)
         other.explored = self.explored.copy()
         other.version = self.version
         return other
+
+    @property
+    def evidence(self) -> np.ndarray:
+        """(ny, nx) int16: each fine cell's evidence (detected where it is at least the threshold).  Do not
+        modify; :meth:`set_evidence` replaces it whole."""
+        return self._ev
+
+    def set_evidence(self, value: np.ndarray) -> None:
+        """Replace the evidence raster whole (a checkpoint's), clamped to the rule's range; ``detected`` follows.
+
+        Raises
+        ------
+        ValueError
+            Not of the fine raster's shape, or not integers.
+        """
+        arr = np.asarray(value)
+        if arr.shape != self.fine.shape or not np.issubdtype(arr.dtype, np.integer):
+            raise ValueError(f"evidence must be integers of shape {self.fine.shape}, got {arr.dtype} {arr.shape}")
+        rule = self.evidence_rule
+        ev = np.clip(arr, rule.floor, rule.cap).astype(np.int16)
+        self.detected = ev >= rule.threshold
+        self._ev = ev
 
     @property
     def detected(self) -> np.ndarray:
@@ -135,6 +178,10 @@ class DetectedMap:
         if det.shape != self.fine.shape:
             raise ValueError(f"detected must have shape {self.fine.shape}, got {det.shape}")
         self._det = det
+        # a map given whole: each detected cell as if hit once (at least the threshold), the others at 0
+        rule = self.evidence_rule
+        self._ev = np.where(det, max(rule.hit, rule.threshold), 0).astype(np.int16)
+        self._unsettled.clear()
         self.version = self._version + 1
 
     @property
@@ -194,11 +241,14 @@ class DetectedMap:
 
         Per report: coarse cells inside the footprint become explored; fine
         cells inside its polygons (even-odd rule, clipped to the footprint)
-        are *set*, cells inside the footprint shrunk by one fine cell but
-        outside the polygons are *cleared*.  Clears are applied before sets,
-        so the result does not depend on the order of overlapping reports.
-        Reports from agents that moved less than ``min_shift`` since their
-        last folded report, with the same rho, are skipped.
+        gain ``hit``, cells inside the footprint but outside the polygons
+        lose ``miss`` (on the rim, only those farther than ``rim_guard``
+        cells from a cell the report claims).  Misses are applied before
+        hits, so the result does not depend on the order of overlapping
+        reports.  Reports from agents that moved less than ``min_shift``
+        since their last folded report, with the same rho, are skipped,
+        unless that last report left a cell it saw empty still detected
+        (its next look takes more evidence away).
         """
         todo = []
         for rep in reports:
@@ -208,7 +258,8 @@ class DetectedMap:
                 continue
             det = bool(rep.detected)
             last = self._last.get(rep.agent)
-            if last is not None and last[2] == det and math.hypot(xy[0] - last[0], xy[1] - last[1]) < self.min_shift:
+            if (last is not None and last[2] == det and rep.agent not in self._unsettled
+                    and math.hypot(xy[0] - last[0], xy[1] - last[1]) < self.min_shift):
                 continue
             self._last[rep.agent] = (xy[0], xy[1], det)
             todo.append((xy, r, rep))
@@ -220,8 +271,11 @@ class DetectedMap:
         self._explore(origins, radii)
         # on the fine raster, a report that claims nothing can only clear detected cells: skip those whose window
         # holds none (tested on the map before this batch, which is exact: a batch clears before it sets)
+        # (with a negative floor a miss changes undetected cells too: every report goes to the fine raster)
         claims = np.array([bool(rep.detected and rep.polygons) for _, _, rep in todo])
-        fine = claims | self._any_detected_near(origins, radii)
+        fine = claims | self._any_detected_near(origins, radii) | (self.evidence_rule.floor < 0)
+        for k in np.flatnonzero(~fine):
+            self._unsettled.discard(todo[k][2].agent)            # no detected cell near: nothing left to clear
         if fine.any():
             keep = np.flatnonzero(fine)
             self._detect(origins[keep], radii[keep], [todo[k][2] for k in keep])
@@ -351,16 +405,37 @@ class DetectedMap:
         flat_rc = (np.minimum(np.maximum(rows, 0), ny - 1)[:, :, None] * nx
                    + np.minimum(np.maximum(cols, 0), nx - 1)[:, None, :])
         inside = raster.inside.ravel()[flat_rc] & ok
-        clear = flat_rc[core & ~seen & inside]
-        put = flat_rc[seen & inside]
-        det = self._det.ravel()
-        was_on, was_off = det[clear], ~det[put]
-        if was_on.any() or was_off.any():
-            off, on = clear[was_on], put[was_off]
-            det[clear] = False
-            det[put] = True
-            off = off[~det[off]]                                      # cleared and not set again
-            self._apply_flips(np.union1d(off, on))
+        rule = self.evidence_rule
+        unseen = foot & ~seen & inside
+        if edges is not None:
+            # the rim next to what the report claims is left alone (a polygonised edge cuts a sliver off it)
+            unseen &= core | ~_dilate_windows(seen, rule.rim_guard)
+        miss_k, miss_i, miss_j = np.nonzero(unseen)
+        miss = flat_rc[miss_k, miss_i, miss_j]
+        hit = flat_rc[seen & inside]
+        cells, inverse = np.unique(np.concatenate([miss, hit]), return_inverse=True)
+        if len(cells) == 0:
+            return
+        n_miss = np.bincount(inverse[: len(miss)], minlength=len(cells))
+        n_hit = np.bincount(inverse[len(miss):], minlength=len(cells))
+        ev = self._ev.ravel()
+        old = ev[cells].astype(np.int64)
+        new = np.minimum(np.maximum(old - rule.miss * n_miss, rule.floor) + rule.hit * n_hit, rule.cap)
+        new = np.maximum(new, rule.floor)
+        ev[cells] = new
+        now = new >= rule.threshold
+        flipped = now != (old >= rule.threshold)
+        # an agent whose report left a cell it saw empty still detected looks again even when it stands still
+        left = np.bincount(miss_k[now[inverse[: len(miss)]]], minlength=kk) > 0
+        for k, rep in enumerate(reports):
+            if left[k]:
+                self._unsettled.add(rep.agent)
+            else:
+                self._unsettled.discard(rep.agent)
+        if flipped.any():
+            flips = cells[flipped]                                    # sorted (np.unique)
+            self._det.ravel()[flips] = now[flipped]
+            self._apply_flips(flips)
             self._version += 1
 
     def _apply_flips(self, flips: np.ndarray) -> None:
@@ -498,6 +573,19 @@ def _sorted_update(index: np.ndarray, add: np.ndarray, remove: np.ndarray) -> np
     if len(add):
         index = np.insert(index, np.searchsorted(index, add), add)
     return index
+
+
+def _dilate_windows(mask: np.ndarray, grow: int) -> np.ndarray:
+    """Dilation of each window of ``mask`` (K, W, W) by the ``(2 grow + 1)``-square (outside counts as False)."""
+    out = mask.copy()
+    for _ in range(grow):
+        prev = out.copy()
+        out[:, 1:, :] |= prev[:, :-1, :]
+        out[:, :-1, :] |= prev[:, 1:, :]
+        prev = out.copy()
+        out[:, :, 1:] |= prev[:, :, :-1]
+        out[:, :, :-1] |= prev[:, :, 1:]
+    return out
 
 
 def _erode_cross(mask: np.ndarray) -> np.ndarray:

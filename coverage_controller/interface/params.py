@@ -43,6 +43,7 @@ from ..core.config import (
     CBFConfig,
     ControllerConfig,
     DensityConfig,
+    EvidenceConfig,
     ExplorationConfig,
     ScenarioConfig,
     controller_from_mapping,
@@ -61,7 +62,7 @@ __all__ = [
 _NOT_PARAMETERS = ("workspace", "n_agents", "sensor_radius", "max_speed")
 _SECTIONS: tuple[tuple[str, type], ...] = (
     ("density", DensityConfig), ("exploration", ExplorationConfig),
-    ("allocation", AllocationConfig), ("cbf", CBFConfig),
+    ("allocation", AllocationConfig), ("cbf", CBFConfig), ("evidence", EvidenceConfig),
 )
 
 _DESCRIPTIONS: dict[str, str] = {

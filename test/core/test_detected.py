@@ -59,10 +59,12 @@ def test_clusters_merge_close_pieces():
     a = np.array([[2.0, 2.0], [3.0, 2.0], [3.0, 3.0], [2.0, 3.0]])
     b = a + [1.1, 0.0]
     c = a + [5.0, 5.0]
-    for poly, o in ((a, (2.5, 2.5)), (b, (3.6, 2.5)), (c, (7.5, 7.5))):
-        m.update(report(o, [poly]))
+    # each sensor reports every target in its footprint: the one at (3.6, 2.5) sees b and the right part of a
+    for polys, o in (([a], (2.5, 2.5)), ([a, b], (3.6, 2.5)), ([c], (7.5, 7.5))):
+        m.update(report(o, polys))
     labels, k = m.clusters(merge_distance=0.25)
     assert k == 2
+    assert m.detected.sum() == 3 * 400                # three 1 m squares of 0.05 m cells, none lost
 
 
 def test_clusters_equal_repeated_3x3_dilation_on_random_maps():
