@@ -29,6 +29,7 @@ import math
 import sys
 import time
 from collections.abc import Sequence
+from dataclasses import fields
 from functools import partial
 from typing import Any
 
@@ -42,6 +43,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock as ClockMsg
 
+from coverage_controller.core.config import SensorNoiseConfig
 from coverage_controller.core.errors import ConfigError
 from coverage_controller.core.robot_model import HOLONOMIC, RobotModel
 from coverage_controller.interface.detection import detection_cdr
@@ -97,6 +99,15 @@ NODE_PARAMETERS: tuple[ParamSpec, ...] = (
               read_only=True),
     ParamSpec("lockstep_timeout", float, 2.0, "wall seconds to wait for the commands of a lockstep step before "
               "advancing anyway"),
+    *(ParamSpec(f"sensor_noise.{name}", float, 0.0, text + " (default: the scenario's)", read_only=True)
+      for name, text in (("false_positive_rate", "probability that a detection carries a false blob where no "
+                                                 "target is"),
+                         ("false_negative_rate", "probability that a detection of a target says nothing"),
+                         ("vertex_sigma", "std (m) of the noise on every detected polygon vertex"),
+                         ("origin_sigma", "std (m) of the noise on a detection's footprint centre"))),
+    ParamSpec("sensor_noise.blob_radius", float, 0.2, "radius (m) of a false blob (default: the scenario's)",
+              read_only=True),
+    ParamSpec("sensor_noise.seed", int, 0, "seed of the sensor noise (default: the scenario's)", read_only=True),
     EXECUTOR_PARAMETER,
 )
 
@@ -127,7 +138,8 @@ class SimAgentsNode(Node):
         sim = scenario.simulation
         v = declare(self, NODE_PARAMETERS, defaults={
             "agents": list(scenario.agents.names), "rate_hz": 1.0 / sim.dt, "seed": sim.seed,
-            "position_noise": sim.position_noise})
+            "position_noise": sim.position_noise,
+            **{f"sensor_noise.{f.name}": getattr(sim.sensor_noise, f.name) for f in fields(SensorNoiseConfig)}})
         agents = [a.strip("/") for a in v["agents"] or []]     # `-p agents:=[]` gives no value
         if len(agents) != scenario.agents.n or len(set(agents)) != len(agents) or not all(agents):
             raise ConfigError("agents", f"must be {scenario.agents.n} distinct namespaces (one per agent of "
@@ -154,9 +166,14 @@ class SimAgentsNode(Node):
         if self.publish_clock and self.get_parameter("use_sim_time").value:
             raise ConfigError("use_sim_time", "must be false when publish_clock is true (this node is the clock)")
 
+        try:
+            noise = SensorNoiseConfig(**{f.name: v[f"sensor_noise.{f.name}"] for f in fields(SensorNoiseConfig)})
+        except ConfigError as exc:
+            raise ConfigError(f"sensor_noise.{exc.key}", exc.problem) from None
         self.world = World(targets=scenario.targets, positions=np.array(scenario.agents.positions),
                            sensor_radius=scenario.agents.sensor_radius, max_speed=scenario.agents.max_speed,
-                           seed=v["seed"], position_noise=self.position_noise, robot=self.robot)
+                           seed=v["seed"], position_noise=self.position_noise, robot=self.robot,
+                           sensor_noise=noise)
         self._cmd = np.zeros((self.n, 3))
         self._cmd_at = np.full(self.n, -np.inf)
         self._heard = np.zeros(self.n, dtype=bool)            # a command since the last state was published

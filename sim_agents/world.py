@@ -11,9 +11,12 @@ from collections.abc import Sequence
 import numpy as np
 import shapely
 
+from coverage_controller.core.config import SensorNoiseConfig
 from coverage_controller.core.detected import SensorReport
 from coverage_controller.core.geometry import footprints, sensing
 from coverage_controller.core.robot_model import RobotModel, saturate, single_integrator_step
+
+from .sensor_noise import NoisySensor
 
 __all__ = ["World"]
 
@@ -34,6 +37,8 @@ class World:
         Standard deviation (m) of the noise on *reported* positions.
     robot : RobotModel
         How body-frame commands move the agents (:meth:`drive`).
+    sensor_noise : SensorNoiseConfig, optional
+        The sensor's errors (:mod:`sim_agents.sensor_noise`); default none.
 
     Attributes
     ----------
@@ -44,7 +49,7 @@ class World:
 
     def __init__(self, *, targets: Sequence[Sequence[Sequence[float]]], positions: np.ndarray,
                  sensor_radius: float, max_speed: float, seed: int = 0, position_noise: float = 0.0,
-                 robot: RobotModel | None = None) -> None:
+                 robot: RobotModel | None = None, sensor_noise: SensorNoiseConfig | None = None) -> None:
         self.targets = [shapely.Polygon(t) for t in targets]
         for t in self.targets:
             shapely.prepare(t)
@@ -57,6 +62,8 @@ class World:
         self.robot = robot if robot is not None else RobotModel()
         self.yaws = np.zeros(len(self.positions))
         self.t = 0.0
+        self.sensor = (NoisySensor(sensor_noise, targets=self._target_union)
+                       if sensor_noise is not None and sensor_noise.active else None)
 
     @property
     def n(self) -> int:
@@ -87,7 +94,12 @@ class World:
         return self.positions.copy()
 
     def sense(self) -> list[SensorReport]:
-        """Every agent's report: rho_i and the parts of the targets inside its disk."""
+        """Every agent's report: rho_i and the parts of the targets inside its disk (through the noisy sensor,
+        when there is one)."""
+        exact = self._sense_exact()
+        return exact if self.sensor is None else self.sensor.apply(exact)
+
+    def _sense_exact(self) -> list[SensorReport]:
         disks = footprints(self.positions, self.sensor_radius)
         hit = np.flatnonzero(shapely.intersects(disks, self._target_union))
         polygons: list[list[np.ndarray]] = [[] for _ in range(self.n)]

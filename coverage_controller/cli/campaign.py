@@ -1,6 +1,7 @@
 """``covctl campaign``: the randomized safety campaign over headless runs with injected faults, or instead
 ``--fuzz N`` (inputs through the codecs), ``--scenarios N`` (random workspaces, targets and layouts through
-simulate, validate and check) or ``--peer-faults N`` (live graphs with a faulty or hostile peer)."""
+simulate, validate and check), ``--noise N`` (random scenarios with a noisy sensor, headless) or
+``--peer-faults N`` (live graphs with a faulty or hostile peer)."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ import argparse
 from pathlib import Path
 
 from ..tools.campaign import run_campaign, run_fuzz_campaign
+from ..tools.noise_campaign import run_noise_campaign
 from ..tools.peer_campaign import PEER_FAULTS, run_peer_campaign
 from .common import UsageError, default_out, domain_id, nonneg_int, positive_float
 from .scenario_campaign import run_scenario_campaign
@@ -28,6 +30,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", metavar="DIR",
                    help="with --scenarios or --peer-faults: where run directories go (default: "
                         "bags/scenarios_<seed>_<time> or bags/peer_campaign_<scenario>_<time>)")
+    p.add_argument("--noise", type=nonneg_int, default=0, metavar="N",
+                   help="instead: N random scenarios, headless, each with a random noisy sensor (false positives, "
+                        "false negatives, noise on the polygons' vertices and on the origins); every agent must end "
+                        "on a real target, d_min hold, and no agent be parked on a phantom at the end")
     s = p.add_argument_group("scenario fuzzing (--scenarios N)")
     s.add_argument("--scenarios", type=nonneg_int, default=0, metavar="N",
                    help="instead: N random scenarios (workspaces convex or not, odd targets, grids, lines, circles, "
@@ -50,7 +56,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     scenario_mode = bool(args.scenarios) or args.scenario_seed is not None
     modes = [name for name, on in (("--fuzz", bool(args.fuzz)), ("--scenarios", scenario_mode),
-                                   ("--peer-faults", bool(args.peer_faults))) if on]
+                                   ("--peer-faults", bool(args.peer_faults)), ("--noise", bool(args.noise))) if on]
     if len(modes) > 1:
         raise UsageError(f"{' and '.join(modes)} are different campaigns: give one")
     if args.peer_faults:
@@ -65,6 +71,12 @@ def run(args: argparse.Namespace) -> int:
                                    domain_id=args.domain_id)
         return 1 if (totals["violations"] or totals["controller_exits"] or totals["outputs_lost"]
                      or totals["not_said"]) else 0
+    if args.noise:
+        for flag in ("duration", "out"):
+            if getattr(args, flag) is not None:
+                raise UsageError(f"--{flag} belongs to --scenarios or --peer-faults")
+        noisy = run_noise_campaign(runs=args.noise, seed=args.seed, json_lines=args.json, jobs=args.jobs)
+        return 1 if noisy["failed"] else 0
     if args.fuzz:
         fuzzed = run_fuzz_campaign(inputs=args.fuzz, seed=args.seed, json_lines=args.json, jobs=args.jobs)
         return 1 if fuzzed["failures"] else 0

@@ -120,7 +120,8 @@ class DetectedMap:
     fine, coarse : Raster
     min_shift : float
         Metres: a report of an agent that moved less than this since its last folded one, with the same
-        rho, is skipped, unless that last one left a cell it saw empty still detected.
+        rho and as many regions, is skipped, unless that last one left a cell it saw empty still detected
+        (a blob that came and went, a claim its own look contradicts, is folded).
     evidence : EvidenceConfig, optional
         The evidence rule (default :class:`~.config.EvidenceConfig`).
     """
@@ -132,7 +133,7 @@ class DetectedMap:
         self.min_shift = float(min_shift)
         self.evidence_rule = evidence if evidence is not None else EvidenceConfig()
         self._version = 0
-        self._last: dict[int, tuple[float, float, bool]] = {}   # agent -> last folded origin and rho
+        self._last: dict[int, tuple[float, float, bool, int]] = {}   # agent -> last folded origin, rho, regions
         self._unsettled: set[int] = set()     # agents whose last fold left a cell it saw empty still detected
         self._clusters_of: dict[int, tuple[ClusterState, int]] = {}   # grow -> state, log position it is at
         self.detected = np.zeros(fine.shape, dtype=bool)
@@ -246,9 +247,9 @@ class DetectedMap:
         cells from a cell the report claims).  Misses are applied before
         hits, so the result does not depend on the order of overlapping
         reports.  Reports from agents that moved less than ``min_shift``
-        since their last folded report, with the same rho, are skipped,
-        unless that last report left a cell it saw empty still detected
-        (its next look takes more evidence away).
+        since their last folded report, with the same rho and as many
+        regions, are skipped, unless that last report left a cell it saw
+        empty still detected (its next look takes more evidence away).
         """
         todo = []
         for rep in reports:
@@ -257,11 +258,12 @@ class DetectedMap:
             if xy is None or not (math.isfinite(r) and r > 0):
                 continue
             det = bool(rep.detected)
+            regions = len(rep.polygons)
             last = self._last.get(rep.agent)
-            if (last is not None and last[2] == det and rep.agent not in self._unsettled
+            if (last is not None and last[2] == det and last[3] == regions and rep.agent not in self._unsettled
                     and math.hypot(xy[0] - last[0], xy[1] - last[1]) < self.min_shift):
                 continue
-            self._last[rep.agent] = (xy[0], xy[1], det)
+            self._last[rep.agent] = (xy[0], xy[1], det, regions)
             todo.append((xy, r, rep))
         if not todo:
             return

@@ -15,17 +15,18 @@ from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
+import shapely
 
 from sim_agents.world import World
 
 from ..core.config import ScenarioConfig
 from ..core.controller import StepDiagnostics
 from ..core.detected import SensorReport
-from ..core.geometry import min_pairwise_distance
+from ..core.geometry import footprints, min_pairwise_distance
 from ..core.loop import ControlLoop, LoopStep
 from ..results import RunData, Snapshot
 
-__all__ = ["Fault", "StepRecord", "run_headless"]
+__all__ = ["Fault", "StepRecord", "false_claim", "run_headless"]
 
 
 @dataclass(frozen=True)
@@ -78,18 +79,28 @@ class Fault:
         ``silent`` (no odometry or detection during the interval; the robot
         still obeys commands), ``nan_pose`` (its odometry carries NaN during
         the interval: dropped as the node drops it), ``garbage_detection``
-        (its detections carry malformed polygons during the interval).
+        (its detections carry malformed polygons during the interval),
+        ``false_claim`` (a second publisher on its detection topic: every
+        control step of the interval, after the agent's own report, a
+        report claiming its whole footprint as target, at its true position
+        or at ``origin``, stamped ``stamp_ahead`` s ahead of the clock).
     agent : int
     start, stop : float
         Interval in seconds (``stop`` is ignored for ``kill``).
+    stamp_ahead : float
+        ``false_claim``: seconds its stamp is ahead of the clock.
+    origin : (2,) float or None
+        ``false_claim``: where the claimed footprint is (None: the agent's true position).
     """
 
     kind: str
     agent: int
     start: float
     stop: float = float("inf")
+    stamp_ahead: float = 0.0
+    origin: tuple[float, float] | None = None
 
-    KINDS = ("kill", "silent", "nan_pose", "garbage_detection")
+    KINDS = ("kill", "silent", "nan_pose", "garbage_detection", "false_claim")
 
     def active(self, t: float) -> bool:
         return t >= self.start and (self.kind == "kill" or t < self.stop)
@@ -98,6 +109,18 @@ class Fault:
 def _garbage(rng: np.random.Generator) -> tuple[np.ndarray, ...]:
     return (rng.uniform(-1e3, 1e3, (int(rng.integers(0, 3)), 2)), np.array([[np.nan, 1.0], [2.0, np.inf], [0, 0]]),
             np.array([[0.0, 0.0], [1.0, 1.0], [1.0, 0.0], [0.0, 1.0]]) + rng.uniform(0, 10, 2))
+
+
+def false_claim(world: World, fault: Fault) -> SensorReport:
+    """The report of a ``false_claim`` fault now: the whole footprint at its origin claimed as target.
+
+    Its polygon is the simulator's polygonised disk, in the precision a detection travels in (float32).
+    """
+    at = world.positions[fault.agent] if fault.origin is None else np.asarray(fault.origin, dtype=float)
+    disk = footprints(np.asarray(at, dtype=float).reshape(1, 2), world.sensor_radius)[0]
+    ring = shapely.get_coordinates(shapely.get_exterior_ring(disk))[:-1].astype(np.float32).astype(float)
+    return SensorReport(agent=fault.agent, origin=(float(at[0]), float(at[1])), radius=world.sensor_radius,
+                        detected=True, polygons=(ring,))
 
 
 def _seconds_to_ns(t: float) -> int:
@@ -137,7 +160,7 @@ def run_headless(scenario: ScenarioConfig, *, scenario_text: str = "",
     loop = ControlLoop(ctl_cfg)
     world = World(targets=scenario.targets, positions=np.array(scenario.agents.positions),
                   sensor_radius=scenario.agents.sensor_radius, max_speed=scenario.agents.max_speed,
-                  seed=sim.seed, position_noise=sim.position_noise)
+                  seed=sim.seed, position_noise=sim.position_noise, sensor_noise=sim.sensor_noise)
     n = world.n
     fault_rng = np.random.default_rng(sim.seed + 7919)
     dt = sim.dt
@@ -180,6 +203,9 @@ def run_headless(scenario: ScenarioConfig, *, scenario_text: str = "",
                 if any(f.kind == "garbage_detection" and f.agent == rep.agent and f.active(t) for f in faults):
                     rep = replace(rep, detected=True, polygons=_garbage(fault_rng))
                 loop.report(rep.agent, rep, stamp_ns)
+            for f in faults:
+                if f.kind == "false_claim" and f.active(t):     # a second publisher's message, arriving last
+                    loop.report(f.agent, false_claim(world, f), _seconds_to_ns(t + f.stamp_ahead))
             wall = time.perf_counter()
             out = loop.step(t)
             step_ms = (time.perf_counter() - wall) * 1e3
