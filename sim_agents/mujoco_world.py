@@ -29,6 +29,7 @@ from collections.abc import Sequence
 import mujoco
 import numpy as np
 
+from coverage_controller.core.config import SensorNoiseConfig
 from coverage_controller.core.errors import ConfigError
 from coverage_controller.core.robot_model import RobotModel, saturate
 
@@ -299,17 +300,17 @@ class MujocoWorld(World):
     def __init__(self, *, targets: Sequence[Sequence[Sequence[float]]], positions: np.ndarray,
                  sensor_radius: float, max_speed: float, seed: int = 0, position_noise: float = 0.0,
                  robot: RobotModel | None = None, bodies: MujocoBodies | None = None,
-                 yaws: np.ndarray | None = None) -> None:
+                 yaws: np.ndarray | None = None, sensor_noise: SensorNoiseConfig | None = None) -> None:
         super().__init__(targets=targets, positions=positions, sensor_radius=sensor_radius, max_speed=max_speed,
-                         seed=seed, position_noise=position_noise, robot=robot)
+                         seed=seed, position_noise=position_noise, robot=robot, sensor_noise=sensor_noise)
         start_yaws = np.zeros(self.n) if yaws is None else np.asarray(yaws, dtype=float).reshape(-1)
-        self.plant = MujocoPlant(positions=self.positions, yaws=start_yaws, robot=self.robot,
+        self.physics = MujocoPlant(positions=self.positions, yaws=start_yaws, robot=self.robot,
                                  max_speed=self.max_speed, bodies=bodies)
         self._sync()
 
     def _sync(self) -> None:
-        self.positions = self.plant.positions
-        self.yaws = self.plant.yaws
+        self.positions = self.physics.positions
+        self.yaws = self.physics.yaws
 
     def drive(self, velocities: np.ndarray, dt: float) -> np.ndarray:
         """Advance by ``dt`` under body-frame commands ``(vx, vy, wz)`` (N, 3) through the physics.
@@ -319,7 +320,7 @@ class MujocoWorld(World):
         (N, 3) float
             The measured body-frame velocity at the end of the step, as odometry reports it.
         """
-        measured = self.plant.step(velocities, dt)
+        measured = self.physics.step(velocities, dt)
         self._sync()
         self.t += dt
         return measured

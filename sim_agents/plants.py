@@ -20,6 +20,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from coverage_controller.core.config import SensorNoiseConfig
 from coverage_controller.core.dynamics import Dynamics
 from coverage_controller.core.errors import ConfigError
 from coverage_controller.core.robot_model import RobotModel
@@ -154,7 +155,7 @@ def mujoco_missing() -> str | None:
 def make_world(plant: str, *, targets: Sequence[Sequence[Sequence[float]]], positions: np.ndarray,
                sensor_radius: float, max_speed: float, seed: int = 0, position_noise: float = 0.0,
                robot: RobotModel | None = None, bodies: Mapping[str, Any] | None = None,
-               dynamics: Dynamics | None = None) -> World:
+               dynamics: Dynamics | None = None, sensor_noise: SensorNoiseConfig | None = None) -> World:
     """The world of plant ``plant`` (:data:`PLANTS`), with World's parameters.
 
     Parameters
@@ -168,6 +169,8 @@ def make_world(plant: str, *, targets: Sequence[Sequence[Sequence[float]]], posi
     dynamics : Dynamics, optional
         Kinematic plant only: the declared response it integrates (:class:`~sim_agents.world.World`).
         A MuJoCo body's response comes from its mass and wheel torques, so it is ignored there.
+    sensor_noise : SensorNoiseConfig, optional
+        The sensor's errors (both plants sense with World's code).
 
     Raises
     ------
@@ -175,7 +178,8 @@ def make_world(plant: str, *, targets: Sequence[Sequence[Sequence[float]]], posi
         An unknown plant, MuJoCo not installed, or a bad body value (one line naming it).
     """
     common: dict[str, Any] = {"targets": targets, "positions": positions, "sensor_radius": sensor_radius,
-                              "max_speed": max_speed, "seed": seed, "position_noise": position_noise, "robot": robot}
+                              "max_speed": max_speed, "seed": seed, "position_noise": position_noise, "robot": robot,
+                              "sensor_noise": sensor_noise}
     if plant == KINEMATIC:
         return World(**common, dynamics=dynamics)
     if plant != MUJOCO:

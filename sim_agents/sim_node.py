@@ -45,6 +45,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock as ClockMsg
 
+from coverage_controller.core.config import SensorNoiseConfig
 from coverage_controller.core.errors import ConfigError
 from coverage_controller.core.robot_model import HOLONOMIC, RobotModel
 from coverage_controller.interface.detection import detection_cdr
@@ -119,6 +120,15 @@ NODE_PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("plant", str, KINEMATIC, f"how the agents move: {' or '.join(PLANTS)} (rigid bodies with mass and "
               "torque-limited wheels, parameters mujoco.*)", read_only=True),
     *MUJOCO_PARAMETERS,
+    *(ParamSpec(f"sensor_noise.{name}", float, 0.0, text + " (default: the scenario's)", read_only=True)
+      for name, text in (("false_positive_rate", "probability that a detection carries a false blob where no "
+                                                 "target is"),
+                         ("false_negative_rate", "probability that a detection of a target says nothing"),
+                         ("vertex_sigma", "std (m) of the noise on every detected polygon vertex"),
+                         ("origin_sigma", "std (m) of the noise on a detection's footprint centre"))),
+    ParamSpec("sensor_noise.blob_radius", float, 0.2, "radius (m) of a false blob (default: the scenario's)",
+              read_only=True),
+    ParamSpec("sensor_noise.seed", int, 0, "seed of the sensor noise (default: the scenario's)", read_only=True),
     EXECUTOR_PARAMETER,
 )
 
@@ -152,7 +162,8 @@ class SimAgentsNode(Node):
             "position_noise": sim.position_noise, "robot_model": scenario.robot.kind,
             "max_angular_speed": scenario.robot.max_angular_speed,
             **{spec.name: getattr(scenario.dynamics, spec.name) for spec in DYNAMICS_PARAMETERS},
-            "speed_factor": scenario.dynamics.speed_factor})
+            "speed_factor": scenario.dynamics.speed_factor,
+            **{f"sensor_noise.{f.name}": getattr(sim.sensor_noise, f.name) for f in fields(SensorNoiseConfig)}})
         agents = [a.strip("/") for a in v["agents"] or []]     # `-p agents:=[]` gives no value
         if len(agents) != scenario.agents.n or len(set(agents)) != len(agents) or not all(agents):
             raise ConfigError("agents", f"must be {scenario.agents.n} distinct namespaces (one per agent of "
@@ -179,12 +190,17 @@ class SimAgentsNode(Node):
         if self.publish_clock and self.get_parameter("use_sim_time").value:
             raise ConfigError("use_sim_time", "must be false when publish_clock is true (this node is the clock)")
 
+        try:
+            noise = SensorNoiseConfig(**{f.name: v[f"sensor_noise.{f.name}"] for f in fields(SensorNoiseConfig)})
+        except ConfigError as exc:
+            raise ConfigError(f"sensor_noise.{exc.key}", exc.problem) from None
         self.plant: str = v["plant"]
         self.world = make_world(self.plant, targets=scenario.targets, positions=np.array(scenario.agents.positions),
                                 sensor_radius=scenario.agents.sensor_radius, max_speed=scenario.agents.max_speed,
                                 seed=v["seed"], position_noise=self.position_noise, robot=self.robot,
                                 bodies=bodies_of(v),
-                                dynamics=dynamics_from_values(v, speed_factor=v["speed_factor"]))
+                                dynamics=dynamics_from_values(v, speed_factor=v["speed_factor"]),
+                                sensor_noise=noise)
         self._cmd = np.zeros((self.n, 3))
         self._cmd_at = np.full(self.n, -np.inf)
         self._heard = np.zeros(self.n, dtype=bool)            # a command since the last state was published

@@ -11,10 +11,13 @@ from collections.abc import Sequence
 import numpy as np
 import shapely
 
+from coverage_controller.core.config import SensorNoiseConfig
 from coverage_controller.core.detected import SensorReport
 from coverage_controller.core.dynamics import Dynamics, Plant
 from coverage_controller.core.geometry import footprints, sensing
 from coverage_controller.core.robot_model import RobotModel, saturate, single_integrator_step
+
+from .sensor_noise import NoisySensor
 
 __all__ = ["World"]
 
@@ -39,6 +42,8 @@ class World:
         How the bases' velocities follow their commands (latency, rate
         limits, lag, speed factor: a :class:`~coverage_controller.core.dynamics.Plant`);
         default the single integrator (the command is the velocity).
+    sensor_noise : SensorNoiseConfig, optional
+        The sensor's errors (:mod:`sim_agents.sensor_noise`); default none.
 
     Attributes
     ----------
@@ -49,7 +54,8 @@ class World:
 
     def __init__(self, *, targets: Sequence[Sequence[Sequence[float]]], positions: np.ndarray,
                  sensor_radius: float, max_speed: float, seed: int = 0, position_noise: float = 0.0,
-                 robot: RobotModel | None = None, dynamics: Dynamics | None = None) -> None:
+                 robot: RobotModel | None = None, dynamics: Dynamics | None = None,
+                 sensor_noise: SensorNoiseConfig | None = None) -> None:
         self.targets = [shapely.Polygon(t) for t in targets]
         for t in self.targets:
             shapely.prepare(t)
@@ -65,6 +71,8 @@ class World:
         self.dynamics = dynamics if dynamics is not None else Dynamics()
         self.plant = (None if self.dynamics.single_integrator
                       else Plant(self.dynamics, len(self.positions), unicycle=self.robot.unicycle))
+        self.sensor = (NoisySensor(sensor_noise, targets=self._target_union)
+                       if sensor_noise is not None and sensor_noise.active else None)
 
     @property
     def n(self) -> int:
@@ -97,7 +105,12 @@ class World:
         return self.positions.copy()
 
     def sense(self) -> list[SensorReport]:
-        """Every agent's report: rho_i and the parts of the targets inside its disk."""
+        """Every agent's report: rho_i and the parts of the targets inside its disk (through the noisy sensor,
+        when there is one)."""
+        exact = self._sense_exact()
+        return exact if self.sensor is None else self.sensor.apply(exact)
+
+    def _sense_exact(self) -> list[SensorReport]:
         disks = footprints(self.positions, self.sensor_radius)
         hit = np.flatnonzero(shapely.intersects(disks, self._target_union))
         polygons: list[list[np.ndarray]] = [[] for _ in range(self.n)]
