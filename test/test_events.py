@@ -160,3 +160,14 @@ def test_late_and_future_stamps_are_counted_and_said_per_agent(clock: list[float
         "pose of agent_2 arrives 1.000 s old (stale_timeout 0.5 s): the agent is stale; clock skew or "
         "use_sim_time mismatch?",
         "pose of agent_1 has a zero (unset) stamp: using the receipt time (3 bad stamps so far)"]
+
+
+def test_a_report_stamped_ahead_of_the_clock_is_counted_and_named_once_a_throttle(clock: list[float]) -> None:
+    ev, log, _ = _events()
+    ref = RefusedReport(2, (6.0, 5.0), float("nan"), float("nan"), reason="future", ahead=100.0)
+    for _ in range(3):
+        ev.refused_report(ref)
+    assert ev.counts["future_reports"] == 3 and ev.counts["bad_stamps"] == 3 and ev.counts["dropped_messages"] == 3
+    assert ev.counts["implausible_reports"] == 0
+    (line,) = log.lines
+    assert line[1].startswith("dropped detection of agent_2: stamped ahead of the clock (100.000 s ahead")

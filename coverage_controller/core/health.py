@@ -249,6 +249,10 @@ class PeerMonitor:
     period : float
         Control period (s): the growth of an uncontrolled agent's radius is ``max_speed * period``.
     checks : PeerChecks
+    report_window : float
+        Seconds: the most of ``|pose time - report stamp|`` a report's origin check allows motion for
+        (:meth:`report_check`; the loop sets it to ``dropout_timeout``: a pose older than that is lost, and a
+        report that far from its pose time cannot be placed by it).
 
     Attributes
     ----------
@@ -268,10 +272,12 @@ class PeerMonitor:
     #: the residual's 1 s the heading of a robot turned round by a teleop still pointed backwards 0.3 s later)
     VELOCITY_WINDOW_S = 0.25
 
-    def __init__(self, n_agents: int, *, max_speed: float, period: float, checks: PeerChecks | None = None) -> None:
+    def __init__(self, n_agents: int, *, max_speed: float, period: float, checks: PeerChecks | None = None,
+                 report_window: float = 2.0) -> None:
         n = self.n = int(n_agents)
         self.max_speed = float(max_speed)
         self.period = float(period)
+        self.report_window = float(report_window)
         self.checks = checks if checks is not None else PeerChecks()
         inf, nan = -math.inf, math.nan
         # the last accepted pose (body position), the candidate stream, the last implausible pose's time
@@ -437,14 +443,21 @@ class PeerMonitor:
 
         The agent must have a pose (:meth:`known`).
 
+        The time the agent may have moved for is bounded by :attr:`report_window`: a report stamped far from
+        its pose time (100 s in the future, or long before) would otherwise open the check to any place
+        (50 m at 0.5 m/s and 100 s).  Such a report is checked as one ``report_window`` away from the pose.
+
         Returns
         -------
         ok : bool
         distance, allowed : float
             Metres from the tracked position, and the most it could be
-            (``max_speed * |pose time - stamp| + detection_tolerance``).
+            (``max_speed * min(|pose time - stamp|, report_window) + detection_tolerance``).
         """
         t = self._bt[agent]
         distance = math.hypot(float(origin[0]) - self._bx[agent], float(origin[1]) - self._by[agent])
-        allowed = self.max_speed * abs(t - stamp) + self.checks.detection_tolerance
+        elapsed = abs(t - stamp)
+        if not elapsed <= self.report_window:          # NaN too
+            elapsed = self.report_window
+        allowed = self.max_speed * elapsed + self.checks.detection_tolerance
         return distance <= allowed, distance, allowed

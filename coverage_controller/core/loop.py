@@ -107,20 +107,26 @@ class PoseVerdict:
 
 @dataclass(frozen=True)
 class RefusedReport:
-    """A report dropped because its origin lies farther from the agent's tracked pose than it can be.
+    """A report dropped: its origin lies farther from the agent's tracked pose than it can be, or its stamp is
+    ahead of the clock by more than ``future_stamp_tolerance``.
 
     Attributes
     ----------
     agent : int
     origin : (float, float)
     distance, allowed : float
-        Metres from the tracked position, and the most it could be.
+        Metres from the tracked position, and the most it could be (``reason`` ``"origin"``).
+    reason : {"origin", "future"}
+    ahead : float
+        Seconds its stamp was ahead of the clock (``reason`` ``"future"``; else 0).
     """
 
     agent: int
     origin: tuple[float, float]
     distance: float
     allowed: float
+    reason: str = "origin"
+    ahead: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -199,7 +205,7 @@ class ControlLoop:
         Heading of each agent's latest accepted pose.
     counts : collections.Counter
         ``refused_poses`` (stamped before the previous one), ``implausible_poses``, ``reanchored_poses``,
-        ``implausible_reports``, ``unstamped``, ``future_stamps``, ``late_poses``, ``clock_jumps``,
+        ``implausible_reports``, ``future_reports`` (stamped ahead of the clock), ``unstamped``, ``future_stamps``, ``late_poses``, ``clock_jumps``,
         ``step_errors``, ``non_finite_outputs``, ``clamped_outputs``.
     """
 
@@ -212,7 +218,8 @@ class ControlLoop:
                                     dropout_timeout=config.dropout_timeout, max_speed=config.max_speed)
         self.stamps = StampPolicy(sim_time=sim_time, future_tolerance=float(future_stamp_tolerance),
                                   stale_timeout=config.stale_timeout)
-        self.monitor = PeerMonitor(self.n, max_speed=config.max_speed, period=config.period, checks=checks)
+        self.monitor = PeerMonitor(self.n, max_speed=config.max_speed, period=config.period, checks=checks,
+                                   report_window=config.dropout_timeout)
         self.yaws = np.zeros(self.n)
         self.counts: Counter[str] = Counter()
         self._reports: dict[int, tuple[SensorReport, int]] = {}
@@ -246,6 +253,7 @@ class ControlLoop:
             self.tracker.stale_timeout, self.tracker.dropout_timeout = config.stale_timeout, config.dropout_timeout
             self.stamps = replace(self.stamps, stale_timeout=config.stale_timeout)
             self.monitor.period = config.period
+            self.monitor.report_window = config.dropout_timeout
         if checks is not None:
             self.monitor.checks = checks
         if future_stamp_tolerance is not None:
@@ -389,8 +397,24 @@ class ControlLoop:
                 out[i] = radial * los + np.sqrt(max(w * w - radial * radial, 0.0)) * tangent
         return out if np.isfinite(out).any() else None
 
-    def _checked_reports(self) -> tuple[tuple[SensorReport, ...], np.ndarray, tuple[RefusedReport, ...]]:
-        """The reports to fold now: those of agents with a pose, whose origin fits it; the others' wait."""
+    def check_report(self, agent: int, origin: Sequence[float], stamp_ns: int, now: float) -> RefusedReport | None:
+        """Why a report of ``agent`` with footprint centre ``origin`` stamped ``stamp_ns`` is refused at ``now``
+        (None: it is not).
+
+        A stamp ahead of the clock by more than ``future_stamp_tolerance`` is refused, as a pose's stamp
+        would not be believed (``reason`` ``"future"``): taken at its stamp, it would be checked against a
+        pose time it does not belong to.  Otherwise its origin must lie within
+        :meth:`~.health.PeerMonitor.report_check` of the agent's tracked pose (which must be known).
+        """
+        xy = (float(origin[0]), float(origin[1]))
+        stamp = int(stamp_ns) * 1e-9
+        if not (self.stamps.sim_time and now == 0.0) and stamp > now + self.stamps.future_tolerance:
+            return RefusedReport(agent, xy, math.nan, math.nan, reason="future", ahead=stamp - now)
+        ok, distance, allowed = self.monitor.report_check(agent, xy, stamp)
+        return None if ok else RefusedReport(agent, xy, distance, allowed)
+
+    def _checked_reports(self, now: float) -> tuple[tuple[SensorReport, ...], np.ndarray, tuple[RefusedReport, ...]]:
+        """The reports to fold now: those of agents with a pose, whose stamp and origin fit it; the others' wait."""
         folded = np.zeros(self.n, dtype=np.int64)
         reports = []
         refused = []
@@ -399,10 +423,10 @@ class ControlLoop:
             if not self.monitor.known(i):
                 waiting[i] = (r, stamp_ns)           # no pose yet to check it against: kept for a later step
                 continue
-            ok, distance, allowed = self.monitor.report_check(i, r.origin, stamp_ns * 1e-9)
-            if not ok:
-                self.counts["implausible_reports"] += 1
-                refused.append(RefusedReport(i, (float(r.origin[0]), float(r.origin[1])), distance, allowed))
+            why = self.check_report(i, r.origin, stamp_ns, now)
+            if why is not None:
+                self.counts["future_reports" if why.reason == "future" else "implausible_reports"] += 1
+                refused.append(why)
                 continue
             folded[i] = stamp_ns
             reports.append(r)
@@ -435,7 +459,7 @@ class ControlLoop:
         self.monitor.follow(now)
         state = self._held_state(self.tracker.state(now, actuation_delay=actuation_delay), now, hold)
         pose_times = self.tracker.stamp.copy()
-        reports, folded, refused = self._checked_reports()
+        reports, folded, refused = self._checked_reports(now)
         zero = np.zeros((self.n, 3))
         try:
             u, diag = self.controller.step(state.positions, reports, now, active=state.active,

@@ -40,7 +40,7 @@ from ..core.checkpoint import load_maps, save_maps
 from ..core.controller import CoverageController, StepDiagnostics
 from ..core.errors import ConfigError, StateError
 from ..core.health import AgentTracker, PeerChecks
-from ..core.loop import ControlLoop, PoseVerdict, RefusedReport
+from ..core.loop import ControlLoop, PoseVerdict
 from ..core.robot_model import HOLONOMIC, RobotModel
 from ..interface.detection import detection_origin, detection_problem, report_from_cdr
 from ..interface.frames import base_link
@@ -162,7 +162,8 @@ MIN_INTERVAL = 0.8
 _COUNTERS = ("dropped_messages", "dropped_polygons", "bad_stamps", "late_poses", "clock_jumps", "qp_fallbacks",
              "qp_held_steps", "step_errors", "too_close_steps", "outside_steps", "non_finite_outputs",
              "clamped_outputs", "implausible_poses", "implausible_reports", "uncontrolled_steps",
-             "inconsistent_steps", "clock_refused", "held_steps", "behind_checks", "superseded_detections")
+             "inconsistent_steps", "clock_refused", "held_steps", "behind_checks", "superseded_detections",
+             "future_reports")
 #: a wall-clock probe of the executor runs this many times per control period
 LAG_PROBES_PER_PERIOD = 1
 #: the probe warns when it runs later than this many control periods (and BEHIND_MIN_S): five missed steps;
@@ -498,10 +499,10 @@ class ControllerNode(Node):
         head = detection_origin(data)
         if head is not None and math.isfinite(head[1][0]) and math.isfinite(head[1][1]) and self.loop.monitor.known(i):
             stamp_ns, origin = head
-            ok, distance, allowed = self.loop.monitor.report_check(
-                i, origin, (stamp_ns if stamp_ns else self.get_clock().now().nanoseconds) * 1e-9)
-            if not ok:
-                self.events.refused_report(RefusedReport(i, origin, distance, allowed))
+            now_ns = self.get_clock().now().nanoseconds
+            refused = self.loop.check_report(i, origin, stamp_ns if stamp_ns else now_ns, now_ns * 1e-9)
+            if refused is not None:
+                self.events.refused_report(refused)
                 return
         if i in self._det_raw:
             self.counts["superseded_detections"] += 1

@@ -132,6 +132,13 @@ class StepEvents:
     def refused_report(self, ref: RefusedReport) -> None:
         """Count a report dropped for its origin; warn once per agent and episode (again after 10 s without one)."""
         i, agent = ref.agent, self._agents[ref.agent]
+        if ref.reason == "future":
+            self.counts["future_reports"] += 1
+            self.counts["bad_stamps"] += 1
+            self.drop(f"detection of {agent}: stamped ahead of the clock", bad_stamp=False,
+                      detail=f" ({ref.ahead:.3f} s ahead: clocks not synchronised, or a claim of a time to come; "
+                             f"refused as such a pose's stamp is not believed{self._hint(i, 'detection')})")
+            return
         self.counts["implausible_reports"] += 1
         self.drops[f"detection of {agent}: origin farther from its pose than it can have moved"] += 1
         self.counts["dropped_messages"] += 1

@@ -245,3 +245,24 @@ def test_agents_in_the_path_of_a_driven_robot_step_out_of_it() -> None:
     print(f"\n10 chases: closest {barrier_only.min():.3f} m with the barrier alone, {evading.min():.3f} m evading")
     assert evading.min() >= 0.5 - 0.05
     assert barrier_only.min() < evading.min()
+
+
+def test_a_report_stamped_ahead_of_the_clock_is_refused_and_a_far_stamp_opens_no_check() -> None:
+    loop = _loop()
+    for i, x in enumerate((4.0, 5.0, 6.0)):
+        loop.pose_at(i, (x, 5.0, 0.0), 1.0)
+    # 100 s ahead, at the agent's own place: refused for its stamp (taken at it, it would be checked against a
+    # pose time it does not belong to); within future_stamp_tolerance (0.1 s) ahead it is folded
+    loop.report(1, _report(1, (5.0, 5.0)), int(101.0e9))
+    loop.report(0, _report(0, (4.0, 5.0)), int(1.05e9))
+    out = loop.step(1.0)
+    (ref,) = out.refused_reports
+    assert ref.agent == 1 and ref.reason == "future" and ref.ahead == pytest.approx(100.0)
+    assert [r.agent for r in out.reports] == [0] and loop.counts["future_reports"] == 1
+    assert not loop.controller.rho[1]
+    # far in the past, 5 m off: |pose time - stamp| is 100 s, but motion is allowed for dropout_timeout at most
+    loop.report(2, _report(2, (6.0, 10.0)), int(-99.0e9))
+    (ref,) = loop.step(1.05).refused_reports
+    cfg = loop.config
+    assert ref.reason == "origin" and ref.allowed == pytest.approx(cfg.max_speed * cfg.dropout_timeout + 0.3)
+    assert loop.check_report(2, (6.0, 10.0), int(-99.0e9), 1.1) == ref
