@@ -171,3 +171,13 @@ def test_a_report_stamped_ahead_of_the_clock_is_counted_and_named_once_a_throttl
     assert ev.counts["implausible_reports"] == 0
     (line,) = log.lines
     assert line[1].startswith("dropped detection of agent_2: stamped ahead of the clock (100.000 s ahead")
+
+
+def test_an_accepted_parameter_change_is_logged_with_its_old_and_new_values() -> None:
+    ev, log, _ = _events()
+    ev.parameters_changed([("d_min", 0.64, 0.7), ("gain", 1.0, 1.0), ("density.sigma", (0.5, 0.5), [0.4, 0.5])])
+    (line,) = log.lines
+    assert line == ("info", "parameters changed: d_min 0.64 -> 0.7, density.sigma [0.5, 0.5] -> [0.4, 0.5] (by a "
+                            "caller rclpy does not name: any node on the domain may set parameters)")
+    ev.parameters_changed([("gain", 1.0, 1.0)])
+    assert len(log.lines) == 1

@@ -121,6 +121,23 @@ def test_loosening_is_refused_and_tightening_reaches_the_core(ctx) -> None:
         node.destroy_node()
 
 
+def test_a_tightening_no_team_can_follow_is_refused_and_a_change_logged_with_its_values(ctx, capfd) -> None:
+    node = make_controller(ctx)
+    try:
+        cfg = node.core.config
+        for name, value, words in (("d_min", 1e9, "the team could not move"), ("gain", 1e6, "no robot follows"),
+                                   ("stale_timeout", 0.01, "stale between two of its poses")):
+            (r,) = node.set_parameters([Parameter(name, value=value)])
+            assert not r.successful and r.reason.startswith(f"{name}: ") and words in r.reason, r.reason
+        assert node.core.config is cfg and node.get_parameter("d_min").value == 0.64
+        (r,) = node.set_parameters([Parameter("d_min", value=0.7)])
+        assert r.successful and node.core.config.d_min == 0.7
+        err = capfd.readouterr().err
+        assert "parameters changed: d_min 0.64 -> 0.7 (by a caller rclpy does not name" in err
+    finally:
+        node.destroy_node()
+
+
 def test_atomic_set_is_checked_against_the_command_hold(ctx) -> None:
     node = make_controller(ctx)
     try:

@@ -29,12 +29,14 @@ from __future__ import annotations
 
 import inspect
 import json
+import math
 import re
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import MISSING, dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import yaml
 from rclpy.parameter import parameter_value_to_python
 
@@ -49,11 +51,13 @@ from ..core.config import (
     scenario_from_mapping,
 )
 from ..core.errors import ConfigError, ScenarioError
+from ..core.geometry import closest_pair
 from ..scenarios import scenario_text
 
 __all__ = [
     "CONTROLLER_TABLE", "EXECUTORS", "EXECUTOR_PARAMETER", "Guard", "ParamSpec", "config_from_values",
-    "controller_values", "declare", "hold_problem", "load_controller_view", "loosening", "parameter_names_of",
+    "controller_values", "declare", "hold_problem", "limit_problem", "load_controller_view", "loosening",
+    "parameter_names_of",
     "parameter_values_of", "ros_literal", "validate_update",
 ]
 
@@ -404,6 +408,80 @@ def hold_problem(gamma: float, period: float, hold: float) -> str:
     return (f"gamma: gamma x command hold must be <= 1 for discrete-time safety: the robots hold each command "
             f"{held:g} s (a faster rate_hz does not shorten the start-up hold of {hold:g} s), got {gamma:g} x "
             f"{held:g} s = {gamma * held:g}")
+
+
+#: hexagonal packing: each disk of diameter d among many takes at least sqrt(3) / 2 d^2 of the plane
+_PACKING_AREA = float(np.sqrt(3.0) / 2.0)
+#: a stale_timeout shorter than this many control periods leaves agents stale between two of their poses
+STALE_PERIODS = 2.0
+#: a step of the nominal controller u = -k (p - goal) passes its goal when gain x period exceeds this
+GAIN_PERIODS = 1.0
+
+
+def _area(polygon: Any) -> float:
+    xy = np.asarray(polygon, dtype=float)
+    x, y = xy[:, 0], xy[:, 1]
+    return 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+
+
+def limit_problem(new: ControllerConfig, old: ControllerConfig, *, positions: np.ndarray | None = None) -> str:
+    """Why a run-time change from ``old`` to ``new`` leaves a team that cannot move ('' when it does not).
+
+    A tightening has limits too (docs/ros.md): the guard (:func:`loosening`) refuses a safety setting made
+    looser, this one a setting made so tight, or a nominal setting so far off, that no robot can follow.
+    Each rule is checked only when its setting changes, so that an unrelated change is never refused for
+    the state the team is in.
+
+    * ``d_min`` (with ``cbf.margin``) at which the workspace cannot hold the agents: N disks of that
+      diameter need ``N x sqrt(3)/2 x d^2`` of the workspace's area at least (hexagonal packing);
+    * ``d_min`` raised above the distance of the closest pair now (``positions``): every such pair would be
+      closer than d_min at once, and the barrier would hold the team to separate them;
+    * ``stale_timeout`` below ``STALE_PERIODS`` control periods: an agent is stale between two of its poses;
+    * ``dropout_timeout`` at which a lost agent's obstacle (``max_speed x dropout_timeout``) outgrows the
+      workspace's diagonal;
+    * ``gain`` with ``gain x period > GAIN_PERIODS``: a step of the nominal command passes its goal (the
+      command flips every step: no robot follows that);
+    * ``rate_hz`` whose period is longer than ``stale_timeout``: a command outlives the poses it was made on.
+
+    Parameters
+    ----------
+    new, old : ControllerConfig
+        The core's configuration after and before the change (``d_min`` of the controlled points).
+    positions : (N, 2) float, optional
+        The agents' tracked positions (NaN: unknown).
+    """
+    ws = np.asarray(new.workspace, dtype=float)
+    n = int(new.n_agents)
+    reach = new.d_min + new.cbf.margin
+    if (new.d_min, new.cbf.margin) != (old.d_min, old.cbf.margin):
+        area = _area(ws)
+        most = float(np.sqrt(area / (_PACKING_AREA * n))) if n > 1 else math.inf
+        if reach > most:
+            return (f"d_min: {new.d_min:g} m (with cbf.margin {new.cbf.margin:g}) between {n} agents needs "
+                    f"{n * _PACKING_AREA * reach * reach:.4g} m^2 at least, the workspace has {area:.4g} m^2 "
+                    f"(at most {most:.3g} m): the team could not move")
+        pair = closest_pair(np.asarray(positions, dtype=float)) if positions is not None else None
+        if pair is not None and reach > old.d_min + old.cbf.margin and reach > pair[2]:
+            return (f"d_min: {new.d_min:g} m is more than the closest pair's distance now ({pair[2]:.3f} m, agents "
+                    f"{pair[0]} and {pair[1]}): every such pair would be closer than d_min at once and the "
+                    f"barrier would hold the team to separate them; raise it to below {pair[2]:.3f} m")
+    if new.stale_timeout != old.stale_timeout and new.stale_timeout < STALE_PERIODS * new.period:
+        return (f"stale_timeout: {new.stale_timeout:g} s is less than {STALE_PERIODS:g} control periods "
+                f"({STALE_PERIODS * new.period:g} s): an agent would be stale between two of its poses")
+    if new.dropout_timeout != old.dropout_timeout:
+        diag = float(np.hypot(*np.ptp(ws, axis=0)))
+        if new.max_speed * new.dropout_timeout > diag:
+            return (f"dropout_timeout: {new.dropout_timeout:g} s lets a lost agent's obstacle grow to "
+                    f"{new.max_speed * new.dropout_timeout:.4g} m (max_speed {new.max_speed:g} m/s), beyond the "
+                    f"workspace's diagonal ({diag:.3g} m): it could block every agent")
+    if new.gain != old.gain and new.gain * new.period > GAIN_PERIODS:
+        return (f"gain: {new.gain:g} x control period {new.period:g} s = {new.gain * new.period:g} > "
+                f"{GAIN_PERIODS:g}: a step of the nominal command would pass its goal, and the command flip every "
+                "step (no robot follows that)")
+    if new.rate_hz != old.rate_hz and new.period > new.stale_timeout:
+        return (f"rate_hz: a command every {new.period:g} s outlives stale_timeout ({new.stale_timeout:g} s): "
+                "each step would act on poses older than the controller trusts")
+    return ""
 
 
 def validate_update(current: Mapping[str, Any], update: Mapping[str, Any], *, base: ControllerConfig,

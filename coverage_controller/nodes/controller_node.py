@@ -64,6 +64,7 @@ from ..interface.params import (
     controller_values,
     declare,
     hold_problem,
+    limit_problem,
     load_controller_view,
     loosening,
     validate_update,
@@ -271,6 +272,7 @@ class ControllerNode(Node):
         self.input_grace: float = v["input_grace"]
         self.allow_loosening: bool = v["allow_loosening"]
         self._loosened = ""                                 # a loosening accepted (allow_loosening), to log once set
+        self._changes: list[tuple[str, Any, Any]] = []     # (name, old, new) of the set being taken, to log once set
         counts = (v["wait_for_status_readers"], v["wait_for_cmd_readers"])
         self._readers_needed: tuple[int, int] | None = counts if any(counts) else None
         # the scenario's settings are the defaults of the parameters; overrides win
@@ -657,7 +659,8 @@ class ControllerNode(Node):
         config, reason = validate_update(current, update, base=self._base, d_min_inflation=self.robot.d_min_inflation)
         if config is None:
             return SetParametersResult(successful=False, reason=reason)
-        reason = hold_problem(config.gamma, config.period, self.command_hold)
+        reason = hold_problem(config.gamma, config.period, self.command_hold) or limit_problem(
+            config, self.core.config, positions=self.tracker.positions)
         if reason:
             return SetParametersResult(successful=False, reason=reason)
         specs = parameter_specs()
@@ -669,6 +672,7 @@ class ControllerNode(Node):
         if reason and not self.allow_loosening:
             return SetParametersResult(successful=False, reason=reason)
         self._loosened = reason
+        self._changes = [(p.name, self.get_parameter(p.name).value, p.value) for p in params]
         return SetParametersResult(successful=True)
 
     def _core_config(self, values: dict[str, Any]) -> Any:
@@ -690,6 +694,8 @@ class ControllerNode(Node):
         if self._loosened:
             self.get_logger().warn(f"allow_loosening is true, so this change was taken: {self._loosened}")
             self._loosened = ""
+        self.events.parameters_changed(self._changes)
+        self._changes = []
         self.robot = replace(self.robot, max_angular_speed=self.get_parameter("max_angular_speed").value)
         self.loop.reconfigure(robot=self.robot,
                               future_stamp_tolerance=self.get_parameter("future_stamp_tolerance").value)
@@ -709,7 +715,6 @@ class ControllerNode(Node):
         if new.rate_hz != old.rate_hz:
             self.destroy_timer(self._timer)
             self._timer = self.create_timer(new.period / POLLS_PER_PERIOD, self._poll)
-        self.get_logger().info(f"parameters changed: {', '.join(sorted(names))}")
 
     # ------------------------------------------------------------------ when to step
 

@@ -61,6 +61,13 @@ def cause(text: str) -> str:
     return re.sub(r"[-+]?\d+(\.\d+)?(e[-+]?\d+)?", "#", text)
 
 
+def _plain(value: Any) -> Any:
+    """A parameter value as plain Python (rclpy gives arrays as ``array.array``)."""
+    if hasattr(value, "tolist"):
+        return value.tolist()
+    return list(value) if isinstance(value, (list, tuple)) else value
+
+
 def _any(mask: np.ndarray | None) -> bool:
     return mask is not None and bool(np.any(mask))
 
@@ -150,6 +157,20 @@ class StepEvents:
                 f"{ref.distance:.2f} m from {agent}'s tracked pose (at most {ref.allowed:.2f} m)"
                 f"{self._hint(i, 'detection')}")
         self._refused_report_t[i] = wall
+
+    def parameters_changed(self, changes: Sequence[tuple[str, Any, Any]]) -> None:
+        """Log an accepted set of parameter changes ``(name, old, new)``: each with its old and new value.
+
+        The caller is not named: rclpy's parameter callbacks are handed the parameters only (its parameter
+        services do not pass the request's header, whose writer GUID is all the middleware would give), so
+        any node on the domain may have made it; ``/parameter_events`` carries the same change.
+        """
+        changed = [(name, old, new) for name, old, new in changes if _plain(old) != _plain(new)]
+        if not changed:
+            return
+        text = ", ".join(f"{name} {_plain(old)!r} -> {_plain(new)!r}" for name, old, new in changed)
+        self._log.info(f"parameters changed: {text} (by a caller rclpy does not name: any node on the domain may "
+                       "set parameters)")
 
     # ------------------------------------------------------------------ a step
 
