@@ -22,6 +22,7 @@ from nav_msgs.msg import Odometry
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from ros_support import AGENTS, FakeRobots, spin_until
 from rosgraph_msgs.msg import Clock
 
@@ -31,6 +32,8 @@ from coverage_controller.interface.frames import base_link, clock_message, stamp
 from coverage_controller.interface.names import COMMAND_QOS
 from coverage_controller.interface.pose import odometry_cdr
 from coverage_controller.nodes.controller_node import ControllerNode
+from coverage_controller.tools.graph import Observer
+from coverage_controller.tools.peer_faults import PeerFaultNode
 
 
 class Robots(FakeRobots):
@@ -248,6 +251,12 @@ def test_detections_of_another_place_or_of_1000_regions_are_dropped_counted_and_
         robots.det[AGENTS[agent]].publish(data)
         assert spin_until(execs, lambda seen=seen: node.counts["implausible_reports"] > seen, between=robots.tick)
     assert not node.core.rho[1] and not node.core.rho[2] and not node.core.map.detected.any()
+    # a claim of the agent's own place stamped 100 s ahead: refused for its stamp (it opened the origin check to
+    # 50 m before), counted and named
+    seen = node.counts["future_reports"]
+    robots.det["agent_1"].publish(_report_bytes(1, tuple(robots.positions[1]), t=robots.t + 100.0))
+    assert spin_until(execs, lambda: node.counts["future_reports"] > seen, between=robots.tick)
+    assert not node.core.rho[1] and not node.core.map.detected.any()
     # 1,000 regions: refused from the bytes, counted
     before = node.counts["dropped_messages"]
     robots.det["agent_0"].publish(_report_bytes(0, tuple(robots.positions[0]), regions=1000, t=robots.t))
@@ -262,6 +271,35 @@ def test_detections_of_another_place_or_of_1000_regions_are_dropped_counted_and_
     assert re.search(r"dropped a detection of agent_1: its origin \(5.00, 8.50\) is [34]\.\d\d m from agent_1's "
                      r"tracked pose \(at most 0.[34]\d m\)", err), err
     assert "dropped a detection of agent_2: its origin (0.00, 0.00) (left at 0, 0: a driver that never sets it?)" in err
+    assert re.search(r"dropped detection of agent_1: stamped ahead of the clock \(100\.\d{3} s ahead", err), err
+
+
+def test_fake_statuses_and_diagnostics_are_left_out_of_the_run_record_and_their_publisher_named(rig, ctx) -> None:
+    """covctl run's observer takes only the controller's own status and diagnostics (tools/graph.py OwnSteps)."""
+    node, ex, robots = rig()
+    observer = Observer(context=ctx, agents=AGENTS, robot_model="holonomic")
+    oex = SingleThreadedExecutor(context=ctx)
+    oex.add_node(observer.node)
+    execs = [ex, robots.executor, oex]
+    assert spin_until(execs, lambda: _running(node, robots)() and observer.status_count > 5, between=robots.tick)
+    # from now on, at 20 Hz, with the step counter of the controller's latest status plus one
+    fake = PeerFaultNode(context=ctx, parameter_overrides=[
+        Parameter("kind", value="fake_status"), Parameter("agents", value=AGENTS),
+        Parameter("start", value=robots.t), Parameter("duration", value=1e6), Parameter("rate_hz", value=20.0)])
+    oex.add_node(fake)
+    try:
+        assert spin_until(execs, lambda: fake.published >= 30 and observer.status_count >= 30, between=robots.tick)
+        own = observer.own["coverage/status"]
+        assert own.refused >= 20 and own.accepted == observer.status_count <= node.steps and not own.unverified
+        assert observer.status.qp_status != "fallback:fake"
+        assert observer.step_ms and max(observer.step_ms) < 9999.0 and observer.own["/diagnostics"].refused >= 20
+        report = observer.foreign_report()
+        assert report["/coverage/status"]["publishers"] == ["/peer_fault"]
+        assert report["/diagnostics"]["publishers"] == ["/peer_fault"]
+    finally:
+        oex.shutdown()
+        observer.destroy()
+        fake.destroy_node()
 
 
 # --------------------------------------------------------------------------- a restart resumes the map

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import Any
 
 from ..interface.dds import server_locator
 from ..results import compute_metrics
@@ -14,7 +15,7 @@ from ..tools.graph import GraphError, run_graph
 from .common import Staging, UsageError, default_out, domain_id, positive_float, print_summary, progress_printer
 from .outputs import report_figures, write_results
 
-__all__ = ["add_arguments", "run"]
+__all__ = ["add_arguments", "foreign_lines", "run"]
 
 
 def _namespace(text: str) -> str:
@@ -58,6 +59,20 @@ def _server(text: str) -> str:
     return f"{host}:{port}"
 
 
+def foreign_lines(metrics: dict[str, Any]) -> list[str]:
+    """One line per topic on which messages that were not the controller's own were left out of the metrics."""
+    out = []
+    for topic, seen in sorted((metrics.get("foreign_publishers") or {}).items()):
+        if seen.get("refused"):
+            who = ", ".join(seen.get("publishers") or []) or "a publisher the graph no longer lists"
+            out.append(f"warning: {seen['refused']} messages on {topic} were not the controller's own (other "
+                       f"publishers there: {who}): left out of the metrics")
+        if seen.get("unverified"):
+            out.append(f"warning: {seen['unverified']} messages on {topic} came without a publication sequence "
+                       "number (the RMW gives none): taken as the controller's unchecked")
+    return out
+
+
 def run(args: argparse.Namespace) -> int:
     if args.start_discovery_server and args.discovery_server is None:
         raise UsageError("--start-discovery-server needs --discovery-server ADDR[:PORT] (where it listens)")
@@ -96,6 +111,8 @@ def run(args: argparse.Namespace) -> int:
             print(f"kept what the run left ({left}{wrote}) in {kept}/", file=sys.stderr)
         raise
     staging.close()
+    for line in foreign_lines(metrics):
+        print(line, file=sys.stderr)
     print_summary(metrics, "odom_to_cmd_latency_ms_p50")
     return report_figures(out, f"metrics.json, run.npz, logs/{'' if args.no_bag else ', bag/'}, figures; "
                           f"{info['wall_time_s']:.1f} s", failed)

@@ -228,6 +228,54 @@ class GraphControl:
                            f"{self._log_dir.name}/{new.log_path.name})")
 
 
+class OwnSteps:
+    """Which messages of a stream are the controller's own: the rule ``covctl run`` measures by.
+
+    Jazzy's rclpy gives a subscription callback the message info of DDS (``source_timestamp``,
+    ``received_timestamp``, ``publication_sequence_number``, ``reception_sequence_number``) but not the
+    publisher's GID, so a message cannot be told from another publisher's by who sent it.  What identifies
+    the controller's status and diagnostics instead: it publishes exactly one of each per step, from its
+    first step on, so each writer's sequence number equals the step counter the message carries; and its
+    steps go up (a restarted controller starts again at step 1, with a new writer whose sequence starts at
+    1 too).  A message of another publisher fails one of the two: its writer's sequence is not its step,
+    or its step does not follow the controller's.  A forger that numbers its messages by its own writer's
+    sequence is taken as a restart only when the stream has been silent for :attr:`RESTART_SILENCE_S` (as a
+    pose stream is re-anchored, docs/faults.md); one that outnumbers the controller's steps, or speaks before
+    its first, can still pass: only DDS Security keeps such a node off the domain.
+
+    Attributes
+    ----------
+    accepted, refused, unverified : int
+        Messages taken, left out, and taken without a sequence number to check (an RMW that gives none).
+    """
+
+    #: seconds (receive time) without a message of the controller after which a step that does not go up is
+    #: taken as a restarted controller's
+    RESTART_SILENCE_S = 1.0
+
+    def __init__(self) -> None:
+        self.last = 0
+        self.last_ns = -math.inf
+        self.accepted = self.refused = self.unverified = 0
+
+    def take(self, step: int, sequence: int | None, received_ns: int | None = None) -> bool:
+        """Whether the message with step counter ``step``, publication sequence number ``sequence`` and receive
+        time ``received_ns`` (ns; None: no restart is taken) is the controller's (and count it)."""
+        if sequence is None:
+            self.unverified += 1
+            self.accepted += 1
+            return True
+        silent = received_ns is not None and received_ns - self.last_ns >= self.RESTART_SILENCE_S * 1e9
+        if int(sequence) != int(step) or not (step > self.last or silent):
+            self.refused += 1
+            return False
+        self.last = int(step)
+        if received_ns is not None:
+            self.last_ns = float(received_ns)
+        self.accepted += 1
+        return True
+
+
 class Observer:
     """An rclpy node in the orchestrating process that samples what the graph does.
 
@@ -260,6 +308,10 @@ class Observer:
         self.latency_ms: list[float] = []
         self.densities: dict[int, tuple[np.ndarray, np.ndarray, float] | None] = {}
         self.status_count = 0
+        self.own = {STATUS: OwnSteps(), DIAGNOSTICS_TOPIC: OwnSteps()}
+        self.foreign: dict[str, set[str]] = {STATUS: set(), DIAGNOSTICS_TOPIC: set()}
+        self._controller = qualify(CONTROLLER_NODE_NAME, normalize_namespace(namespace))
+        self._named_wall = -math.inf
         n_sub = self.node.create_subscription
         self.truth_sub = n_sub(PoseArray, GROUND_TRUTH, self._on_truth, TRUTH_QOS)
         # rclpy's default QoS event handlers on the first agent's topic only, as in the nodes
@@ -267,7 +319,8 @@ class Observer:
                                event_callbacks=stream_events(i, publisher=False))
                          for i, ns in enumerate(self.agents)]
         self.status_sub = n_sub(CoverageStatus, STATUS, self._on_status, STATUS_QOS_DEPTH)
-        n_sub(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diagnostics, 50)
+        # with the message info: its publication sequence number tells the controller's own (OwnSteps)
+        self.diag_sub = n_sub(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diagnostics, 50)
         n_sub(OccupancyGrid, DENSITY, self._on_density, 2)
 
     def _cmd_callback(self, i: int) -> Callable[[Any], None]:
@@ -277,15 +330,47 @@ class Observer:
                 self.cmd[i] = vel
         return store
 
-    def _on_status(self, msg: Any) -> None:
+    def _foreign(self, topic: str) -> None:
+        """A message on ``topic`` was not the controller's: name the other publishers there (once a second)."""
+        wall = time.monotonic()
+        if wall - self._named_wall < 1.0:
+            return
+        self._named_wall = wall
+        for key, sub in ((STATUS, self.status_sub), (DIAGNOSTICS_TOPIC, self.diag_sub)):
+            for p in self.node.get_publishers_info_by_topic(sub.topic_name):
+                name = qualify(p.node_name, p.node_namespace)
+                if name != self._controller:
+                    self.foreign[key].add(name)
+
+    def _on_status(self, msg: Any, info: Mapping[str, Any]) -> None:
+        if not self.own[STATUS].take(int(msg.step), info.get("publication_sequence_number"),
+                                     info.get("received_timestamp")):
+            self._foreign(STATUS)
+            return
         self.status = msg
         self.status_count += 1
 
-    def _on_diagnostics(self, msg: Any) -> None:
+    def _on_diagnostics(self, msg: Any, info: Mapping[str, Any]) -> None:
         values = diagnostics_values(msg, names=self._diagnostic_names)
-        if "step_time_ms" in values:
-            self.step_ms.append(float(values["step_time_ms"]))
-            self.latency_ms.append(float(values["odom_to_cmd_latency_ms"]))
+        if "step_time_ms" not in values:
+            return                                # another node's diagnostics: not the controller's name
+        try:
+            step = int(values.get("step", "-1"))
+        except ValueError:
+            step = -1
+        if not self.own[DIAGNOSTICS_TOPIC].take(step, info.get("publication_sequence_number"),
+                                                info.get("received_timestamp")):
+            self._foreign(DIAGNOSTICS_TOPIC)
+            return
+        self.step_ms.append(float(values["step_time_ms"]))
+        self.latency_ms.append(float(values["odom_to_cmd_latency_ms"]))
+
+    def foreign_report(self) -> dict[str, Any]:
+        """``{topic: {"refused": n, "publishers": [...]}}`` of the messages left out as not the controller's
+        (``metrics.json``'s ``foreign_publishers``), with the ``unverified`` ones taken without a sequence."""
+        return {self.node.resolve_topic_name(topic): {"refused": own.refused, "unverified": own.unverified,
+                                                      "publishers": sorted(self.foreign[topic])}
+                for topic, own in self.own.items()}
 
     def _on_density(self, msg: Any) -> None:
         self.density = grid_to_density(msg)
@@ -535,6 +620,7 @@ def _rates(observer: Observer) -> dict[str, Any]:
         else None,
         "odom_to_cmd_latency_ms_p50": float(np.percentile(lat, 50)) if len(lat) else None,
         "odom_to_cmd_latency_ms_p99": float(np.percentile(lat, 99)) if len(lat) else None,
+        "foreign_publishers": observer.foreign_report(),
     }
 
 

@@ -15,7 +15,12 @@ simulated time ``start`` for ``duration`` seconds it
 * ``false_detection``: publishes ``/<agent>/detection`` claiming a target at (``target_x``,
   ``target_y``), far from the agent, at ``rate_hz``;
 * ``small_flood``: floods ``/<agent>/detection`` with small valid detections at the agent's true
-  position, ``rate_hz`` a second.
+  position, ``rate_hz`` a second;
+* ``phantom_detection``: publishes ``/<agent>/detection`` claiming the agent's whole footprint (at its true
+  position) as target, stamped ``stamp_ahead`` s ahead of ``/clock``, at ``rate_hz``;
+* ``fake_status``: publishes ``coverage/status`` and ``/diagnostics`` under the controller's name at
+  ``rate_hz``, with the step counter of the controller's latest status plus one, a QP fallback and a
+  step time of 9999 ms (what a run's metrics are computed from).
 
 It reads ``/clock`` and ``/sim/ground_truth`` itself (it runs on the wall clock: the clocks it
 publishes must not reach its own time source) and logs one line when it starts and when it stops,
@@ -31,7 +36,8 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-from coverage_interfaces.msg import Detection
+from coverage_interfaces.msg import CoverageStatus, Detection
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray, Twist
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
@@ -44,21 +50,28 @@ from ..interface.detection import detection_cdr
 from ..interface.frames import base_link, time_message
 from ..interface.names import (
     CLOCK_TOPIC,
+    CONTROLLER_NODE_NAME,
+    DIAGNOSTICS_TOPIC,
     GROUND_TRUTH_TOPIC,
     ROBOT_QOS,
+    STATUS,
     STATUS_QOS_DEPTH,
     TRUTH_QOS,
     agent_topic,
+    diagnostic_name,
+    qualify,
 )
 from ..interface.params import ParamSpec, declare
 from ..interface.pose import odometry_cdr, pose_array_to_poses
 from ..interface.runtime import spin_node
+from ..interface.status import diagnostics_message
 from ..interface.twist import twist_cdr
 
 __all__ = ["KINDS", "NODE_PARAMETERS", "PeerFaultNode", "main"]
 
 #: the fault kinds an injector node publishes (``kill_restart`` is the orchestrator's: it has no node)
-KINDS = ("second_odom", "clock_back", "teleop", "detection_flood", "false_detection", "small_flood")
+KINDS = ("second_odom", "clock_back", "teleop", "detection_flood", "false_detection", "small_flood",
+         "phantom_detection", "fake_status")
 
 NODE_PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("kind", str, "teleop", f"one of {', '.join(KINDS)}", read_only=True),
@@ -69,11 +82,14 @@ NODE_PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("rate_hz", float, 50.0, "messages a second (wall)", read_only=True),
     ParamSpec("offset", float, 5.0, "second_odom: metres off the true pose; clock_back: seconds back",
               read_only=True),
-    ParamSpec("stamp_ahead", float, 0.09, "second_odom: seconds the stamp is ahead of /clock", read_only=True),
+    ParamSpec("stamp_ahead", float, 0.09, "second_odom, phantom_detection: seconds the stamp is ahead of /clock",
+              read_only=True),
     ParamSpec("speed", float, 0.5, "teleop: m/s", read_only=True),
     ParamSpec("regions", int, 1000, "detection_flood: regions per detection", read_only=True),
     ParamSpec("target_x", float, 5.0, "false_detection: x of the claimed target's centre (m)", read_only=True),
     ParamSpec("target_y", float, 8.5, "false_detection: y of the claimed target's centre (m)", read_only=True),
+    ParamSpec("radius", float, 1.0, "phantom_detection: radius (m) of the footprint claimed (the sensor's)",
+              read_only=True),
     ParamSpec("world_frame", str, "world", "frame of poses and detections", read_only=True),
 )
 
@@ -116,8 +132,15 @@ class PeerFaultNode(Node):
         self.create_subscription(PoseArray, GROUND_TRUTH_TOPIC, self._on_truth, TRUTH_QOS)
         topic = {"second_odom": "odom", "teleop": "cmd_vel"}.get(self.kind, "detection")
         kind_type = {"second_odom": Odometry, "teleop": Twist, "clock_back": ClockMsg}.get(self.kind, Detection)
-        self.pub = self.create_publisher(kind_type, CLOCK_TOPIC if self.kind == "clock_back"
-                                         else agent_topic(self.agent, topic), ROBOT_QOS)
+        if self.kind == "fake_status":
+            self.pub = self.create_publisher(CoverageStatus, STATUS, STATUS_QOS_DEPTH)
+            self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, STATUS_QOS_DEPTH)
+            self._diag_name = diagnostic_name(qualify(CONTROLLER_NODE_NAME, self.get_namespace()))
+            self._step = 0                         # the controller's latest step counter
+            self.create_subscription(CoverageStatus, STATUS, self._on_status, STATUS_QOS_DEPTH)
+        else:
+            self.pub = self.create_publisher(kind_type, CLOCK_TOPIC if self.kind == "clock_back"
+                                             else agent_topic(self.agent, topic), ROBOT_QOS)
         flood = self.kind in ("detection_flood", "small_flood")
         self._per_tick = 1 if not flood else max(1, min(_BURST, int(round(v["rate_hz"] * 1e-3))))
         period = 1e-3 if flood else 1.0 / v["rate_hz"]
@@ -129,6 +152,10 @@ class PeerFaultNode(Node):
 
     def _on_clock(self, msg: Any) -> None:
         self.t = max(self.t, msg.clock.sec + msg.clock.nanosec * 1e-9)
+
+    def _on_status(self, msg: Any) -> None:
+        if msg.qp_status != "fallback:fake":
+            self._step = max(self._step, int(msg.step))
 
     def _on_truth(self, msg: Any) -> None:
         poses, _ = pose_array_to_poses(msg)
@@ -174,6 +201,14 @@ class PeerFaultNode(Node):
             return msg
         if kind == "detection_flood":
             return self._flood_bytes
+        if kind == "fake_status":
+            stamp = time_message(self.t)
+            msg = CoverageStatus(step=self._step + 1, qp_status="fallback:fake", agents=self.agents)
+            msg.header.stamp = stamp
+            self.diag_pub.publish(diagnostics_message(
+                name=self._diag_name, stamp=stamp, ok=False, message="fallback:fake",
+                values={"step": self._step + 1, "step_time_ms": 9999.0, "odom_to_cmd_latency_ms": 9999.0}))
+            return msg
         if self.truth is None:
             return None
         p = self.truth[self.index]
@@ -199,6 +234,13 @@ class PeerFaultNode(Node):
             x, y = float(v["target_x"]), float(v["target_y"])
             ring = np.array([[x - 0.5, y - 0.5], [x + 0.5, y - 0.5], [x + 0.5, y + 0.5], [x - 0.5, y + 0.5]])
             rep = SensorReport(agent=self.index, origin=(x, y), radius=1.0, detected=True, polygons=(ring,))
+        elif kind == "phantom_detection":                 # the whole footprint claimed, where the agent is
+            x, y = float(p[0]), float(p[1])
+            r = float(v["radius"])
+            ring = np.column_stack([x + r * np.cos(np.linspace(0, 2 * np.pi, 24, endpoint=False)),
+                                    y + r * np.sin(np.linspace(0, 2 * np.pi, 24, endpoint=False))])
+            rep = SensorReport(agent=self.index, origin=(x, y), radius=r, detected=True, polygons=(ring,))
+            stamp = time_message(self.t + float(v["stamp_ahead"]))
         else:                                             # small_flood: a valid "nothing here" at the agent
             rep = SensorReport(agent=self.index, origin=(float(p[0]), float(p[1])), radius=1.0, detected=False)
         return detection_cdr(rep, agent=self.agent, stamp=stamp, frame_id=self.frame)
