@@ -29,6 +29,8 @@ from rosbags.highlevel import AnyReader
 
 from coverage_controller.bag import BagReader, BagWriter, validate
 from coverage_controller.cli.main import main
+from coverage_controller.core.detected import SensorReport
+from coverage_controller.interface.detection import detection_cdr
 from coverage_controller.interface.names import agent_topic
 from coverage_controller.recording import (
     HeadlessBagWriter,
@@ -255,6 +257,88 @@ def test_check_uses_the_inputs_the_status_names_not_publish_order(simulated, tmp
     report = check_bag(bag, tolerance=1e-9)
     assert report.ok and report.max_difference <= 1e-9, report.summary()
     assert report.map_differs == 0 and report.positions_differ == 0
+
+
+def _foreign_copy(src: Path, dst: Path, *, agent: str = "agent_1", digests: bool = True) -> int:
+    """A copy of a headless bag, marked live and recorded with publication sequence numbers, with a second
+    publisher on ``/<agent>/detection`` (each of the agent's detections followed by a claim of its whole
+    footprint with the same stamp) and fake statuses and diagnostics (another writer's sequence, the
+    controller's step + 1, a fallback, 9999 ms).  ``digests`` False: the statuses name no detection digests
+    (a controller older than them).  Returns the number of foreign detections written."""
+    from coverage_interfaces.msg import CoverageStatus, Detection
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.serialization import deserialize_message, serialize_message
+
+    from coverage_controller.interface.status import diagnostics_message
+
+    with BagReader(src) as bag:
+        desc = bag.metadata()
+        topics = {name: t.msgtype for name, t in bag.topics.items()}
+        messages = list(bag.raw_messages())
+    foreign = 0
+    with BagWriter(dst) as out:
+        for name, msgtype in topics.items():
+            out.add_topic(name, msgtype)
+        fake_seq = 0
+        for topic, _, ts, raw in messages:
+            if topic == "/coverage/status":
+                msg = deserialize_message(raw, CoverageStatus)
+                if not digests:
+                    msg.detection_digests = []
+                out.write_raw(topic, ts, serialize_message(msg), sequence=int(msg.step))
+                fake_seq += 1
+                fake = CoverageStatus(step=int(msg.step) + 1, qp_status="fallback:fake", agents=list(msg.agents))
+                fake.header.stamp = msg.header.stamp
+                out.write_raw(topic, ts + 1, serialize_message(fake), sequence=fake_seq)
+                arr = diagnostics_message(name="coverage_controller", stamp=msg.header.stamp, ok=False,
+                                          values={"step": int(msg.step) + 1, "step_time_ms": 9999.0})
+                out.write_raw("/diagnostics", ts + 1, serialize_message(arr), sequence=fake_seq)
+                continue
+            if topic == "/diagnostics":
+                step = int({kv.key: kv.value for kv in deserialize_message(raw, DiagnosticArray).status[0].values}
+                           ["step"])
+                out.write_raw(topic, ts, raw, sequence=step)
+                continue
+            out.write_raw(topic, ts, raw)
+            if topic == f"/{agent}/detection":
+                det = deserialize_message(raw, Detection)
+                if det.header.stamp.sec or det.header.stamp.nanosec:
+                    x, y = det.origin.x, det.origin.y
+                    ring = [(x + np.cos(a), y + np.sin(a)) for a in np.linspace(0, 2 * np.pi, 16, endpoint=False)]
+                    claim = SensorReport(agent=1, origin=(x, y), radius=1.0, detected=True,
+                                         polygons=(np.array(ring),))
+                    out.write_raw(topic, ts + 1, detection_cdr(claim, agent=agent, stamp=det.header.stamp,
+                                                               frame_id=det.header.frame_id))
+                    foreign += 1
+        for name, values in desc.metadata.items():
+            out.write_metadata(name, {**values, "mode": "live", "sequence": "publication"}
+                               if name == "coverage_run" else values)
+        for name, att in desc.attachments.items():
+            out.attach(name, att.data, att.media_type)
+    return foreign
+
+
+def test_check_reproduces_a_bag_with_a_foreign_detection_publisher_and_fake_statuses_exactly(simulated, tmp_path):
+    bag = tmp_path / "foreign"
+    claims = _foreign_copy(simulated / "bag", bag)
+    rec = read_recorded(bag)
+    plain = read_recorded(simulated / "bag")
+    assert claims > 10 and len(rec.steps) == len(plain.steps)
+    assert rec.foreign == {"/coverage/status": len(plain.steps), "/diagnostics": len(plain.steps)}
+    report = check_bag(bag, tolerance=1e-9)
+    assert report.ok and report.max_difference <= 1e-9 and not report.unresolved, report.summary()
+    assert report.map_differs == 0 and report.positions_differ == 0
+    assert f"left out as another publisher's, not the controller's: {len(plain.steps)} messages on /coverage/status" \
+        in report.summary()
+
+
+def test_check_fails_with_the_reason_when_the_bag_cannot_tell_which_detection_was_folded(simulated, tmp_path):
+    bag = tmp_path / "undigested"
+    _foreign_copy(simulated / "bag", bag, digests=False)
+    report = check_bag(bag, tolerance=1e-9)
+    assert not report.ok and report.unresolved
+    last = report.summary().splitlines()[-1]
+    assert last.startswith("FAILED: the inputs of ") and "2 different detections of agent 1 are stamped" in last
 
 
 def test_the_check_re_runs_without_a_qp_time_limit(simulated):

@@ -476,6 +476,9 @@ class BagWriter:
             A message dataclass of the typestore, of the topic's type.
         publish_time_ns : int, optional
             Send time; defaults to ``timestamp_ns``.
+        sequence : int, optional
+            The MCAP message ``sequence`` (e.g. the DDS publication sequence number of the message's writer);
+            default: the writer's own count of the topic's messages.
 
         Raises
         ------
@@ -505,6 +508,7 @@ class BagWriter:
         data: bytes | bytearray | memoryview,
         *,
         publish_time_ns: int | None = None,
+        sequence: int | None = None,
     ) -> None:
         """Write already-serialised CDR bytes (e.g. from ``raw=True`` subscriptions).
 
@@ -518,6 +522,9 @@ class BagWriter:
             The CDR message, encapsulation header included.
         publish_time_ns : int, optional
             Send time; defaults to ``timestamp_ns``.
+        sequence : int, optional
+            The MCAP message ``sequence`` (e.g. the DDS publication sequence number of the message's writer);
+            default: the writer's own count of the topic's messages.
 
         Raises
         ------
@@ -561,7 +568,7 @@ class BagWriter:
                 timestamp_ns,
                 data,
                 publish_ns,
-                t.sequence,
+                t.sequence if sequence is None else int(sequence) & 0xFFFFFFFF,
             )
             f.size_estimate += len(data) + _MESSAGE_OVERHEAD
             t.count += 1

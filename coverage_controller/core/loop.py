@@ -205,8 +205,9 @@ class ControlLoop:
         Heading of each agent's latest accepted pose.
     counts : collections.Counter
         ``refused_poses`` (stamped before the previous one), ``implausible_poses``, ``reanchored_poses``,
-        ``implausible_reports``, ``future_reports`` (stamped ahead of the clock), ``unstamped``, ``future_stamps``, ``late_poses``, ``clock_jumps``,
-        ``step_errors``, ``non_finite_outputs``, ``clamped_outputs``.
+        ``implausible_reports``, ``future_reports`` (stamped ahead of the clock), ``unstamped``,
+        ``future_stamps``, ``late_poses``, ``clock_jumps``, ``step_errors``, ``non_finite_outputs``,
+        ``clamped_outputs``.
     """
 
     def __init__(self, config: ControllerConfig, *, robot: RobotModel | None = None, sim_time: bool = True,

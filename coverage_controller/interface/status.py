@@ -39,7 +39,7 @@ def status_message(diag: StepDiagnostics, *, agents: Sequence[str], step: int, s
                    stale: Sequence[str] = (), missing: Sequence[str] = (), step_time_s: float = math.nan,
                    input_latency_s: float = math.nan, qp_fallbacks: int = 0, dropped_messages: int = 0,
                    bad_stamps: int = 0, pose_times: Sequence[float] | None = None,
-                   detection_stamps_ns: Sequence[int] | None = None,
+                   detection_stamps_ns: Sequence[int] | None = None, detection_digests: Sequence[int] | None = None,
                    actuation_delay_s: float = math.nan, inconsistent: Sequence[str] = (),
                    uncontrolled: Sequence[str] = (), hold: str = "", executor_lag_s: float = math.nan,
                    overload: str = "") -> CoverageStatus:
@@ -47,9 +47,11 @@ def status_message(diag: StepDiagnostics, *, agents: Sequence[str], step: int, s
 
     ``step_time_s`` and ``input_latency_s`` are the node's (wall seconds); the counters are cumulative and
     saturate at 2^32 - 1.  ``pose_times`` ((N,) float seconds, non-finite = no pose) and
-    ``detection_stamps_ns`` ((N,) int, 0 = none folded) name the inputs the step consumed; both are left
-    empty when not given.  ``inconsistent``, ``uncontrolled``, ``hold``, ``executor_lag_s`` and ``overload``
-    say what the other nodes got wrong (docs/faults.md).
+    ``detection_stamps_ns`` ((N,) int, 0 = none folded) name the inputs the step consumed, and
+    ``detection_digests`` ((N,) int, CRC-32 of each folded detection's CDR bytes) tell which of several
+    detections with one stamp it was; each is left empty when not given.  ``inconsistent``,
+    ``uncontrolled``, ``hold``, ``executor_lag_s`` and ``overload`` say what the other nodes got wrong
+    (docs/faults.md).
     """
     from coverage_interfaces.msg import CoverageStatus
 
@@ -58,7 +60,9 @@ def status_message(diag: StepDiagnostics, *, agents: Sequence[str], step: int, s
         Time(sec=int(ns) // 1_000_000_000, nanosec=int(ns) % 1_000_000_000) if int(ns) > 0 else Time()
         for ns in detection_stamps_ns]
     return CoverageStatus(
-        pose_times=poses, detection_stamps=detections, actuation_delay_s=float(actuation_delay_s),
+        pose_times=poses, detection_stamps=detections,
+        detection_digests=[] if detection_digests is None else [_u32(d) for d in detection_digests],
+        actuation_delay_s=float(actuation_delay_s),
         step_time_s=float(step_time_s), input_latency_s=float(input_latency_s), qp_fallbacks=_u32(qp_fallbacks),
         dropped_messages=_u32(dropped_messages), bad_stamps=_u32(bad_stamps),
         header=header(stamp, frame_id), step=int(step), cost=float(diag.cost), agents=list(agents),
@@ -83,8 +87,8 @@ def status_values(msg: CoverageStatus) -> dict[str, Any]:
         ``assignment`` ((N,) int), ``qp_status`` (str), ``qp_solve_time_s`` (float),
         ``qp_iterations`` (int), ``min_pairwise_distance`` (float), ``stale_agents`` and
         ``missing_agents`` (lists of str), the node's counters, and the inputs the step consumed:
-        ``pose_times`` ((N,) float s, NaN = none) and ``detection_stamps_ns`` ((N,) int, 0 = none), both empty
-        when not named, and
+        ``pose_times`` ((N,) float s, NaN = none), ``detection_stamps_ns`` ((N,) int, 0 = none) and
+        ``detection_digests`` ((N,) int, 0 = none), each empty when not named, and
         ``actuation_delay_s`` (NaN when not named); the peer faults ``inconsistent_agents``,
         ``uncontrolled_agents`` (lists of str), ``hold`` and ``overload`` (str), ``executor_lag_s`` (float).
     """
@@ -107,6 +111,7 @@ def status_values(msg: CoverageStatus) -> dict[str, Any]:
         "pose_times": np.asarray(msg.pose_times, dtype=float),
         "detection_stamps_ns": np.array([int(t.sec) * 1_000_000_000 + int(t.nanosec)
                                          for t in msg.detection_stamps], dtype=np.int64),
+        "detection_digests": np.asarray(getattr(msg, "detection_digests", ()), dtype=np.int64),
         "actuation_delay_s": float(msg.actuation_delay_s),
         "inconsistent_agents": list(msg.inconsistent_agents), "uncontrolled_agents": list(msg.uncontrolled_agents),
         "hold": str(msg.hold), "executor_lag_s": float(msg.executor_lag_s), "overload": str(msg.overload),

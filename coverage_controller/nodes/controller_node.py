@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 import sys
 import time
+import zlib
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import replace
@@ -310,6 +311,7 @@ class ControllerNode(Node):
         self._due_wall: float | None = None                # perf_counter() since a sim-time step waits for poses
         # ---- the other nodes (docs/faults.md)
         self._det_raw: dict[int, bytes] = {}               # newest checked detection bytes of each agent, decoded
+        self._det_digest = np.zeros(self.n, dtype=np.int64)  # CRC-32 of the bytes of the report the loop holds
         self._hold_until = -math.inf                       # node clock until which every agent is held (a /clock)
         self._hold_why = ""
         self._arrivals = np.zeros((2, self.n), dtype=np.int64)   # messages per (pose, detection) x agent
@@ -523,8 +525,9 @@ class ControllerNode(Node):
             if report is None:
                 self.events.drop(f"detection of {self.agents[i]}: {why}")
                 continue
-            # the loop keeps only the latest report of each agent until the step
+            # the loop keeps only the latest report of each agent until the step; its digest names it in the status
             self.loop.report(i, report, stamp_ns if stamp_ns else self.get_clock().now().nanoseconds)
+            self._det_digest[i] = zlib.crc32(data)
 
     # ------------------------------------------------------------------ the other nodes: graph, lag, checkpoint
 
@@ -841,7 +844,8 @@ class ControllerNode(Node):
             qp_fallbacks=self.counts["qp_fallbacks"],
             dropped_messages=self.counts["dropped_messages"] + self.counts["dropped_polygons"],
             bad_stamps=self.counts["bad_stamps"], pose_times=out.pose_times,
-            detection_stamps_ns=out.detection_stamps_ns, actuation_delay_s=delay,
+            detection_stamps_ns=out.detection_stamps_ns,
+            detection_digests=np.where(out.detection_stamps_ns != 0, self._det_digest, 0), actuation_delay_s=delay,
             inconsistent=[self.agents[i] for i in state.inconsistent],
             uncontrolled=[self.agents[i] for i in state.uncontrolled], hold=out.hold, executor_lag_s=self._lag,
             overload=self._overload))

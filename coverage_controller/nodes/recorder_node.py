@@ -375,7 +375,8 @@ class RecorderNode(Node):
             self.bag.attach(SCENARIO_ATTACHMENT, scenario_text.encode("utf-8"), "application/yaml")
         self.bag.write_metadata(RUN_METADATA, {"mode": "live", "scenario": scenario_name,
                                                "agents": json.dumps(self.agents), "time": "receive (system clock)",
-                                               "namespace": self.namespace, "clock_topic": self.names["clock"]})
+                                               "namespace": self.namespace, "clock_topic": self.names["clock"],
+                                               "sequence": "publication"})
         self.bag.write_metadata(PARAMETERS_PREFIX + self.get_fully_qualified_name(),
                                 {k: json.dumps(val) for k, val in v.items()})
 
@@ -601,7 +602,10 @@ class RecorderNode(Node):
                     self._lose(topic)
                     return
                 sub.in_bag = True
-            self.bag.write_raw(topic, received, raw, publish_time_ns=source)
+            # the writer's DDS sequence number as the MCAP sequence: which messages of the status are the
+            # controller's own (docs/bags.md, "Whose messages")
+            self.bag.write_raw(topic, received, raw, publish_time_ns=source,
+                               sequence=info.get("publication_sequence_number"))
         except OSError as exc:                # disk full, I/O error: the file ends here
             self._fail(exc, topic)
             return

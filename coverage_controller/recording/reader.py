@@ -24,6 +24,7 @@ from __future__ import annotations
 import bisect
 import json
 import math
+import zlib
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -67,6 +68,7 @@ from ..interface.twist import twist_to_velocity
 from ..interface.types import type_hash
 from ..scenarios import parse_scenario
 from .parameters import ControllerSetup, controller_parameters
+from .streams import OwnSteps
 
 __all__ = ["RecordedRun", "RecordedStep", "read_recorded"]
 
@@ -115,6 +117,9 @@ class RecordedStep:
         ``detection_stamps``) and the bag holds every one of them: ``poses``,
         ``pose_times`` and ``reports`` are then exactly the controller's, not
         an estimate from publish order.
+    unresolved : list of str
+        Why an input the status names cannot be told from the bag (one line each): several recorded
+        detections of an agent carry the stamp it names, and it names no digest to tell them apart.
     """
 
     t: float
@@ -130,6 +135,7 @@ class RecordedStep:
     diagnostics: dict[str, str] = field(default_factory=dict)
     named_inputs: bool = False
     report_stamps_ns: list[int] = field(default_factory=list)
+    unresolved: list[str] = field(default_factory=list)
 
 
 @dataclass
@@ -152,6 +158,9 @@ class RecordedRun:
         ``{topic: (msgtype, count)}``.
     namespace : str
         The team's namespace (``/`` for the root): its topics are ``<namespace>/<agent>/odom``, ...
+    foreign : dict
+        ``{topic: count}`` of the status and diagnostics messages left out as not the controller's own
+        (:class:`~.streams.OwnSteps`, in bags whose recorder kept the publication sequence numbers).
     """
 
     path: Path
@@ -164,6 +173,7 @@ class RecordedRun:
     dropped: dict[str, int] = field(default_factory=dict)
     topics: dict[str, tuple[str, int]] = field(default_factory=dict)
     namespace: str = "/"
+    foreign: dict[str, int] = field(default_factory=dict)
 
 
 @dataclass
@@ -277,7 +287,13 @@ def read_recorded(path: str | Path, *, on_progress: Callable[[int], None] | None
         def drop(why: str) -> None:
             dropped[why] = dropped.get(why, 0) + 1
 
-        for n, (topic, msgtype, ts, raw) in enumerate(_publish_ordered(path, bag.files, wanted & set(topics))):
+        # the recorder keeps each message's DDS publication sequence number: the controller's own statuses
+        # and diagnostics are told from another publisher's by it (OwnSteps)
+        own = ({qualify(STATUS, namespace): OwnSteps(), DIAGNOSTICS_TOPIC: OwnSteps()}
+               if run_meta.get("sequence") == "publication" else {})
+        foreign: dict[str, int] = {}
+        for n, (topic, msgtype, ts, raw, seq) in enumerate(_publish_ordered(path, bag.files,
+                                                                            wanted & set(topics))):
             if on_progress is not None and n and n % 10000 == 0:
                 on_progress(n)
             cls = classes.get(msgtype)
@@ -309,7 +325,7 @@ def read_recorded(path: str | Path, *, on_progress: Callable[[int], None] | None
                 if report is None:
                     drop(f"detection of {agents[agent]}: {why}")
                     continue
-                value = (report, header_stamp_ns(msg))
+                value = (report, header_stamp_ns(msg), zlib.crc32(raw))
             elif kind == "cmd_vel":
                 vel, why = twist_to_velocity(msg)
                 if vel is None:
@@ -318,10 +334,16 @@ def read_recorded(path: str | Path, *, on_progress: Callable[[int], None] | None
                 value = (vel, header_stamp_ns(msg))
             elif kind == "status":
                 value = status_values(msg)
+                if topic in own and not own[topic].take(value["step"], seq, ts):
+                    foreign[topic] = foreign.get(topic, 0) + 1
+                    continue
             elif kind == "diagnostics":
                 values = diagnostics_values(msg, names=diag_names)
                 if not values:
                     continue                  # another team's controller, or another node, on /diagnostics
+                if topic in own and not own[topic].take(_int(values.get("step")), seq, ts):
+                    foreign[topic] = foreign.get(topic, 0) + 1
+                    continue
                 value = (header_stamp_ns(msg), values)
             elif kind == "clock":
                 value = clock_ns(msg)
@@ -335,18 +357,27 @@ def read_recorded(path: str | Path, *, on_progress: Callable[[int], None] | None
                                                future_tolerance=setup.future_stamp_tolerance))
     return RecordedRun(path=path, scenario=scenario, scenario_text=text, agents=agents, setup=setup,
                        mode=run_meta.get("mode", "unknown"), steps=steps, dropped=dropped, topics=topics,
-                       namespace=namespace)
+                       namespace=namespace, foreign=foreign)
 
 
-def _publish_ordered(path: Path, files: Sequence[Path], topics: set[str]) -> Iterator[tuple[str, str, int, bytes]]:
-    """``(topic, msgtype, publish time, data)`` of the files' messages on ``topics``, by publish time.
+def _int(text: str | None) -> int:
+    """A recorded diagnostics value as an int (-1 when missing or not one)."""
+    try:
+        return int(text) if text is not None else -1
+    except ValueError:
+        return -1
+
+
+def _publish_ordered(path: Path, files: Sequence[Path], topics: set[str]
+                     ) -> Iterator[tuple[str, str, int, bytes, int]]:
+    """``(topic, msgtype, publish time, data, sequence)`` of the files' messages on ``topics``, by publish time.
 
     Publish times are the senders' clock at ``publish()`` (the MCAP
     ``publish_time``; the log time for a headless bag, where both are the
     simulated time): unlike receive times they keep the order in which one
     node published, e.g. the controller's commands and then its status.
     """
-    batch: list[tuple[int, int, str, str, bytes]] = []
+    batch: list[tuple[int, int, str, str, bytes, int]] = []
     checked: set[tuple[str, str]] = set()
     for f in files:
         try:
@@ -365,14 +396,15 @@ def _publish_ordered(path: Path, files: Sequence[Path], topics: set[str]) -> Ite
                                 f"{path}: {channel.topic} was recorded with another definition of {msgtype} "
                                 f"than the installed one ({recorded[:16]}... against {installed[:16]}...): "
                                 "the bag is from another version of the interfaces")
-                    batch.append((message.publish_time, len(batch), channel.topic, msgtype, message.data))
+                    batch.append((message.publish_time, len(batch), channel.topic, msgtype, message.data,
+                                  message.sequence))
         except (McapError, OSError, ValueError, KeyError, EOFError) as exc:
             if isinstance(exc, BagFormatError):
                 raise
             raise BagFormatError(f"{path}: damaged while reading {f.name}: {' '.join(str(exc).split())}") from None
     batch.sort(key=lambda m: (m[0], m[1]))
-    for ts, _, topic, msgtype, data in batch:
-        yield topic, msgtype, ts, data
+    for ts, _, topic, msgtype, data, seq in batch:
+        yield topic, msgtype, ts, data, seq
 
 
 class _NamedInputs:
@@ -389,7 +421,8 @@ class _NamedInputs:
     def __init__(self, events: list[_Event], n: int) -> None:
         self.n = n
         self.poses: list[dict[int, list[tuple[float, np.ndarray]]]] = [{} for _ in range(n)]
-        self.detections: list[dict[int, SensorReport]] = [{} for _ in range(n)]
+        # per agent: stamp -> {digest: report} (several publishers may send one stamp)
+        self.detections: list[dict[int, dict[int, SensorReport]]] = [{} for _ in range(n)]
         for e in events:
             if e.agent < 0:
                 continue
@@ -398,9 +431,9 @@ class _NamedInputs:
                 if stamp is not None:
                     self.poses[e.agent].setdefault(int(round(stamp / self.MATCH_S)), []).append((stamp, xyyaw))
             elif e.kind == "detection":
-                report, stamp_ns = e.value
+                report, stamp_ns, digest = e.value
                 if stamp_ns:
-                    self.detections[e.agent][int(stamp_ns)] = report
+                    self.detections[e.agent].setdefault(int(stamp_ns), {})[int(digest)] = report
 
     def _pose(self, agent: int, t: float) -> tuple[float, np.ndarray] | None:
         """The recorded pose stamped ``t`` (its stamp in seconds as the node computes it, and the pose)."""
@@ -411,11 +444,28 @@ class _NamedInputs:
                     return stamp, xyyaw
         return None
 
+    def _detection(self, agent: int, stamp_ns: int, digest: int | None, unresolved: list[str]
+                   ) -> SensorReport | None:
+        """The recorded detection of ``agent`` stamped ``stamp_ns`` with CRC-32 ``digest`` (None: not named);
+        why it cannot be told is added to ``unresolved``."""
+        found = self.detections[agent].get(stamp_ns, {})
+        if digest is not None:
+            return found.get(digest)
+        if len(found) > 1:
+            unresolved.append(f"{len(found)} different detections of agent {agent} are stamped "
+                              f"{stamp_ns * 1e-9:.3f} s (another publisher on its topic?), and the status names no "
+                              "digest to tell which the controller folded (a controller older than detection_digests)")
+            return None
+        return next(iter(found.values()), None)
+
     def apply(self, status: Mapping[str, Any], pose: np.ndarray, pose_t: np.ndarray,
-              reports: list[SensorReport], stamps: list[int]) -> bool:
+              reports: list[SensorReport], stamps: list[int], unresolved: list[str] | None = None) -> bool:
         """Replace the publish-order estimate by the named inputs, in place (``stamps``: those of ``reports``);
-        True if every one was found."""
+        True if every one was found.  Why one cannot be told from the bag is added to ``unresolved``."""
+        unresolved = [] if unresolved is None else unresolved
         ps, ds = status.get("pose_times"), status.get("detection_stamps_ns")
+        gs = status.get("detection_digests")
+        digests = gs if gs is not None and len(gs) == self.n else None
         if ps is None or ds is None or len(ps) != self.n or len(ds) != self.n:
             return False
         complete = True
@@ -443,7 +493,7 @@ class _NamedInputs:
             ns = int(ds[i])
             if ns <= 0:
                 continue
-            found = self.detections[i].get(ns)
+            found = self._detection(i, ns, None if digests is None else int(digests[i]), unresolved)
             if found is None:
                 complete = False
                 if i in estimate:
@@ -526,11 +576,12 @@ def _assemble_steps(events: list[_Event], n: int, *, stamped: bool, has_clock: b
         step_pose, step_t = pose.copy(), pose_t.copy()
         reports = [] if waiting else [r for r, _ in pending.values()]
         report_ns = [] if waiting else [ns for _, ns in pending.values()]
-        exact = not waiting and named.apply(s, step_pose, step_t, reports, report_ns)
+        unresolved: list[str] = []
+        exact = not waiting and named.apply(s, step_pose, step_t, reports, report_ns, unresolved)
         steps.append(RecordedStep(t=s["stamp_ns"] * 1e-9, step=int(s["step"]), waiting=waiting, poses=step_pose,
                                   pose_times=step_t, reports=reports, velocities=vel, stale=list(s["stale_agents"]),
                                   status=s, step_time_ms=step_ms, diagnostics=diag, named_inputs=exact,
-                                  report_stamps_ns=report_ns))
+                                  report_stamps_ns=report_ns, unresolved=unresolved))
         if not waiting:
             pending = {}
     return steps

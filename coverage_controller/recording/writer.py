@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import time
+import zlib
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -153,10 +154,12 @@ class HeadlessBagWriter:
             self._write(agent_topic(ns, "odom"), ts, odometry_message(
                 position=positions[i], yaw=0.0, velocity=vel, stamp=stamp, frame_id=self.frame,
                 child_frame_id=base_link(ns)))
+        digests = np.zeros(len(self.agents), dtype=np.int64)
         for rep in step.reports:
             ns = self.agents[rep.agent]
-            self._write(agent_topic(ns, "detection"), ts,
-                        report_to_detection(rep, agent=ns, stamp=stamp, frame_id=self.frame))
+            det = report_to_detection(rep, agent=ns, stamp=stamp, frame_id=self.frame)
+            self._write(agent_topic(ns, "detection"), ts, det)
+            digests[rep.agent] = zlib.crc32(serialize_message(det))     # the bytes _write wrote
         for i, ns in enumerate(self.agents):
             self._write(agent_topic(ns, "cmd_vel"), ts, velocity_to_twist(step.velocities[i], stamped=False))
         self.steps += 1
@@ -169,7 +172,8 @@ class HeadlessBagWriter:
         self._write(STATUS_TOPIC, ts, status_message(
             diag, agents=self.agents, step=self.steps, stamp=stamp, frame_id=self.frame,
             pose_times=step.pose_times if named else None,
-            detection_stamps_ns=step.detection_stamps_ns if named else None))
+            detection_stamps_ns=step.detection_stamps_ns if named else None,
+            detection_digests=np.where(step.detection_stamps_ns != 0, digests, 0) if named else None))
         self._write(DIAGNOSTICS_TOPIC, ts, diagnostics_message(
             name="coverage_controller", stamp=stamp, ok=bool(diag.qp_ok), message=diag.qp_status,
             values={"step": self.steps, "step_time_ms": diag.step_time_s * 1e3,

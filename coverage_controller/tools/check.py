@@ -77,6 +77,12 @@ class CheckReport:
         Steps whose live QP hit its wall-clock time limit (the node stopped
         every agent): compared against that fallback, since no re-run can
         reproduce where a clock cut the solver off.
+    unresolved : list of (int, str)
+        ``(step counter, why)`` of the steps an input of which the bag cannot tell (several recorded
+        detections with the named stamp and no digest): the check fails, naming the first.
+    foreign : dict
+        ``{topic: count}`` of the recorded status and diagnostics messages that were not the controller's
+        own (another publisher), left out of the steps.
     """
 
     path: Path
@@ -98,11 +104,15 @@ class CheckReport:
     dropped: dict[str, int] = field(default_factory=dict)
     exact_inputs: int = 0
     time_limited: int = 0
+    unresolved: list[tuple[int, str]] = field(default_factory=list)
+    foreign: dict[str, int] = field(default_factory=dict)
 
     @property
     def ok(self) -> bool:
-        """True when something was checked and every difference (after start-up) is within the tolerance."""
-        return self.steps_checked > self.startup_steps and self.max_difference <= self.tolerance
+        """True when something was checked, every input the steps name could be told from the bag, and every
+        difference (after start-up) is within the tolerance."""
+        return (self.steps_checked > self.startup_steps and self.max_difference <= self.tolerance
+                and not self.unresolved)
 
     def summary(self) -> str:
         """A few lines for a reader."""
@@ -134,6 +144,13 @@ class CheckReport:
         if self.dropped:
             lines.append("recorded messages the controller would have dropped: "
                          + ", ".join(f"{v} x {k}" for k, v in sorted(self.dropped.items())))
+        if self.foreign:
+            lines.append("left out as another publisher's, not the controller's: "
+                         + ", ".join(f"{v} messages on {k}" for k, v in sorted(self.foreign.items())))
+        if self.unresolved:
+            step, why = self.unresolved[0]
+            return "\n".join([*lines, f"FAILED: the inputs of {len(self.unresolved)} steps cannot be told from the "
+                                       f"bag (first, step {step}: {why})"])
         verdict = "OK" if self.ok else ("FAILED: nothing to check" if not self.steps_checked else "FAILED")
         lines.append(f"{verdict}: largest difference {self.max_difference:.3g} "
                      f"{'<=' if self.ok else '>'} tolerance {self.tolerance:g}" if self.steps_checked else verdict)
@@ -156,7 +173,7 @@ def check_recorded(rec: RecordedRun, *, tolerance: float = 1e-9,
                        future_stamp_tolerance=setup.future_stamp_tolerance, checks=setup.checks)
     tracker = loop.tracker
     report = CheckReport(path=rec.path, mode=rec.mode, agents=len(rec.agents), tolerance=tolerance,
-                         parameters=setup.source, dropped=dict(rec.dropped))
+                         parameters=setup.source, dropped=dict(rec.dropped), foreign=dict(rec.foreign))
     diffs: list[float] = []
     pending: list[tuple[SensorReport, int]] = []
     # The node's actuation delay: fixed, or the period plus its longest recent step; the value it publishes
@@ -169,6 +186,7 @@ def check_recorded(rec: RecordedRun, *, tolerance: float = 1e-9,
         pending.extend(zip(s.reports, s.report_stamps_ns or [0] * len(s.reports)))
         if s.waiting:
             continue
+        report.unresolved.extend((s.step, why) for why in s.unresolved)
         if last_step is not None and s.step > last_step + 1:
             report.step_gaps += s.step - last_step - 1
         last_step = s.step

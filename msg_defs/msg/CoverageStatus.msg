@@ -24,6 +24,8 @@ uint32 bad_stamps                 # poses with a zero, future or backwards stamp
 float64[] pose_times                        # per agent: the time (s, the controller's clock) the pose this step used
                                             # is taken at (its header stamp, or its receipt time); NaN = no pose yet
 builtin_interfaces/Time[] detection_stamps  # per agent: header stamp of the detection folded in this step; zero = none
+uint32[] detection_digests                  # per agent: CRC-32 of the CDR bytes of that detection (0 = none): which
+                                            # one it was when several publishers sent one with its stamp; empty = not named
 float64 actuation_delay_s                   # delay added to every pose's age in this step's safety margin (s)
 # What the other nodes on the graph got wrong (docs/faults.md):
 string[] inconsistent_agents      # a pose farther from the last than the agent could have moved (a second pose
