@@ -5,17 +5,16 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
-from typing import Any
 
 from ..interface.dds import server_locator
 from ..results import compute_metrics
 from ..scenarios import load_scenario, scenario_text
 from ..tools.description import DescriptionError, check_namespace
-from ..tools.graph import GraphError, run_graph
+from ..tools.graph import GraphError, foreign_lines, run_graph
 from .common import Staging, UsageError, default_out, domain_id, positive_float, print_summary, progress_printer
 from .outputs import report_figures, write_results
 
-__all__ = ["add_arguments", "foreign_lines", "run"]
+__all__ = ["add_arguments", "run"]
 
 
 def _namespace(text: str) -> str:
@@ -57,20 +56,6 @@ def _server(text: str) -> str:
     except ValueError as exc:
         raise argparse.ArgumentTypeError(str(exc)) from None
     return f"{host}:{port}"
-
-
-def foreign_lines(metrics: dict[str, Any]) -> list[str]:
-    """One line per topic on which messages that were not the controller's own were left out of the metrics."""
-    out = []
-    for topic, seen in sorted((metrics.get("foreign_publishers") or {}).items()):
-        if seen.get("refused"):
-            who = ", ".join(seen.get("publishers") or []) or "a publisher the graph no longer lists"
-            out.append(f"warning: {seen['refused']} messages on {topic} were not the controller's own (other "
-                       f"publishers there: {who}): left out of the metrics")
-        if seen.get("unverified"):
-            out.append(f"warning: {seen['unverified']} messages on {topic} came without a publication sequence "
-                       "number (the RMW gives none): taken as the controller's unchecked")
-    return out
 
 
 def run(args: argparse.Namespace) -> int:

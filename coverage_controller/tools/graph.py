@@ -69,8 +69,8 @@ from ..results import RunData, Snapshot
 from ..scenarios import load_scenario, scenario_text
 from .description import NodeDescription, describe_graph
 
-__all__ = ["CommandSpec", "GraphControl", "GraphError", "Observer", "OwnSteps", "ProcessSpec", "pick_domain_id",
-           "run_graph"]
+__all__ = ["CommandSpec", "GraphControl", "GraphError", "Observer", "OwnSteps", "ProcessSpec", "foreign_lines",
+           "pick_domain_id", "run_graph"]
 
 _REPO = Path(__file__).resolve().parents[2]
 _DDS_KEYS = ("ROS_AUTOMATIC_DISCOVERY_RANGE", "RMW_IMPLEMENTATION", "FASTRTPS_DEFAULT_PROFILES_FILE",
@@ -563,6 +563,20 @@ def run_graph(scenario_name: str, *, log_dir: Path, duration: float | None = Non
         raise GraphError(str(failure), partial) from None
     assert observer is not None
     return _measured(observer, scenario, text, end_t=end_t), {**info, **_rates(observer)}
+
+
+def foreign_lines(metrics: Mapping[str, Any]) -> list[str]:
+    """One line per topic on which messages that were not the controller's own were left out of the metrics."""
+    out = []
+    for topic, seen in sorted((metrics.get("foreign_publishers") or {}).items()):
+        if seen.get("refused"):
+            who = ", ".join(seen.get("publishers") or []) or "a publisher the graph no longer lists"
+            out.append(f"warning: {seen['refused']} messages on {topic} were not the controller's own (other "
+                       f"publishers there: {who}): left out of the metrics")
+        if seen.get("unverified"):
+            out.append(f"warning: {seen['unverified']} messages on {topic} came without a publication sequence "
+                       "number (the RMW gives none): taken as the controller's unchecked")
+    return out
 
 
 def _rates(observer: Observer) -> dict[str, Any]:

@@ -9,7 +9,8 @@ killed with SIGKILL and restarted (``kill_restart``).  A run is judged from outs
   ``d_min - 5 cm``);
 * ``controller_exits``: the controller (or another node) died, or did not exit 0 when stopped;
 * ``outputs_lost``: a log, the bag (validated), ``metrics.json`` or ``run.npz`` of the run missing;
-* ``said``: the line the controller (the recorder, for ``small_flood``) was to log about the fault.
+* ``said``: the line the controller (the recorder, for ``small_flood``; covctl run's metrics, for ``fake_status``)
+  was to log about the fault.
 
 Every run's outputs stay in ``<out>/run_<k>_<kind>/``.
 """
@@ -29,7 +30,7 @@ import numpy as np
 from ..bag import validate
 from ..results import compute_metrics, save_run
 from ..scenarios import load_scenario
-from .graph import GraphControl, GraphError, ProcessSpec, run_graph
+from .graph import GraphControl, GraphError, ProcessSpec, foreign_lines, run_graph
 from .peer_faults import KINDS as INJECTED
 
 __all__ = ["PEER_FAULTS", "PeerFault", "draw_peer_fault", "peer_fault_run", "run_peer_campaign"]
@@ -52,7 +53,8 @@ class PeerFault:
     parameters: dict[str, Any]
 
     def expected_line(self) -> tuple[str, str]:
-        """``(log, text)``: the log (``controller`` or ``recorder``) and the text it must hold about the fault."""
+        """``(log, text)``: the log (``controller``, ``recorder``, or ``metrics``: covctl run's lines) and the text it
+        must hold about the fault."""
         a = self.agent
         return {
             "second_odom": ("controller", f"publishers on /{a}/odom"),
@@ -61,6 +63,8 @@ class PeerFault:
             "detection_flood": ("controller", f"dropped detection of {a}: 1000 regions (at most 64)"),
             "false_detection": ("controller", f"dropped a detection of {a}: its origin"),
             "small_flood": ("recorder", f"/{a}/detection"),
+            "phantom_detection": ("controller", f"dropped detection of {a}: stamped ahead of the clock"),
+            "fake_status": ("metrics", "messages on /coverage/status were not the controller's own"),
             "kill_restart": ("controller.1", "resumed the maps of"),
         }[self.kind]
 
@@ -80,6 +84,9 @@ def draw_peer_fault(kind: str, seed: int, *, agents: list[str], duration: float)
         "detection_flood": {"rate_hz": 2000.0, "regions": 1000},
         "false_detection": {"rate_hz": 20.0, "target_x": 5.0, "target_y": 8.5},
         "small_flood": {"rate_hz": 2000.0},
+        # the whole footprint claimed at the agent's place, stamped 100 s ahead (it passed the origin check once)
+        "phantom_detection": {"rate_hz": 20.0, "stamp_ahead": 100.0},
+        "fake_status": {"rate_hz": 20.0},
         "kill_restart": {},
     }[kind]
     return PeerFault(kind=kind, agent=agent, start=start, duration=length, parameters=params)
@@ -132,8 +139,10 @@ def peer_fault_run(fault: PeerFault, *, out: Path, scenario: str = "paper_two_ar
         error = str(exc)
         if exc.partial is not None:
             data, info = exc.partial
+    metrics: dict[str, Any] = {}
     if data is not None and info is not None:
-        save_run(data, out, compute_metrics(data, mode="graph", peer_fault=fault.kind, **info))
+        metrics = compute_metrics(data, mode="graph", peer_fault=fault.kind, **info)
+        save_run(data, out, metrics)
     limit = sc.controller.d_min - (TELEOP_SLACK if fault.kind == "teleop" else VIOLATION_TOL)
     finite = data.min_distance[np.isfinite(data.min_distance)] if data is not None else np.zeros(0)
     min_d = float(finite.min()) if len(finite) else math.nan
@@ -147,7 +156,10 @@ def peer_fault_run(fault: PeerFault, *, out: Path, scenario: str = "paper_two_ar
         lost.append("bag")
     log, text = fault.expected_line()
     path = out / "logs" / f"{log}.log"
-    lines = path.read_text(encoding="utf-8", errors="replace").splitlines() if path.is_file() else []
+    if log == "metrics":                    # what covctl run says of the foreign statuses it left out
+        lines = foreign_lines(metrics)
+    else:
+        lines = path.read_text(encoding="utf-8", errors="replace").splitlines() if path.is_file() else []
     said = [ln for ln in lines if text in ln and (log != "recorder" or "closed" in ln)]
     if fault.kind == "small_flood" and said and "none lost" in said[0]:
         said = []                           # the recorder must count what the flood kept from the bag

@@ -34,7 +34,7 @@ def test_without_sequence_numbers_every_message_is_taken_and_counted_as_unverifi
 
 
 def test_covctl_run_says_what_it_left_out() -> None:
-    from coverage_controller.cli.run import foreign_lines
+    from coverage_controller.tools.graph import foreign_lines
 
     metrics = {"foreign_publishers": {"/coverage/status": {"refused": 43, "unverified": 0, "publishers": ["/fake"]},
                                       "/diagnostics": {"refused": 0, "unverified": 0, "publishers": ["/fake"]}}}
