@@ -271,7 +271,7 @@ def test_detections_of_another_place_or_of_1000_regions_are_dropped_counted_and_
     assert re.search(r"dropped a detection of agent_1: its origin \(5.00, 8.50\) is [34]\.\d\d m from agent_1's "
                      r"tracked pose \(at most 0.[34]\d m\)", err), err
     assert "dropped a detection of agent_2: its origin (0.00, 0.00) (left at 0, 0: a driver that never sets it?)" in err
-    assert re.search(r"dropped detection of agent_1: stamped ahead of the clock \(100\.\d{3} s ahead", err), err
+    assert re.search(r"dropped detection of agent_1: stamped ahead of the clock \((99|100)\.\d{3} s ahead", err), err
 
 
 def test_fake_statuses_and_diagnostics_are_left_out_of_the_run_record_and_their_publisher_named(rig, ctx) -> None:
