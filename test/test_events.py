@@ -160,3 +160,24 @@ def test_late_and_future_stamps_are_counted_and_said_per_agent(clock: list[float
         "pose of agent_2 arrives 1.000 s old (stale_timeout 0.5 s): the agent is stale; clock skew or "
         "use_sim_time mismatch?",
         "pose of agent_1 has a zero (unset) stamp: using the receipt time (3 bad stamps so far)"]
+
+
+def test_a_report_stamped_ahead_of_the_clock_is_counted_and_named_once_a_throttle(clock: list[float]) -> None:
+    ev, log, _ = _events()
+    ref = RefusedReport(2, (6.0, 5.0), float("nan"), float("nan"), reason="future", ahead=100.0)
+    for _ in range(3):
+        ev.refused_report(ref)
+    assert ev.counts["future_reports"] == 3 and ev.counts["bad_stamps"] == 3 and ev.counts["dropped_messages"] == 3
+    assert ev.counts["implausible_reports"] == 0
+    (line,) = log.lines
+    assert line[1].startswith("dropped detection of agent_2: stamped ahead of the clock (100.000 s ahead")
+
+
+def test_an_accepted_parameter_change_is_logged_with_its_old_and_new_values() -> None:
+    ev, log, _ = _events()
+    ev.parameters_changed([("d_min", 0.64, 0.7), ("gain", 1.0, 1.0), ("density.sigma", (0.5, 0.5), [0.4, 0.5])])
+    (line,) = log.lines
+    assert line == ("info", "parameters changed: d_min 0.64 -> 0.7, density.sigma [0.5, 0.5] -> [0.4, 0.5] (by a "
+                            "caller rclpy does not name: any node on the domain may set parameters)")
+    ev.parameters_changed([("gain", 1.0, 1.0)])
+    assert len(log.lines) == 1

@@ -12,7 +12,7 @@ from ..interface.dds import server_locator
 from ..results import compute_metrics
 from ..scenarios import load_scenario, scenario_text
 from ..tools.description import DescriptionError, check_namespace
-from ..tools.graph import GraphError, run_graph
+from ..tools.graph import GraphError, foreign_lines, run_graph
 from .common import Staging, UsageError, default_out, domain_id, positive_float, print_summary, progress_printer
 from .outputs import report_figures, write_results
 
@@ -102,6 +102,8 @@ def run(args: argparse.Namespace) -> int:
             print(f"kept what the run left ({left}{wrote}) in {kept}/", file=sys.stderr)
         raise
     staging.close()
+    for line in foreign_lines(metrics):
+        print(line, file=sys.stderr)
     print_summary(metrics, "odom_to_cmd_latency_ms_p50")
     return report_figures(out, f"metrics.json, run.npz, logs/{'' if args.no_bag else ', bag/'}, figures; "
                           f"{info['wall_time_s']:.1f} s", failed)

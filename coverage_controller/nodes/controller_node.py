@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 import sys
 import time
+import zlib
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import replace
@@ -66,6 +67,7 @@ from ..interface.params import (
     declare,
     dynamics_from_values,
     hold_problem,
+    limit_problem,
     load_controller_view,
     loosening,
     validate_update,
@@ -175,7 +177,8 @@ MIN_INTERVAL = 0.8
 _COUNTERS = ("dropped_messages", "dropped_polygons", "bad_stamps", "late_poses", "clock_jumps", "qp_fallbacks",
              "qp_held_steps", "step_errors", "too_close_steps", "outside_steps", "non_finite_outputs",
              "clamped_outputs", "implausible_poses", "implausible_reports", "uncontrolled_steps",
-             "inconsistent_steps", "clock_refused", "held_steps", "behind_checks", "superseded_detections")
+             "inconsistent_steps", "clock_refused", "held_steps", "behind_checks", "superseded_detections",
+             "future_reports")
 #: a wall-clock probe of the executor runs this many times per control period
 LAG_PROBES_PER_PERIOD = 1
 #: the probe warns when it runs later than this many control periods (and BEHIND_MIN_S): five missed steps;
@@ -293,6 +296,7 @@ class ControllerNode(Node):
         self.input_grace: float = v["input_grace"]
         self.allow_loosening: bool = v["allow_loosening"]
         self._loosened = ""                                 # a loosening accepted (allow_loosening), to log once set
+        self._changes: list[tuple[str, Any, Any]] = []     # (name, old, new) of the set being taken, to log once set
         counts = (v["wait_for_status_readers"], v["wait_for_cmd_readers"])
         self._readers_needed: tuple[int, int] | None = counts if any(counts) else None
         # the scenario's settings are the defaults of the parameters; overrides win
@@ -330,6 +334,7 @@ class ControllerNode(Node):
         self._due_wall: float | None = None                # perf_counter() since a sim-time step waits for poses
         # ---- the other nodes (docs/faults.md)
         self._det_raw: dict[int, bytes] = {}               # newest checked detection bytes of each agent, decoded
+        self._det_digest = np.zeros(self.n, dtype=np.int64)  # CRC-32 of the bytes of the report the loop holds
         self._hold_until = -math.inf                       # node clock until which every agent is held (a /clock)
         self._hold_why = ""
         self._arrivals = np.zeros((2, self.n), dtype=np.int64)   # messages per (pose, detection) x agent
@@ -521,10 +526,10 @@ class ControllerNode(Node):
         head = detection_origin(data)
         if head is not None and math.isfinite(head[1][0]) and math.isfinite(head[1][1]) and self.loop.monitor.known(i):
             stamp_ns, origin = head
-            ok, distance, allowed = self.loop.monitor.report_check(
-                i, origin, (stamp_ns if stamp_ns else self.get_clock().now().nanoseconds) * 1e-9)
-            if not ok:
-                self.events.refused_report(RefusedReport(i, origin, distance, allowed))
+            now_ns = self.get_clock().now().nanoseconds
+            refused = self.loop.check_report(i, origin, stamp_ns if stamp_ns else now_ns, now_ns * 1e-9)
+            if refused is not None:
+                self.events.refused_report(refused)
                 return
         if i in self._det_raw:
             self.counts["superseded_detections"] += 1
@@ -543,8 +548,9 @@ class ControllerNode(Node):
             if report is None:
                 self.events.drop(f"detection of {self.agents[i]}: {why}")
                 continue
-            # the loop keeps only the latest report of each agent until the step
+            # the loop keeps only the latest report of each agent until the step; its digest names it in the status
             self.loop.report(i, report, stamp_ns if stamp_ns else self.get_clock().now().nanoseconds)
+            self._det_digest[i] = zlib.crc32(data)
 
     # ------------------------------------------------------------------ the other nodes: graph, lag, checkpoint
 
@@ -679,7 +685,8 @@ class ControllerNode(Node):
         config, reason = validate_update(current, update, base=self._base, d_min_inflation=self.robot.d_min_inflation)
         if config is None:
             return SetParametersResult(successful=False, reason=reason)
-        reason = hold_problem(config.gamma, config.period, self.command_hold)
+        reason = hold_problem(config.gamma, config.period, self.command_hold) or limit_problem(
+            config, self.core.config, positions=self.tracker.positions)
         if reason:
             return SetParametersResult(successful=False, reason=reason)
         specs = parameter_specs()
@@ -691,6 +698,7 @@ class ControllerNode(Node):
         if reason and not self.allow_loosening:
             return SetParametersResult(successful=False, reason=reason)
         self._loosened = reason
+        self._changes = [(p.name, self.get_parameter(p.name).value, p.value) for p in params]
         return SetParametersResult(successful=True)
 
     def _core_config(self, values: dict[str, Any]) -> Any:
@@ -712,6 +720,8 @@ class ControllerNode(Node):
         if self._loosened:
             self.get_logger().warn(f"allow_loosening is true, so this change was taken: {self._loosened}")
             self._loosened = ""
+        self.events.parameters_changed(self._changes)
+        self._changes = []
         self.robot = replace(self.robot, max_angular_speed=self.get_parameter("max_angular_speed").value)
         self.loop.reconfigure(robot=self.robot,
                               future_stamp_tolerance=self.get_parameter("future_stamp_tolerance").value)
@@ -731,7 +741,6 @@ class ControllerNode(Node):
         if new.rate_hz != old.rate_hz:
             self.destroy_timer(self._timer)
             self._timer = self.create_timer(new.period / POLLS_PER_PERIOD, self._poll)
-        self.get_logger().info(f"parameters changed: {', '.join(sorted(names))}")
 
     # ------------------------------------------------------------------ when to step
 
@@ -858,7 +867,8 @@ class ControllerNode(Node):
             qp_fallbacks=self.counts["qp_fallbacks"],
             dropped_messages=self.counts["dropped_messages"] + self.counts["dropped_polygons"],
             bad_stamps=self.counts["bad_stamps"], pose_times=out.pose_times,
-            detection_stamps_ns=out.detection_stamps_ns, actuation_delay_s=delay,
+            detection_stamps_ns=out.detection_stamps_ns,
+            detection_digests=np.where(out.detection_stamps_ns != 0, self._det_digest, 0), actuation_delay_s=delay,
             inconsistent=[self.agents[i] for i in state.inconsistent],
             uncontrolled=[self.agents[i] for i in state.uncontrolled], hold=out.hold, executor_lag_s=self._lag,
             overload=self._overload))

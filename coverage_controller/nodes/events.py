@@ -61,6 +61,13 @@ def cause(text: str) -> str:
     return re.sub(r"[-+]?\d+(\.\d+)?(e[-+]?\d+)?", "#", text)
 
 
+def _plain(value: Any) -> Any:
+    """A parameter value as plain Python (rclpy gives arrays as ``array.array``)."""
+    if hasattr(value, "tolist"):
+        return value.tolist()
+    return list(value) if isinstance(value, (list, tuple)) else value
+
+
 def _any(mask: np.ndarray | None) -> bool:
     return mask is not None and bool(np.any(mask))
 
@@ -132,6 +139,13 @@ class StepEvents:
     def refused_report(self, ref: RefusedReport) -> None:
         """Count a report dropped for its origin; warn once per agent and episode (again after 10 s without one)."""
         i, agent = ref.agent, self._agents[ref.agent]
+        if ref.reason == "future":
+            self.counts["future_reports"] += 1
+            self.counts["bad_stamps"] += 1
+            self.drop(f"detection of {agent}: stamped ahead of the clock", bad_stamp=False,
+                      detail=f" ({ref.ahead:.3f} s ahead: clocks not synchronised, or a claim of a time to come; "
+                             f"refused as such a pose's stamp is not believed{self._hint(i, 'detection')})")
+            return
         self.counts["implausible_reports"] += 1
         self.drops[f"detection of {agent}: origin farther from its pose than it can have moved"] += 1
         self.counts["dropped_messages"] += 1
@@ -143,6 +157,20 @@ class StepEvents:
                 f"{ref.distance:.2f} m from {agent}'s tracked pose (at most {ref.allowed:.2f} m)"
                 f"{self._hint(i, 'detection')}")
         self._refused_report_t[i] = wall
+
+    def parameters_changed(self, changes: Sequence[tuple[str, Any, Any]]) -> None:
+        """Log an accepted set of parameter changes ``(name, old, new)``: each with its old and new value.
+
+        The caller is not named: rclpy's parameter callbacks are handed the parameters only (its parameter
+        services do not pass the request's header, whose writer GUID is all the middleware would give), so
+        any node on the domain may have made it; ``/parameter_events`` carries the same change.
+        """
+        changed = [(name, old, new) for name, old, new in changes if _plain(old) != _plain(new)]
+        if not changed:
+            return
+        text = ", ".join(f"{name} {_plain(old)!r} -> {_plain(new)!r}" for name, old, new in changed)
+        self._log.info(f"parameters changed: {text} (by a caller rclpy does not name: any node on the domain may "
+                       "set parameters)")
 
     # ------------------------------------------------------------------ a step
 

@@ -66,11 +66,13 @@ from ..interface.runtime import stream_events
 from ..interface.status import diagnostics_values
 from ..interface.twist import twist_to_velocity
 from ..interface.viz import grid_to_density
+from ..recording.streams import OwnSteps
 from ..results import RunData, Snapshot
 from ..scenarios import load_scenario, scenario_text
 from .description import NodeDescription, describe_graph, params_file_values
 
-__all__ = ["CommandSpec", "GraphControl", "GraphError", "ProcessSpec", "pick_domain_id", "run_graph"]
+__all__ = ["CommandSpec", "GraphControl", "GraphError", "Observer", "OwnSteps", "ProcessSpec", "foreign_lines",
+           "pick_domain_id", "run_graph"]
 
 _REPO = Path(__file__).resolve().parents[2]
 _DDS_KEYS = ("ROS_AUTOMATIC_DISCOVERY_RANGE", "RMW_IMPLEMENTATION", "FASTRTPS_DEFAULT_PROFILES_FILE",
@@ -262,6 +264,11 @@ class Observer:
         self.latency_ms: list[float] = []
         self.densities: dict[int, tuple[np.ndarray, np.ndarray, float] | None] = {}
         self.status_count = 0
+        self.own = {STATUS: OwnSteps(), DIAGNOSTICS_TOPIC: OwnSteps()}
+        self.foreign: dict[str, set[str]] = {STATUS: set(), DIAGNOSTICS_TOPIC: set()}
+        self._controller = qualify(CONTROLLER_NODE_NAME, normalize_namespace(namespace))
+        self._named_wall = -math.inf
+        self._resolved = {topic: self.node.resolve_topic_name(topic) for topic in self.own}
         n_sub = self.node.create_subscription
         self.truth_sub = n_sub(PoseArray, GROUND_TRUTH, self._on_truth, TRUTH_QOS)
         # rclpy's default QoS event handlers on the first agent's topic only, as in the nodes
@@ -269,7 +276,8 @@ class Observer:
                                event_callbacks=stream_events(i, publisher=False))
                          for i, ns in enumerate(self.agents)]
         self.status_sub = n_sub(CoverageStatus, STATUS, self._on_status, STATUS_QOS_DEPTH)
-        n_sub(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diagnostics, 50)
+        # with the message info: its publication sequence number tells the controller's own (OwnSteps)
+        self.diag_sub = n_sub(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diagnostics, 50)
         n_sub(OccupancyGrid, DENSITY, self._on_density, 2)
 
     def _cmd_callback(self, i: int) -> Callable[[Any], None]:
@@ -279,15 +287,47 @@ class Observer:
                 self.cmd[i] = vel
         return store
 
-    def _on_status(self, msg: Any) -> None:
+    def _foreign(self, topic: str) -> None:
+        """A message on ``topic`` was not the controller's: name the other publishers there (once a second)."""
+        wall = time.monotonic()
+        if wall - self._named_wall < 1.0:
+            return
+        self._named_wall = wall
+        for key, sub in ((STATUS, self.status_sub), (DIAGNOSTICS_TOPIC, self.diag_sub)):
+            for p in self.node.get_publishers_info_by_topic(sub.topic_name):
+                name = qualify(p.node_name, p.node_namespace)
+                if name != self._controller:
+                    self.foreign[key].add(name)
+
+    def _on_status(self, msg: Any, info: Mapping[str, Any]) -> None:
+        if not self.own[STATUS].take(int(msg.step), info.get("publication_sequence_number"),
+                                     info.get("received_timestamp")):
+            self._foreign(STATUS)
+            return
         self.status = msg
         self.status_count += 1
 
-    def _on_diagnostics(self, msg: Any) -> None:
+    def _on_diagnostics(self, msg: Any, info: Mapping[str, Any]) -> None:
         values = diagnostics_values(msg, names=self._diagnostic_names)
-        if "step_time_ms" in values:
-            self.step_ms.append(float(values["step_time_ms"]))
-            self.latency_ms.append(float(values["odom_to_cmd_latency_ms"]))
+        if "step_time_ms" not in values:
+            return                                # another node's diagnostics: not the controller's name
+        try:
+            step = int(values.get("step", "-1"))
+        except ValueError:
+            step = -1
+        if not self.own[DIAGNOSTICS_TOPIC].take(step, info.get("publication_sequence_number"),
+                                                info.get("received_timestamp")):
+            self._foreign(DIAGNOSTICS_TOPIC)
+            return
+        self.step_ms.append(float(values["step_time_ms"]))
+        self.latency_ms.append(float(values["odom_to_cmd_latency_ms"]))
+
+    def foreign_report(self) -> dict[str, Any]:
+        """``{topic: {"refused": n, "publishers": [...]}}`` of the messages left out as not the controller's
+        (``metrics.json``'s ``foreign_publishers``), with the ``unverified`` ones taken without a sequence."""
+        return {self._resolved[topic]: {"refused": own.refused, "unverified": own.unverified,
+                                        "publishers": sorted(self.foreign[topic])}
+                for topic, own in self.own.items()}
 
     def _on_density(self, msg: Any) -> None:
         self.density = grid_to_density(msg)
@@ -534,6 +574,20 @@ def run_graph(scenario_name: str, *, log_dir: Path, duration: float | None = Non
     return _measured(observer, scenario, text, end_t=end_t), {**info, **_rates(observer)}
 
 
+def foreign_lines(metrics: Mapping[str, Any]) -> list[str]:
+    """One line per topic on which messages that were not the controller's own were left out of the metrics."""
+    out = []
+    for topic, seen in sorted((metrics.get("foreign_publishers") or {}).items()):
+        if seen.get("refused"):
+            who = ", ".join(seen.get("publishers") or []) or "a publisher the graph no longer lists"
+            out.append(f"warning: {seen['refused']} messages on {topic} were not the controller's own (other "
+                       f"publishers there: {who}): left out of the metrics")
+        if seen.get("unverified"):
+            out.append(f"warning: {seen['unverified']} messages on {topic} came without a publication sequence "
+                       "number (the RMW gives none): taken as the controller's unchecked")
+    return out
+
+
 def _rates(observer: Observer) -> dict[str, Any]:
     """The controller's step count, its rate in simulated time and the odometry-to-command latency."""
     t = np.asarray(observer.t)
@@ -544,6 +598,7 @@ def _rates(observer: Observer) -> dict[str, Any]:
         else None,
         "odom_to_cmd_latency_ms_p50": float(np.percentile(lat, 50)) if len(lat) else None,
         "odom_to_cmd_latency_ms_p99": float(np.percentile(lat, 99)) if len(lat) else None,
+        "foreign_publishers": observer.foreign_report(),
     }
 
 
