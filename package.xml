@@ -22,6 +22,8 @@
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
   <exec_depend>coverage_interfaces</exec_depend>
+  <!-- /tf and /tf_static (pose_source tf); setup_env.sh builds a fallback of TFMessage alone where it is absent -->
+  <exec_depend>tf2_msgs</exec_depend>
   <!-- launch/coverage.launch.py and .xml, and the `ros2 launch` verb -->
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>

@@ -12,6 +12,8 @@
 #   4. builds the interfaces package coverage_interfaces (msg_defs/) with colcon
 #      and installs it into the venv itself (merge install), so that in the venv
 #      `from coverage_interfaces.msg import Detection` works with nothing sourced;
+#      where no tf2_msgs is installed (no registry carries ros-jazzy-tf2-msgs), it
+#      builds fallback_interfaces/tf2_msgs (TFMessage alone) beside it;
 #      only the interfaces: coverage_controller runs from the source tree, and a
 #      copy installed here would run the code as it was at set-up time (copies
 #      left by set-ups before this rule are removed),
@@ -46,6 +48,9 @@ MSG_FILES=(msg_defs/package.xml msg_defs/CMakeLists.txt)
 PKG_FILES=(package.xml setup.py setup.cfg scripts/setup_env.sh)
 shopt -s nullglob
 for f in "$ROOT"/msg_defs/{msg/*.msg,srv/*.srv,action/*.action}; do
+  MSG_FILES+=("${f#"$ROOT"/}")
+done
+for f in "$ROOT"/fallback_interfaces/tf2_msgs/{package.xml,CMakeLists.txt,msg/*.msg}; do
   MSG_FILES+=("${f#"$ROOT"/}")
 done
 shopt -u nullglob
@@ -131,9 +136,19 @@ fi
 build_env=(env -u PYTHONPATH -u COLCON_PREFIX_PATH -u COLCON_DEFAULTS_FILE
   PATH="$VENV/bin:$PATH" AMENT_PREFIX_PATH="$VENV" CMAKE_PREFIX_PATH="$VENV"
   COLCON_HOME="$STATE/colcon_home")
-IFACE_KEY="$(hash_of "${MSG_FILES[@]}")-$PIP_KEY"
+# tf2_msgs: the real one when the venv has it (a requirement that brings ros-jazzy-tf2-msgs), else the fallback
+# of fallback_interfaces/ (its package.xml says so; a venv holding only that one still builds it afresh)
+BASE_PATHS=("$ROOT/msg_defs")
+if "$PY" -c 'import tf2_msgs.msg' >/dev/null 2>&1 &&
+   ! grep -qs 'coverage_controller fallback' "$VENV/share/tf2_msgs/package.xml"; then
+  TF2_MSGS=real
+else
+  TF2_MSGS=fallback
+  BASE_PATHS+=("$ROOT/fallback_interfaces/tf2_msgs")
+fi
+IFACE_KEY="$(hash_of "${MSG_FILES[@]}")-$PIP_KEY-tf2_msgs_$TF2_MSGS"
 if ! stamp_ok interfaces "$IFACE_KEY"; then
-  log "colcon build coverage_interfaces -> $VENV (log: ${STATE#"$ROOT"/}/colcon.log)"
+  log "colcon build coverage_interfaces$([[ $TF2_MSGS == fallback ]] && echo ' and the fallback tf2_msgs') -> $VENV (log: ${STATE#"$ROOT"/}/colcon.log)"
   t=$SECONDS
   # A clean build every time: ~10 s, and no stale CMake cache after a move.
   rm -rf "$STATE/colcon"
@@ -143,7 +158,7 @@ if ! stamp_ok interfaces "$IFACE_KEY"; then
   # is not installed, and without it colcon read it as two more base paths and
   # installed the root package into the venv as well.
   if ! "${build_env[@]}" "$VENV/bin/colcon" --log-base "$STATE/colcon/log" build \
-        --base-paths "$ROOT/msg_defs" \
+        --base-paths "${BASE_PATHS[@]}" \
         --build-base "$STATE/colcon/build" \
         --install-base "$VENV" --merge-install \
         --cmake-args -DBUILD_TESTING=OFF "-DPython3_EXECUTABLE=$PY" \
@@ -174,9 +189,11 @@ done
 if ! env -u AMENT_PREFIX_PATH -u PYTHONPATH -u LD_LIBRARY_PATH -u _ROS_WHEELS_BOOTSTRAP_COMPLETE \
       "$PY" -c '
 from coverage_interfaces.msg import CoverageStatus, Detection
+from tf2_msgs.msg import TFMessage
 from rclpy.type_support import check_for_type_support
 check_for_type_support(Detection)
 check_for_type_support(CoverageStatus)
+check_for_type_support(TFMessage)
 ' >"$STATE/check.log" 2>&1; then
   cat "$STATE/check.log" >&2
   rm -f "$STATE/interfaces.stamp"   # rebuild next time
