@@ -41,6 +41,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock as ClockMsg
+from tf2_msgs.msg import TFMessage
 
 from coverage_controller.core.errors import ConfigError
 from coverage_controller.core.robot_model import HOLONOMIC, RobotModel
@@ -57,9 +58,11 @@ from coverage_controller.interface.names import (
 from coverage_controller.interface.params import EXECUTOR_PARAMETER, Guard, ParamSpec, declare, loosening
 from coverage_controller.interface.pose import odometry_cdr, pose_array_cdr
 from coverage_controller.interface.runtime import spin_node, stream_events
+from coverage_controller.interface.tf import TF_CONVENTIONS, TF_QOS, TF_STATIC_QOS, TfNaming, tf_cdr
 from coverage_controller.interface.twist import velocity_from_cdr
 from coverage_controller.scenarios import load_scenario
 
+from .localisation import Localisation, LocalisationSettings
 from .world import World
 
 __all__ = ["NODE_PARAMETERS", "SimAgentsNode", "main", "parameter_names", "parameter_specs"]
@@ -98,6 +101,23 @@ NODE_PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("lockstep_timeout", float, 2.0, "wall seconds to wait for the commands of a lockstep step before "
               "advancing anyway"),
     EXECUTOR_PARAMETER,
+    ParamSpec("publish_tf", str, "", "also publish each robot's TF the nav2 way (sim_agents/localisation.py): "
+              "namespaced (<ns>/tf, <ns>/tf_static, frames world_frame/odom/base_link) or prefixed (tf, "
+              "tf_static, frames <ns>/odom, <ns>/base_link); odometry then comes in the drifting odom frame; "
+              "empty: no TF", read_only=True),
+    ParamSpec("tf_drift", float, LocalisationSettings.drift, "m/sqrt(m) random walk of each odometry frame with the distance travelled",
+              read_only=True),
+    ParamSpec("localiser_rate_hz", float, LocalisationSettings.rate_hz, "rate of the localiser's map -> odom",
+              read_only=True),
+    ParamSpec("transform_tolerance", float, LocalisationSettings.transform_tolerance, "seconds map -> odom is "
+              "post-dated (AMCL's transform_tolerance)", read_only=True),
+    ParamSpec("relocalisation_jump", float, LocalisationSettings.jump, "metres the localiser is off when it loses "
+              "itself (a map -> odom jump there and back)", read_only=True),
+    ParamSpec("relocalisation_period", float, LocalisationSettings.jump_period, "mean seconds between losses "
+              "of each robot's localiser", read_only=True),
+    ParamSpec("localiser_stop_agent", str, "", "this agent's map -> odom stops after localiser_stop_time "
+              "(a localiser that died)", read_only=True),
+    ParamSpec("localiser_stop_time", float, math.inf, "see localiser_stop_agent (s)", read_only=True),
 )
 
 
@@ -169,6 +189,20 @@ class SimAgentsNode(Node):
         self._commanded = False                               # every agent has sent a command since the start
         self.dropped = 0
         self.t = 0.0
+        self.tf_convention: str = v["publish_tf"]
+        if self.tf_convention not in ("", *TF_CONVENTIONS):
+            raise ConfigError("publish_tf", f"must be empty or one of {', '.join(TF_CONVENTIONS)}, got "
+                                            f"{self.tf_convention!r}")
+        try:
+            tf_settings = LocalisationSettings(drift=v["tf_drift"], rate_hz=v["localiser_rate_hz"],
+                                               transform_tolerance=v["transform_tolerance"],
+                                               jump=v["relocalisation_jump"], jump_period=v["relocalisation_period"])
+        except ValueError as exc:
+            raise ConfigError("publish_tf", str(exc)) from None
+        self.localisation = Localisation(self.n, tf_settings, seed=v["seed"]) if self.tf_convention else None
+        self._stop_agent = agents.index(v["localiser_stop_agent"]) if v["localiser_stop_agent"] in agents else -1
+        self._stop_time: float = v["localiser_stop_time"]
+        self._estimate: np.ndarray | None = None            # the localiser's latest map -> odom
 
         cmd_type = TwistStamped if v["cmd_vel_stamped"] else Twist
         self._stamped = cmd_type is TwistStamped       # raw: read from the bytes (velocity_from_cdr)
@@ -183,6 +217,15 @@ class SimAgentsNode(Node):
                                                event_callbacks=stream_events(i, publisher=True))
                          for i, ns in enumerate(agents)]
         self.truth_pub = self.create_publisher(PoseArray, GROUND_TRUTH, TRUTH_QOS)
+        self.tf_pubs: list[Any] = []
+        if self.tf_convention:
+            naming = TfNaming(convention=self.tf_convention, global_frame=self.world_frame)
+            # (global, odom, footprint, base): the odometry moves base_footprint, base_link is fixed on it
+            self._tf_frames = [(g, o, (f"{a}/" if self.tf_convention == "prefixed" else "") + "base_footprint", b)
+                               for a, (g, o, b) in zip(agents, (naming.frames(a) for a in agents))]
+            for topic, static in naming.sources(agents):
+                self.tf_pubs.append(self.create_publisher(TFMessage, topic, TF_STATIC_QOS if static else TF_QOS))
+            self._publish_static_tf(naming)
         self._base_links = [base_link(ns) for ns in agents]
         self.clock_pub = self.create_publisher(ClockMsg, CLOCK_TOPIC, STATUS_QOS_DEPTH) if self.publish_clock else None
         self.add_on_set_parameters_callback(self._on_set_parameters)
@@ -247,8 +290,9 @@ class SimAgentsNode(Node):
         # a reader of every odometry topic too: the controller's cmd_vel writers can be discovered before its
         # odometry readers, and a step then ran before it had heard every agent (a start-up step whose inputs
         # are not in the bag, seen once in CI)
+        poses = self.tf_pubs[0::2] if self.tf_pubs else self.odom_pubs     # the controller's pose topics
         return (all(s.get_publisher_count() > 0 for s in self._cmd_subs)
-                and all(p.get_subscription_count() > 0 for p in self.odom_pubs)
+                and all(p.get_subscription_count() > 0 for p in poses)
                 and self.truth_pub.get_subscription_count() >= self.wait_for_observers)
 
     def _tick(self) -> None:
@@ -319,10 +363,13 @@ class SimAgentsNode(Node):
             i = rep.agent
             self.det_pubs[i].publish(detection_cdr(rep, agent=self.agents[i], stamp=stamp,
                                                       frame_id=self.world_frame))
-        self._odom = [odometry_cdr(position=xy, yaw=yaw, velocity=vel, stamp=stamp, frame_id=self.world_frame,
-                                   child_frame_id=self._base_links[i], position_variance=var)
-                      for i, (xy, yaw, vel) in enumerate(zip(measured.tolist(), self.world.yaws.tolist(),
-                                                             velocity.tolist()))]
+        if self.localisation is not None:
+            self._publish_tf(t, stamp, measured, velocity, var)
+        else:
+            self._odom = [odometry_cdr(position=xy, yaw=yaw, velocity=vel, stamp=stamp, frame_id=self.world_frame,
+                                       child_frame_id=self._base_links[i], position_variance=var)
+                          for i, (xy, yaw, vel) in enumerate(zip(measured.tolist(), self.world.yaws.tolist(),
+                                                                 velocity.tolist()))]
         for pub, data in zip(self.odom_pubs, self._odom):
             pub.publish(data)
         self.truth_pub.publish(pose_array_cdr(positions=self.world.positions, yaws=self.world.yaws,
@@ -330,6 +377,54 @@ class SimAgentsNode(Node):
                                                  frame_id=self.world_frame))
         self._heard[:] = False
         self._silent = self.n
+
+
+    # ------------------------------------------------------------------ TF (publish_tf)
+
+    def _publish_static_tf(self, naming: TfNaming) -> None:
+        """``base_footprint -> base_link`` (static, transient local), as a robot description has it: the odometry
+        moves ``base_footprint``, so that every robot's chain has a static part."""
+        edges = [(foot, base, (0.0, 0.0, 0.0), 0.0) for _g, _o, foot, base in self._tf_frames]
+        statics = self.tf_pubs[1::2]
+        if naming.convention == "prefixed":
+            statics[0].publish(tf_cdr(edges))
+        else:
+            for pub, edge in zip(statics, edges):
+                pub.publish(tf_cdr([edge]))
+
+    def _publish_tf(self, t: float, stamp: Any, measured: np.ndarray, velocity: np.ndarray, var: float) -> None:
+        """The localiser's map -> odom (post-dated, at its rate) and the odometry (odom -> base_footprint, and
+        the odometry topic in the odom frame) of the state at time ``t``."""
+        loc = self.localisation
+        assert loc is not None
+        truth = np.column_stack([measured, self.world.yaws])
+        loc.advance(t, truth)
+        odom = loc.odometry(truth)
+        stamp_s = stamp.sec + 1e-9 * stamp.nanosec
+        due = loc.due(t)
+        if due or self._estimate is None:
+            self._estimate = loc.estimate()
+        estimate = self._estimate if due or t == 0.0 else None
+        tol = loc.settings.transform_tolerance
+        per_agent: list[list[tuple[str, str, Any, float]]] = []
+        for i, (g, o, foot, _base) in enumerate(self._tf_frames):
+            edges: list[tuple[str, str, Any, float]] = []
+            if estimate is not None and not (i == self._stop_agent and t >= self._stop_time):
+                if t == 0.0:            # the localiser's initial pose (said again until time starts): it holds from 0
+                    edges.append((g, o, estimate[i].tolist(), stamp_s))
+                edges.append((g, o, estimate[i].tolist(), stamp_s + tol))
+            edges.append((o, foot, odom[i].tolist(), stamp_s))
+            per_agent.append(edges)
+        dynamic = self.tf_pubs[0::2]
+        if self.tf_convention == "prefixed":
+            dynamic[0].publish(tf_cdr([e for edges in per_agent for e in edges]))
+        else:
+            for pub, edges in zip(dynamic, per_agent):
+                pub.publish(tf_cdr(edges))
+        self._odom = [odometry_cdr(position=xyyaw[:2], yaw=xyyaw[2], velocity=vel, stamp=stamp,
+                                   frame_id=self._tf_frames[i][1], child_frame_id=self._tf_frames[i][2],
+                                   position_variance=var)
+                      for i, (xyyaw, vel) in enumerate(zip(odom.tolist(), velocity.tolist()))]
 
 
 def main(args: Sequence[str] | None = None) -> int:

@@ -5,8 +5,10 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import Any
 
 from ..interface.dds import server_locator
+from ..interface.tf import TF_CONVENTIONS
 from ..results import compute_metrics
 from ..scenarios import load_scenario, scenario_text
 from ..tools.description import DescriptionError, check_namespace
@@ -47,7 +49,22 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "other computers set ROS_DISCOVERY_SERVER to the same (default: this host only)")
     p.add_argument("--start-discovery-server", action="store_true",
                    help="with --discovery-server: also run that server here, listening on ADDR:PORT")
+    p.add_argument("--pose-source", choices=("odom", "tf"), default="odom",
+                   help="tf: the simulator publishes each robot's TF the nav2 way (drifting odometry, a localiser's "
+                        "map -> odom with relocalisation jumps) and the controller looks its poses up in map")
+    p.add_argument("--tf-convention", choices=TF_CONVENTIONS, default="namespaced",
+                   help="with --pose-source tf: namespaced (<ns>/tf, frames map/odom/base_link) or prefixed "
+                        "(/tf, frames <ns>/odom, <ns>/base_link)")
     p.add_argument("--quiet", action="store_true", help="no progress line")
+
+
+def tf_parameters(pose_source: str, convention: str) -> dict[str, dict[str, Any]] | None:
+    """The simulator's and the controller's parameters of ``--pose-source tf`` (None for odometry)."""
+    if pose_source != "tf":
+        return None
+    return {"sim_agents": {"publish_tf": convention, "world_frame": "map"},
+            "controller": {"pose_source": "tf", "tf_convention": convention, "world_frame": "map",
+                           "global_frame": "map"}}
 
 
 def _server(text: str) -> str:
@@ -68,6 +85,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         show = None if args.quiet else progress_printer(f"{scenario.name} (live, x{args.real_time_factor:g})")
         data, info = run_graph(args.scenario, log_dir=staging.tmp / "logs", duration=args.duration,
+                               node_parameters=tf_parameters(args.pose_source, args.tf_convention),
                                real_time_factor=args.real_time_factor, domain_id=args.domain_id,
                                robot_model=args.robot_model, lockstep=not args.free_running, progress=show,
                                bag_dir=None if args.no_bag else staging.tmp / "bag", namespace=args.namespace,

@@ -190,6 +190,11 @@ class PeerChecks:
         measured before this rule, a teleop at 0.5 m/s brought its victim to
         0.478 m and 0.556 m (d_min 0.64).  3 s: the victim needs about
         ``1.5 d_min / max_speed`` (1.9 s at 0.64 m and 0.5 m/s) to clear the path.
+    relocalisation_window : float
+        Seconds over which an agent's relocalisations (moves of the localiser's ``map -> odom``,
+        poses from TF) widen its safety radius: by the net move of that frame over them, since the
+        localiser was wrong by about that much and may be again (5 s: several times the second a
+        lost localiser of the simulator takes to relocalise).
     """
 
     pose_jump_tolerance: float = 0.3
@@ -198,10 +203,11 @@ class PeerChecks:
     follow_tolerance: float = 0.15
     detection_tolerance: float = 0.3
     evade_horizon: float = 3.0
+    relocalisation_window: float = 5.0
 
     def __post_init__(self) -> None:
         for name in ("pose_jump_tolerance", "follow_tolerance", "detection_tolerance", "consistent_after",
-                     "evade_horizon"):
+                     "evade_horizon", "relocalisation_window"):
             non_negative(getattr(self, name), name)
         finite_positive(self.follow_window, "follow_window")
 
@@ -294,6 +300,7 @@ class PeerMonitor:
         self._t = np.zeros(0)
         self._u = np.zeros((0, n, 2))
         self._c = np.zeros((0, n, 2))
+        self._frame: list[tuple[float, float, float] | None] = [None] * n   # the localiser's frame (reframe)
 
     @property
     def body(self) -> np.ndarray:
@@ -351,6 +358,7 @@ class PeerMonitor:
         """The clock went back: the next pose of every agent starts its stream afresh (old times are meaningless)."""
         n = self.n
         self._rebased = [True] * n
+        self._frame = [None] * n
         self._ct = [-math.inf] * n
         self._jt = [-math.inf] * n
         self._eval_t[:] = -np.inf
@@ -361,6 +369,33 @@ class PeerMonitor:
         self.residual[:] = 0.0
         self.velocity[:] = 0.0
         self._t, self._u, self._c = self._t[:0], self._u[:0], self._c[:0]
+
+    def reframe(self, agent: int, frame: tuple[float, float, float]) -> float:
+        """The agent's poses are now given through the localiser's frame ``frame`` (``(x, y, yaw)`` of its odometry
+        frame in the global one, :func:`~.transforms.locate`): what the monitor holds of the agent in the
+        previous frame (its last pose, the stream it checks, the point of its residual) is moved with the frame,
+        so that a relocalisation is no motion of the agent's.  Returns how far (m) it moved the last pose.
+        """
+        old, self._frame[agent] = self._frame[agent], frame
+        if old is None or old == frame or self._bt[agent] == -math.inf:
+            return 0.0
+        # p' = F_new * F_old^-1 * p, planar
+        c0, s0 = math.cos(old[2]), math.sin(old[2])
+        c1, s1 = math.cos(frame[2]), math.sin(frame[2])
+
+        def move(x: float, y: float) -> tuple[float, float]:
+            dx, dy = x - old[0], y - old[1]
+            ox, oy = c0 * dx + s0 * dy, -s0 * dx + c0 * dy        # in the odometry frame
+            return frame[0] + c1 * ox - s1 * oy, frame[1] + s1 * ox + c1 * oy
+
+        bx, by = self._bx[agent], self._by[agent]
+        self._bx[agent], self._by[agent] = move(bx, by)
+        self._px[agent], self._py[agent] = move(self._px[agent], self._py[agent])
+        if self._ct[agent] > -math.inf:
+            self._cx[agent], self._cy[agent] = move(self._cx[agent], self._cy[agent])
+        if np.isfinite(self._eval_t[agent]):
+            self._eval[agent] = move(float(self._eval[agent, 0]), float(self._eval[agent, 1]))
+        return math.hypot(self._bx[agent] - bx, self._by[agent] - by)
 
     # ------------------------------------------------------------------ commands
 

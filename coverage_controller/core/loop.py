@@ -95,6 +95,9 @@ class PoseVerdict:
         the agent could have moved: :attr:`check`).
     check : PoseCheck or None
         The consistency check (None when refused as older).
+    relocalised : float
+        Metres the localiser's frame moved the agent's last pose since it (0 without a ``frame``):
+        a relocalisation, no motion of the agent's.
     """
 
     accepted: bool
@@ -103,6 +106,7 @@ class PoseVerdict:
     note: str
     refused: str = ""
     check: PoseCheck | None = None
+    relocalised: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -217,6 +221,12 @@ class ControlLoop:
         self.counts: Counter[str] = Counter()
         self._reports: dict[int, tuple[SensorReport, int]] = {}
         self._last_now = -math.inf
+        # poses through a localiser's frame (ControlLoop.pose's frame): each agent's latest and at the last step,
+        # and its largest recent relocalisation (m) with its time; None until the first such pose
+        self._frames: np.ndarray | None = None
+        self._frame_times: list[float] = []
+        self._frame_history: list[np.ndarray] = []
+        self._margin: np.ndarray | None = None
 
     @property
     def config(self) -> ControllerConfig:
@@ -265,11 +275,20 @@ class ControlLoop:
             self.counts["clock_jumps"] += 1
             self.tracker.rebase(now - self.tracker.stale_timeout - CLOCK_JUMP_S)
             self.monitor.rebase()
+            self._frames, self._margin = None, None
+            self._frame_times, self._frame_history = [], []
         self._last_now = now
         return jumped
 
-    def pose(self, agent: int, pose: Sequence[float] | np.ndarray, stamp: float | None, now: float) -> PoseVerdict:
-        """Take a pose ``(x, y, yaw)`` of ``agent`` stamped ``stamp`` (None: unstamped), received at ``now``."""
+    def pose(self, agent: int, pose: Sequence[float] | np.ndarray, stamp: float | None, now: float, *,
+             frame: tuple[float, float, float] | None = None) -> PoseVerdict:
+        """Take a pose ``(x, y, yaw)`` of ``agent`` stamped ``stamp`` (None: unstamped), received at ``now``.
+
+        ``frame``: the pose came through a localiser's frame, ``(x, y, yaw)`` of the agent's odometry frame in
+        the world frame at the pose's time (poses from TF, :func:`~.transforms.locate`).  A change of it is a
+        relocalisation: the peer checks take it as no motion of the agent's, and the agent's safety radius
+        grows by the net move of that frame over the last ``relocalisation_window`` seconds (never ``d_min``).
+        """
         t, note = self.stamps.take(stamp, now)
         if note == "unstamped":
             self.counts["unstamped"] += 1
@@ -278,30 +297,73 @@ class ControlLoop:
         elif note == "late":
             self.counts["late_poses"] += 1
         previous = float(self.tracker.stamp[agent])
-        refused, check = self._take(agent, pose, t)
-        return PoseVerdict(accepted=not refused, time=t, previous=previous, note=note, refused=refused, check=check)
+        refused, check, moved = self._take(agent, pose, t, frame)
+        return PoseVerdict(accepted=not refused, time=t, previous=previous, note=note, refused=refused, check=check,
+                           relocalised=moved)
 
-    def pose_at(self, agent: int, pose: Sequence[float] | np.ndarray, t: float) -> bool:
+    def pose_at(self, agent: int, pose: Sequence[float] | np.ndarray, t: float, *,
+                frame: tuple[float, float, float] | None = None) -> bool:
         """Take a pose ``(x, y, yaw)`` at time ``t`` (already decided); False if refused (older than the agent's
-        last, or farther from it than the agent could have moved)."""
-        return not self._take(agent, pose, t)[0]
+        last, or farther from it than the agent could have moved).  ``frame``: as :meth:`pose`."""
+        return not self._take(agent, pose, t, frame)[0]
 
-    def _take(self, agent: int, pose: Sequence[float] | np.ndarray, t: float) -> tuple[str, PoseCheck | None]:
+    def _take(self, agent: int, pose: Sequence[float] | np.ndarray, t: float,
+              frame: tuple[float, float, float] | None = None) -> tuple[str, PoseCheck | None, float]:
         xyyaw = np.asarray(pose, dtype=float).reshape(3)
         if t < self.tracker.stamp[agent]:
             self.tracker.rejected_backwards += 1
             self.counts["refused_poses"] += 1
-            return "older", None
+            return "older", None, 0.0
+        moved = 0.0
+        if frame is not None:
+            moved = self.monitor.reframe(agent, frame)
         check = self.monitor.check_pose(agent, t, xyyaw[:2])
         if not check.accepted:
             self.counts["implausible_poses"] += 1
-            return "implausible", check
+            return "implausible", check, moved
         self.counts["reanchored_poses"] += int(check.reanchored)
         point = self.robot.core_points(xyyaw)[0]
         self.tracker.seen(agent, t, point)
         self.monitor.accepted(agent, t, xyyaw, point)
         self.yaws[agent] = xyyaw[2]
-        return "", check
+        if frame is not None:
+            if self._frames is None:
+                self._frames = np.full((self.n, 3), np.nan)
+            self._frames[agent] = frame
+        return "", check, moved
+
+    def _relocalisations(self, now: float) -> None:
+        """The localisers' frames of this step join those of the last ``relocalisation_window`` seconds; each agent's
+        margin is how far any of them would put its pose from where the current one puts it: the net move of
+        its localiser's corrections over the window (a jump there and back counts once, its noise does not add
+        up).  Steps, not poses: a re-run of a recording, which has the poses the steps used, computes the same.
+        """
+        assert self._frames is not None
+        window = self.monitor.checks.relocalisation_window
+        self._frame_times.append(now)
+        self._frame_history.append(self._frames.copy())
+        while self._frame_times and now - self._frame_times[0] >= window:
+            self._frame_times.pop(0)
+            self._frame_history.pop(0)
+        old = np.stack(self._frame_history)                        # (K, N, 3)
+        new = self._frames
+        body = self.monitor.body
+        # the body in each agent's odometry frame, then where each older frame put it
+        c, s_ = np.cos(new[:, 2]), np.sin(new[:, 2])
+        dx, dy = body[:, 0] - new[:, 0], body[:, 1] - new[:, 1]
+        ox, oy = c * dx + s_ * dy, -s_ * dx + c * dy
+        c0, s0 = np.cos(old[..., 2]), np.sin(old[..., 2])
+        px, py = old[..., 0] + c0 * ox - s0 * oy, old[..., 1] + s0 * ox + c0 * oy
+        moved = np.hypot(px - body[:, 0], py - body[:, 1])        # (K, N), NaN where unknown
+        with np.errstate(invalid="ignore"):
+            self._margin = np.where(np.isfinite(moved), moved, 0.0).max(axis=0)
+        if len(old) > 1:
+            self.counts["relocalisations"] += int(np.count_nonzero(np.any(old[-2] != new, axis=1)))
+
+    def relocalisation_margin(self, now: float) -> np.ndarray:
+        """(N,) float: metres each agent's safety radius grows by at the latest step: the net move of its localiser's
+        frame over the last ``relocalisation_window`` seconds (zero without poses through a localiser's frame)."""
+        return self._margin.copy() if self._margin is not None else np.zeros(self.n)
 
     def report(self, agent: int, report: SensorReport, stamp_ns: int) -> None:
         """Keep ``report`` (header stamp ``stamp_ns``) for the next step; it replaces an unfolded one of the agent.
@@ -434,6 +496,9 @@ class ControlLoop:
         self.note_clock(now)
         self.monitor.follow(now)
         state = self._held_state(self.tracker.state(now, actuation_delay=actuation_delay), now, hold)
+        if self._frames is not None:                 # poses through a localiser's frame: its jumps widen the radius
+            self._relocalisations(now)
+            state = replace(state, extra_radius=state.extra_radius + self.relocalisation_margin(now))
         pose_times = self.tracker.stamp.copy()
         reports, folded, refused = self._checked_reports()
         zero = np.zeros((self.n, 3))

@@ -29,7 +29,8 @@ __all__ = [
     "AGENT_KINDS", "CLOCK_TOPIC", "COMMAND_QOS", "CONTROLLER_NODE", "CONTROLLER_NODE_NAME", "DENSITY",
     "DENSITY_TOPIC", "DIAGNOSTICS_TOPIC", "GROUND_TRUTH", "GROUND_TRUTH_TOPIC", "INPUT_QOS", "KIND_ORDER",
     "LEGACY_DIAGNOSTIC_NAME", "MARKERS", "MARKERS_TOPIC", "MSGTYPES", "PARAMETERS_PREFIX", "RECORDING_LOSSES",
-    "ROBOT_QOS", "RUN_METADATA", "SCENARIO_ATTACHMENT", "STATUS", "STATUS_QOS_DEPTH", "STATUS_TOPIC", "TRUTH_QOS",
+    "ROBOT_QOS", "RUN_METADATA", "SCENARIO_ATTACHMENT", "STATUS", "STATUS_QOS_DEPTH", "STATUS_TOPIC", "TF_KINDS",
+    "TRUTH_QOS",
     "TWIST_STAMPED", "agent_name", "agent_topic", "compatible_qos", "diagnostic_name", "message_class",
     "namespace_of", "normalize_namespace", "qualify", "split_agent_topic", "topic_kind",
 ]
@@ -44,7 +45,9 @@ GROUND_TRUTH = "sim/ground_truth"
 CLOCK_TOPIC = "/clock"
 DIAGNOSTICS_TOPIC = "/diagnostics"
 #: per-agent topic kinds (``<ns>/<kind>``)
-AGENT_KINDS = ("odom", "pose", "detection", "cmd_vel")
+AGENT_KINDS = ("odom", "pose", "detection", "cmd_vel", "tf", "tf_static")
+#: the team's TF topics (relative: ``/tf`` and ``/tf_static`` in the root namespace; :mod:`.tf`)
+TF_KINDS = ("tf", "tf_static")
 
 
 def normalize_namespace(namespace: str | None) -> str:
@@ -146,6 +149,8 @@ MSGTYPES: dict[str, str] = {
     "markers": "visualization_msgs/msg/MarkerArray",
     "density": "nav_msgs/msg/OccupancyGrid",
     "ground_truth": "geometry_msgs/msg/PoseArray",
+    "tf": "tf2_msgs/msg/TFMessage",
+    "tf_static": "tf2_msgs/msg/TFMessage",
 }
 
 
@@ -154,10 +159,11 @@ TWIST_STAMPED = "geometry_msgs/msg/TwistStamped"
 
 #: Order of the kinds of messages that share one log time (a headless step): inputs before outputs.
 KIND_ORDER: dict[str, int] = {"clock": 0, "ground_truth": 1, "odom": 2, "pose": 2, "detection": 3, "cmd_vel": 4,
-                              "status": 5, "diagnostics": 6, "markers": 7, "density": 8}
+                              "status": 5, "diagnostics": 6, "markers": 7, "density": 8, "tf_static": 2, "tf": 2}
 
 
-_GLOBAL_KINDS = {STATUS: "status", MARKERS: "markers", DENSITY: "density", GROUND_TRUTH: "ground_truth"}
+_GLOBAL_KINDS = {STATUS: "status", MARKERS: "markers", DENSITY: "density", GROUND_TRUTH: "ground_truth",
+                 "tf": "tf", "tf_static": "tf_static"}
 _ABSOLUTE_KINDS = {DIAGNOSTICS_TOPIC: "diagnostics"}
 
 
@@ -180,7 +186,7 @@ def _relative(topic: str, namespace: str | None) -> str | None:
 
 
 def split_agent_topic(topic: str, namespace: str | None = "/") -> tuple[str, str] | None:
-    """``(agent, kind)`` of ``/<namespace>/<agent>/odom|pose|detection|cmd_vel``, else None."""
+    """``(agent, kind)`` of ``/<namespace>/<agent>/odom|pose|detection|cmd_vel|tf|tf_static``, else None."""
     rel = _relative(topic, namespace)
     if rel is None:
         return None

@@ -74,6 +74,7 @@ from ..interface.status import diagnostics_message, status_message
 from ..interface.twist import twist_cdr
 from ..interface.viz import coverage_markers, density_grid
 from .events import StepEvents
+from .tf_source import RELOCALISATION_LOG_M, TF_PARAMETERS, TfSource, naming_of, relocalisation_line
 
 __all__ = ["ControllerNode", "NODE_PARAMETERS", "PEER_PARAMETERS", "SCENARIO_PARAMETER", "main", "parameter_names",
            "parameter_specs"]
@@ -97,7 +98,8 @@ NODE_PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("max_angular_speed", float, 2.0, "unicycle angular speed limit (rad/s) the robots can follow",
               guard=Guard("higher", "the turn-rate limit the robots can follow")),
     ParamSpec("pose_source", str, "odom", "odom: <ns>/odom (nav_msgs/Odometry); pose: <ns>/pose "
-              "(geometry_msgs/PoseStamped)", read_only=True),
+              "(geometry_msgs/PoseStamped); tf: each robot's base frame in global_frame from TF (tf_convention)",
+              read_only=True),
     ParamSpec("publish_markers", bool, True, "publish coverage/markers (MarkerArray)"),
     ParamSpec("publish_density", bool, True, "publish coverage/density (OccupancyGrid)"),
     ParamSpec("viz_rate_hz", float, 2.0, "rate of the markers and the density grid (Hz)", read_only=True),
@@ -143,6 +145,9 @@ PEER_PARAMETERS: tuple[ParamSpec, ...] = (
               "(inf: no check)", read_only=True),
     ParamSpec("evade_horizon", float, PeerChecks.evade_horizon, "seconds ahead of a moving uncontrolled agent "
               "within which the others step out of its path (0: they only keep the barrier)", read_only=True),
+    ParamSpec("relocalisation_window", float, PeerChecks.relocalisation_window, "pose_source tf: seconds an "
+              "agent's safety radius stays grown by its largest recent relocalisation (a map -> odom jump)",
+              read_only=True),
     ParamSpec("graph_check_period", float, 1.0, "how often (wall s) the publishers of every agent's pose, "
               "detection and cmd_vel topics are counted (a second one is named in a warning); 0: never",
               read_only=True),
@@ -175,7 +180,8 @@ GRAPH_TOPICS_PER_CHECK = 60
 
 def parameter_specs() -> dict[str, ParamSpec]:
     """Every parameter the node declares (besides rclpy's own ``use_sim_time``), by name."""
-    return {s.name: s for s in (SCENARIO_PARAMETER, *NODE_PARAMETERS, *PEER_PARAMETERS, *CONTROLLER_TABLE)}
+    return {s.name: s for s in (SCENARIO_PARAMETER, *NODE_PARAMETERS, *PEER_PARAMETERS, *TF_PARAMETERS,
+                                *CONTROLLER_TABLE)}
 
 
 def parameter_names() -> set[str]:
@@ -187,8 +193,8 @@ def _check_node_values(v: dict[str, Any]) -> None:
     agents = list(v["agents"] or [])      # `-p agents:=[]` gives no value (rcl cannot type an empty list)
     if not agents or any(not a or not isinstance(a, str) for a in agents) or len(set(agents)) != len(agents):
         raise ConfigError("agents", f"must be a non-empty list of distinct namespaces, got {agents!r}")
-    if v["pose_source"] not in ("odom", "pose"):
-        raise ConfigError("pose_source", f"must be odom or pose, got {v['pose_source']!r}")
+    if v["pose_source"] not in ("odom", "pose", "tf"):
+        raise ConfigError("pose_source", f"must be odom, pose or tf, got {v['pose_source']!r}")
     for key in ("viz_rate_hz",):
         if not (math.isfinite(v[key]) and v[key] > 0):
             raise ConfigError(key, f"must be a positive finite number, got {v[key]!r}")
@@ -205,7 +211,8 @@ def _peer_checks(v: dict[str, Any]) -> PeerChecks:
             raise ConfigError(key, f"must be a non-negative finite number of seconds, got {v[key]!r}")
     return PeerChecks(pose_jump_tolerance=v["pose_jump_tolerance"], consistent_after=v["consistent_after"],
                       follow_window=v["follow_window"], follow_tolerance=v["follow_tolerance"],
-                      detection_tolerance=v["detection_tolerance"], evade_horizon=v["evade_horizon"])
+                      detection_tolerance=v["detection_tolerance"], evade_horizon=v["evade_horizon"],
+                      relocalisation_window=v["relocalisation_window"])
 
 
 def _node_value_problem(key: str, value: Any) -> str:
@@ -257,6 +264,8 @@ class ControllerNode(Node):
         _check_node_values(v)
         peer = declare(self, PEER_PARAMETERS)
         checks = _peer_checks(peer)
+        tf_values = declare(self, TF_PARAMETERS)
+        naming = naming_of(tf_values, world_frame=v["world_frame"]) if v["pose_source"] == "tf" else None
         self.agents: list[str] = [a.strip("/") for a in v["agents"]]
         self.n = len(self.agents)
         self.world_frame: str = v["world_frame"]
@@ -320,14 +329,18 @@ class ControllerNode(Node):
 
         pose_type, pose_topic = (Odometry, "odom") if v["pose_source"] == "odom" else (PoseStamped, "pose")
         self._pose_type = pose_type
-        self._pose_kind = pose_topic
+        self._pose_kind = pose_topic if naming is None else "tf"
         from coverage_interfaces.msg import CoverageStatus, Detection
 
         # raw subscriptions, read from their bytes (pose_from_cdr, report_from_cdr): rclpy's generated classes
         # took 37 us an Odometry, 400 messages a step at 200 agents
+        self.tf: TfSource | None = None
+        if naming is not None:
+            self.tf = TfSource(self, self.agents, naming, take=self._take_pose, refuse=self._refused_tf)
         for i, ns in enumerate(self.agents):
-            self.create_subscription(pose_type, agent_name(ns, pose_topic), partial(self._on_pose, i), INPUT_QOS,
-                                     event_callbacks=stream_events(i, publisher=False), raw=True)
+            if naming is None:
+                self.create_subscription(pose_type, agent_name(ns, pose_topic), partial(self._on_pose, i),
+                                         INPUT_QOS, event_callbacks=stream_events(i, publisher=False), raw=True)
             self.create_subscription(Detection, agent_name(ns, "detection"), partial(self._on_detection, i),
                                      INPUT_QOS, event_callbacks=stream_events(i, publisher=False), raw=True)
         # relative names: the node's namespace moves the whole team; /diagnostics stays absolute (one aggregated
@@ -352,7 +365,7 @@ class ControllerNode(Node):
         self._probe_period = config.period / LAG_PROBES_PER_PERIOD
         self._probe = self.create_timer(self._probe_period, self._check_lag, clock=steady)
         self._topics = [(i, kind, self.resolve_topic_name(agent_name(ns, kind))) for i, ns in enumerate(self.agents)
-                        for kind in (pose_topic, "detection", "cmd_vel")]
+                        for kind in ((pose_topic,) if naming is None else ()) + ("detection", "cmd_vel")]
         if peer["graph_check_period"] > 0:
             self._graph_timer = self.create_timer(peer["graph_check_period"], self._check_graph, clock=steady)
         if self.state_file and peer["checkpoint_period"] > 0:
@@ -387,6 +400,8 @@ class ControllerNode(Node):
         last = self.loop.last_clock
         if self.loop.note_clock(now):
             self.counts["clock_jumps"] += 1
+            if self.tf is not None:
+                self.tf.clear()
             self._new_pose[:] = False
             self._last_step_t = -math.inf
             self._last_viz = -math.inf
@@ -427,7 +442,7 @@ class ControllerNode(Node):
         """``"; 2 publishers on /agent_3/odom: /a, /b"`` when an agent's topic has more than one publisher."""
         topic = self.resolve_topic_name(agent_name(self.agents[i], kind))
         count = self.count_publishers(topic)
-        if kind == self._pose_kind:
+        if kind == self._pose_kind and self.tf is None:    # a robot's TF has several publishers by design
             self.loop.monitor.sources[i] = count
         if count <= 1:
             return ""
@@ -454,15 +469,28 @@ class ControllerNode(Node):
                           f"its poses are consistent for {self.loop.monitor.checks.consistent_after:g} s")
 
     def _on_pose(self, i: int, data: bytes) -> None:
-        self._arrivals[0, i] += 1
         pose, stamp, why = pose_from_cdr(data, msg_type=self._pose_type, expected_frame=self.world_frame)
         if pose is None:
+            self._arrivals[0, i] += 1
             self.events.drop(f"pose of {self.agents[i]}: {why}")
             return
+        self._take_pose(i, pose, stamp)
+
+    def _refused_tf(self, i: int, why: str) -> None:
+        """A transform of agent ``i``'s TF refused, or its pose not looked up (-1: a transform of no agent's)."""
+        self.events.drop(f"TF of {self.agents[i] if i >= 0 else 'no agent'}", detail=f": {why}")
+
+    def _take_pose(self, i: int, pose: np.ndarray, stamp: float | None,
+                   frame: tuple[float, float, float] | None = None) -> None:
+        """The one path of a decoded pose into the loop (odom, pose or TF; ``frame``: the localiser's, from TF)."""
+        self._arrivals[0, i] += 1
         now = self._now()
         self._note_clock(now)
         # the loop keeps the point the core controls: the body, or a unicycle's look-ahead point
-        verdict = self.loop.pose(i, pose, stamp, now)
+        verdict = self.loop.pose(i, pose, stamp, now, frame=frame)
+        if verdict.relocalised > RELOCALISATION_LOG_M:
+            self._say(f"relocalised:{i}", relocalisation_line(self.agents[i], verdict.relocalised,
+                                                              self.loop.monitor.checks.relocalisation_window))
         if not verdict.accepted:
             if verdict.note in ("unstamped", "future"):
                 self.events.stamp(i, verdict.note, stamp, now, stale_timeout=self.tracker.stale_timeout)

@@ -17,9 +17,11 @@ from typing import Any
 import numpy as np
 
 from ..core.config import ControllerConfig, ScenarioConfig
+from ..core.errors import ConfigError
 from ..core.health import PeerChecks
 from ..core.robot_model import HOLONOMIC, RobotModel
 from ..interface.params import CONTROLLER_TABLE, config_from_values, controller_values
+from ..interface.tf import TfNaming
 
 __all__ = ["ControllerSetup", "PEER_CHECK_NAMES", "controller_parameters", "headless_controller_parameters",
            "json_values"]
@@ -79,6 +81,8 @@ class ControllerSetup:
         Where the parameters came from (``bag`` or ``scenario defaults``).
     checks : PeerChecks
         The node's peer checks (its defaults for a bag of a controller without them).
+    tf_naming : TfNaming or None
+        ``pose_source: tf``: the TF convention and frames the node looked its poses up with.
     """
 
     config: ControllerConfig
@@ -91,6 +95,7 @@ class ControllerSetup:
     actuation_delay: float
     source: str
     checks: PeerChecks = PeerChecks()
+    tf_naming: TfNaming | None = None
 
 
 def controller_parameters(scenario: ScenarioConfig, values: Mapping[str, Any] | None, *, n_agents: int
@@ -118,6 +123,14 @@ def controller_parameters(scenario: ScenarioConfig, values: Mapping[str, Any] | 
     config = config_from_values({k: val for k, val in v.items() if k in names}, base=base,
                                 d_min_inflation=robot.d_min_inflation)
     config = replace(config, cbf=replace(config.cbf, time_limit_fraction=0.0))
+    naming = None
+    if str(v.get("pose_source", "odom")) == "tf":
+        try:
+            naming = TfNaming(convention=str(v.get("tf_convention", "namespaced")),
+                              global_frame=str(v.get("global_frame", "map")), odom_frame=str(v.get("odom_frame", "odom")),
+                              base_frame=str(v.get("robot_base_frame", "base_link")))
+        except ValueError as exc:
+            raise ConfigError("tf_convention", str(exc)) from None
     return ControllerSetup(config=config, robot=robot, world_frame=str(v.get("world_frame", "world")),
                            pose_source=str(v.get("pose_source", "odom")),
                            cmd_vel_stamped=bool(v.get("cmd_vel_stamped", False)),
@@ -125,4 +138,5 @@ def controller_parameters(scenario: ScenarioConfig, values: Mapping[str, Any] | 
                            future_stamp_tolerance=float(v.get("future_stamp_tolerance", 0.1)),
                            actuation_delay=float(v.get("actuation_delay", 0.0 if not values else -1.0)),
                            source="bag" if values else "scenario defaults",
-                           checks=PeerChecks(**{k: float(v[k]) for k in PEER_CHECK_NAMES if k in v}))
+                           checks=PeerChecks(**{k: float(v[k]) for k in PEER_CHECK_NAMES if k in v}),
+                           tf_naming=naming)

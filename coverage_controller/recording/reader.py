@@ -24,6 +24,7 @@ from __future__ import annotations
 import bisect
 import json
 import math
+import re
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -62,11 +63,15 @@ from ..interface.names import (
     topic_kind,
 )
 from ..interface.pose import odometry_to_pose, pose_stamped_to_pose
+from ..interface.tf import TfPoses
 from ..interface.status import diagnostics_values, status_values
 from ..interface.twist import twist_to_velocity
 from ..interface.types import type_hash
 from ..scenarios import parse_scenario
 from .parameters import ControllerSetup, controller_parameters
+
+#: the numbers of a reason (one count per kind of refusal, not per value)
+_NUMBER = re.compile(r"[-+]?\d+(\.\d+)?(e[-+]?\d+)?")
 
 __all__ = ["RecordedRun", "RecordedStep", "read_recorded"]
 
@@ -115,6 +120,9 @@ class RecordedStep:
         ``detection_stamps``) and the bag holds every one of them: ``poses``,
         ``pose_times`` and ``reports`` are then exactly the controller's, not
         an estimate from publish order.
+    frames : (N, 3) float or None
+        ``pose_source: tf``: the localiser's frame of each of ``poses`` (``(x, y, yaw)`` of the odometry
+        frame in the global one; NaN where none), as :meth:`ControlLoop.pose` takes it.
     """
 
     t: float
@@ -130,6 +138,7 @@ class RecordedStep:
     diagnostics: dict[str, str] = field(default_factory=dict)
     named_inputs: bool = False
     report_stamps_ns: list[int] = field(default_factory=list)
+    frames: np.ndarray | None = None
 
 
 @dataclass
@@ -269,7 +278,13 @@ def read_recorded(path: str | Path, *, on_progress: Callable[[int], None] | None
         pose_kind = "pose" if setup.pose_source == "pose" else "odom"
         wanted = {qualify(STATUS, namespace), DIAGNOSTICS_TOPIC, clock_topic}
         for a in agents:
-            wanted |= {agent_topic(a, kind, namespace) for kind in (pose_kind, "detection", "cmd_vel")}
+            wanted |= {agent_topic(a, kind, namespace)
+                       for kind in ((pose_kind,) if setup.tf_naming is None else ()) + ("detection", "cmd_vel")}
+        # pose_source tf: the TF topics replayed through the node's own TfPoses, in publish order
+        tf_poses = TfPoses(agents, setup.tf_naming) if setup.tf_naming is not None else None
+        tf_source = ({} if tf_poses is None else
+                     {qualify(topic, namespace): k for k, (topic, _static) in enumerate(tf_poses.sources)})
+        wanted |= set(tf_source)
         classes: dict[str, type] = {}
         events: list[_Event] = []
         dropped: dict[str, int] = {}
@@ -280,6 +295,14 @@ def read_recorded(path: str | Path, *, on_progress: Callable[[int], None] | None
         for n, (topic, msgtype, ts, raw) in enumerate(_publish_ordered(path, bag.files, wanted & set(topics))):
             if on_progress is not None and n and n % 10000 == 0:
                 on_progress(n)
+            if topic in tf_source and tf_poses is not None:
+                update = tf_poses.feed(tf_source[topic], bytes(raw))
+                for i, why in update.refused:
+                    drop(f"TF of {agents[i] if i >= 0 else 'no agent'}: {_NUMBER.sub('#', why)}")
+                for i, got in update.poses:
+                    events.append(_Event((ts, KIND_ORDER["pose"], i, n), "pose", i,
+                                         (np.array(got.pose, dtype=float), got.stamp, got.frame)))
+                continue
             cls = classes.get(msgtype)
             if cls is None:
                 try:
@@ -388,31 +411,33 @@ class _NamedInputs:
 
     def __init__(self, events: list[_Event], n: int) -> None:
         self.n = n
-        self.poses: list[dict[int, list[tuple[float, np.ndarray]]]] = [{} for _ in range(n)]
+        self.poses: list[dict[int, list[tuple[float, np.ndarray, Any]]]] = [{} for _ in range(n)]
         self.detections: list[dict[int, SensorReport]] = [{} for _ in range(n)]
         for e in events:
             if e.agent < 0:
                 continue
             if e.kind in ("odom", "pose"):
-                xyyaw, stamp = e.value
+                xyyaw, stamp = e.value[:2]
+                frame = e.value[2] if len(e.value) > 2 else None
                 if stamp is not None:
-                    self.poses[e.agent].setdefault(int(round(stamp / self.MATCH_S)), []).append((stamp, xyyaw))
+                    self.poses[e.agent].setdefault(int(round(stamp / self.MATCH_S)), []).append(
+                        (stamp, xyyaw, frame))
             elif e.kind == "detection":
                 report, stamp_ns = e.value
                 if stamp_ns:
                     self.detections[e.agent][int(stamp_ns)] = report
 
-    def _pose(self, agent: int, t: float) -> tuple[float, np.ndarray] | None:
-        """The recorded pose stamped ``t`` (its stamp in seconds as the node computes it, and the pose)."""
+    def _pose(self, agent: int, t: float) -> tuple[float, np.ndarray, Any] | None:
+        """The recorded pose stamped ``t`` (its stamp in seconds as the node computes it, the pose, its frame)."""
         key = int(round(t / self.MATCH_S))
         for k in (key, key - 1, key + 1):
-            for stamp, xyyaw in reversed(self.poses[agent].get(k, ())):
+            for stamp, xyyaw, frame in reversed(self.poses[agent].get(k, ())):
                 if abs(stamp - t) <= self.MATCH_S:
-                    return stamp, xyyaw
+                    return stamp, xyyaw, frame
         return None
 
     def apply(self, status: Mapping[str, Any], pose: np.ndarray, pose_t: np.ndarray,
-              reports: list[SensorReport], stamps: list[int]) -> bool:
+              reports: list[SensorReport], stamps: list[int], frames: np.ndarray | None = None) -> bool:
         """Replace the publish-order estimate by the named inputs, in place (``stamps``: those of ``reports``);
         True if every one was found."""
         ps, ds = status.get("pose_times"), status.get("detection_stamps_ns")
@@ -435,6 +460,8 @@ class _NamedInputs:
                 complete = False             # taken at its receipt time, or not recorded: the estimate's pose
             else:
                 pose[i] = found[1]
+                if frames is not None and found[2] is not None:
+                    frames[i] = found[2]
         estimate = {r.agent: (r, ns) for r, ns in zip(reports, stamps)}   # in the order the agents first reported
         order = [*estimate, *(i for i in range(self.n) if i not in estimate)]
         reports.clear()
@@ -493,6 +520,8 @@ def _assemble_steps(events: list[_Event], n: int, *, stamped: bool, has_clock: b
     steps: list[RecordedStep] = []
     pose = np.full((n, 3), np.nan)
     pose_t = np.full(n, -np.inf)
+    frames = np.full((n, 3), np.nan)
+    has_frames = False
     clock = 0.0
     pending: dict[int, tuple[SensorReport, int]] = {}
     inputs = iter(e for e in events if (e.kind in ("odom", "pose", "detection") and e.agent >= 0)
@@ -507,11 +536,14 @@ def _assemble_steps(events: list[_Event], n: int, *, stamped: bool, has_clock: b
                 clock = max(clock, nxt.value * 1e-9)
             else:
                 now = clock if has_clock else nxt.key[0] * 1e-9
-                xyyaw, stamp = nxt.value
+                xyyaw, stamp = nxt.value[:2]
                 taken, _ = policy.take(stamp, now)
                 if taken >= pose_t[nxt.agent]:       # the node refuses a pose stamped before the previous one
                     pose[nxt.agent] = xyyaw
                     pose_t[nxt.agent] = taken
+                    if len(nxt.value) > 2:
+                        frames[nxt.agent] = nxt.value[2]
+                        has_frames = True
             nxt = next(inputs, None)
         s = st.value
         vel = np.full((n, 3), np.nan)
@@ -524,13 +556,14 @@ def _assemble_steps(events: list[_Event], n: int, *, stamped: bool, has_clock: b
         except ValueError:
             step_ms = math.nan
         step_pose, step_t = pose.copy(), pose_t.copy()
+        step_frames = frames.copy() if has_frames else None
         reports = [] if waiting else [r for r, _ in pending.values()]
         report_ns = [] if waiting else [ns for _, ns in pending.values()]
-        exact = not waiting and named.apply(s, step_pose, step_t, reports, report_ns)
+        exact = not waiting and named.apply(s, step_pose, step_t, reports, report_ns, step_frames)
         steps.append(RecordedStep(t=s["stamp_ns"] * 1e-9, step=int(s["step"]), waiting=waiting, poses=step_pose,
                                   pose_times=step_t, reports=reports, velocities=vel, stale=list(s["stale_agents"]),
                                   status=s, step_time_ms=step_ms, diagnostics=diag, named_inputs=exact,
-                                  report_stamps_ns=report_ns))
+                                  report_stamps_ns=report_ns, frames=step_frames))
         if not waiting:
             pending = {}
     return steps

@@ -191,7 +191,10 @@ def check_recorded(rec: RecordedRun, *, tolerance: float = 1e-9,
             taken = (float(s.pose_times[i]) if rec.mode == "live" or abs(s.pose_times[i] - s.t) >= 1e-12
                      else s.t)
             if taken >= tracker.stamp[i]:
-                loop.pose_at(int(i), s.poses[i], taken)
+                frame = None
+                if s.frames is not None and np.all(np.isfinite(s.frames[i])):
+                    frame = (float(s.frames[i][0]), float(s.frames[i][1]), float(s.frames[i][2]))
+                loop.pose_at(int(i), s.poses[i], taken, frame=frame)
         for r, stamp_ns in pending:
             if r.agent not in unheard:
                 # an unstamped report: the node takes it at its clock, about the step's time
