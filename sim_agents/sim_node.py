@@ -203,6 +203,7 @@ class SimAgentsNode(Node):
         self._stop_agent = agents.index(v["localiser_stop_agent"]) if v["localiser_stop_agent"] in agents else -1
         self._stop_time: float = v["localiser_stop_time"]
         self._estimate: np.ndarray | None = None            # the localiser's latest map -> odom
+        self._localised = False                               # its first map -> odom has been published
 
         cmd_type = TwistStamped if v["cmd_vel_stamped"] else Twist
         self._stamped = cmd_type is TwistStamped       # raw: read from the bytes (velocity_from_cdr)
@@ -404,13 +405,15 @@ class SimAgentsNode(Node):
         due = loc.due(t)
         if due or self._estimate is None:
             self._estimate = loc.estimate()
-        estimate = self._estimate if due or t == 0.0 else None
+        first = t == 0.0 or not self._localised
+        estimate = self._estimate if due or first else None
+        self._localised = True
         tol = loc.settings.transform_tolerance
         per_agent: list[list[tuple[str, str, Any, float]]] = []
         for i, (g, o, foot, _base) in enumerate(self._tf_frames):
             edges: list[tuple[str, str, Any, float]] = []
             if estimate is not None and not (i == self._stop_agent and t >= self._stop_time):
-                if t == 0.0:            # the localiser's initial pose (said again until time starts): it holds from 0
+                if first:               # the localiser's initial pose (said again until time starts): it holds from now
                     edges.append((g, o, estimate[i].tolist(), stamp_s))
                 edges.append((g, o, estimate[i].tolist(), stamp_s + tol))
             edges.append((o, foot, odom[i].tolist(), stamp_s))

@@ -214,7 +214,9 @@ class TfPoses:
                 changed = True
             else:
                 refused.append((self._agent_of(source, child.lstrip("/")), why))
-        if not changed:
+        if not changed or static:
+            # a static edge makes no newer chain time: the poses wait for the dynamic edges (and a tf_static that
+            # arrives first, as a transient-local one does, is no refusal of a map frame that has not come yet)
             return TfUpdate((), tuple(refused))
         poses = []
         known = buffer.frames

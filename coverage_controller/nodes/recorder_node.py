@@ -49,6 +49,7 @@ from ..interface.names import (
     RUN_METADATA,
     SCENARIO_ATTACHMENT,
     STATUS,
+    TF_KINDS,
     agent_name,
     compatible_qos,
     message_class,
@@ -395,6 +396,7 @@ class RecorderNode(Node):
         self._warned: set[str] = set()
         self._capturing: dict[str, _Capture] = {}
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._tf_topics = {self.resolve_topic_name(kind) for kind in TF_KINDS}
 
         cmd_type = {"twist_stamped": "geometry_msgs/msg/TwistStamped"}.get(v["cmd_vel_type"], MSGTYPES["cmd_vel"])
         for ns in self.agents:
@@ -426,6 +428,8 @@ class RecorderNode(Node):
         v = self.values
         names = self.names
         if topic in (names["status"], names["clock"], names["diagnostics"]) or topic in self._extra:
+            return True
+        if topic in self._tf_topics:                 # the team's TF (pose_source tf, frame prefixes on its tf)
             return True
         if topic == names["ground_truth"]:
             return bool(v["record_ground_truth"])
