@@ -4,9 +4,10 @@ Per robot, the true pose ``P`` (the world's, in the map frame) and the true odom
 (``map -> odom`` as it really is) give the odometry ``O = F^-1 P`` (``odom -> base_link``).  ``F``
 drifts as wheel odometry does, with the distance travelled: a seeded random walk of ``drift``
 m/sqrt(m) in x and y and ``yaw_drift`` rad/sqrt(m) in heading about the robot's place, so the
-odometry is continuous, still while the robot stands, and wrong by more and more as it drives.  The localiser publishes its estimate ``L``
-of ``F`` at ``rate_hz`` (AMCL's and slam_toolbox's ``map -> odom``), post-dated by
-``transform_tolerance`` as they do (so that a lookup at the odometry's time needs no extrapolation).
+odometry is continuous, still while the robot stands, and wrong by more and more as it drives.
+The localiser publishes its estimate ``L`` of ``F`` at ``rate_hz`` (AMCL's and slam_toolbox's
+``map -> odom``), post-dated by ``transform_tolerance`` as they do (so that a lookup at the
+odometry's time needs no extrapolation).
 It tracks ``F`` to within ``noise`` m, and now and then (exponential gaps of mean
 ``jump_period`` s) loses itself by ``jump`` m in a random direction for ``jump_duration`` s, then
 relocalises: both are jumps of ``map -> odom`` that move the robot in the map without any motion.

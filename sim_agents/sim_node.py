@@ -105,7 +105,8 @@ NODE_PARAMETERS: tuple[ParamSpec, ...] = (
               "namespaced (<ns>/tf, <ns>/tf_static, frames world_frame/odom/base_link) or prefixed (tf, "
               "tf_static, frames <ns>/odom, <ns>/base_link); odometry then comes in the drifting odom frame; "
               "empty: no TF", read_only=True),
-    ParamSpec("tf_drift", float, LocalisationSettings.drift, "m/sqrt(m) random walk of each odometry frame with the distance travelled",
+    ParamSpec("tf_drift", float, LocalisationSettings.drift, "m/sqrt(m) random walk of each odometry frame with "
+              "the distance travelled",
               read_only=True),
     ParamSpec("localiser_rate_hz", float, LocalisationSettings.rate_hz, "rate of the localiser's map -> odom",
               read_only=True),

@@ -25,6 +25,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -61,7 +62,7 @@ def transforms_from_cdr(data: bytes) -> tuple[list[Edge], Reason]:
     if len(data) > MAX_TF_BYTES:
         return [], f"{len(data)} bytes (at most {MAX_TF_BYTES})"
     try:
-        msg = typestore().deserialize_cdr(bytes(data), TF_MSGTYPE)
+        msg: Any = typestore().deserialize_cdr(bytes(data), TF_MSGTYPE)
     except Exception as exc:  # noqa: BLE001 - rosbags raises several kinds on bad CDR (SerdeError, struct, index)
         return [], f"undecodable {TF_MSGTYPE}: {' '.join(str(exc).split())[:200]}"
     out: list[Edge] = []

@@ -127,7 +127,8 @@ def controller_parameters(scenario: ScenarioConfig, values: Mapping[str, Any] | 
     if str(v.get("pose_source", "odom")) == "tf":
         try:
             naming = TfNaming(convention=str(v.get("tf_convention", "namespaced")),
-                              global_frame=str(v.get("global_frame", "map")), odom_frame=str(v.get("odom_frame", "odom")),
+                              global_frame=str(v.get("global_frame", "map")),
+                              odom_frame=str(v.get("odom_frame", "odom")),
                               base_frame=str(v.get("robot_base_frame", "base_link")))
         except ValueError as exc:
             raise ConfigError("tf_convention", str(exc)) from None

@@ -63,8 +63,8 @@ from ..interface.names import (
     topic_kind,
 )
 from ..interface.pose import odometry_to_pose, pose_stamped_to_pose
-from ..interface.tf import TfPoses
 from ..interface.status import diagnostics_values, status_values
+from ..interface.tf import TfPoses
 from ..interface.twist import twist_to_velocity
 from ..interface.types import type_hash
 from ..scenarios import parse_scenario
