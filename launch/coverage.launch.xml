@@ -2,7 +2,8 @@
 <!--
   The coverage graph, for those who launch XML files: a thin include of coverage.launch.py, which builds the
   nodes from the package's one graph description (coverage_controller/tools/description.py). Its arguments
-  (scenario, params_file, namespace, sim, use_sim_time, record, bag_dir, team_clock) pass through:
+  (scenario, params_file, namespace, sim, use_sim_time, record, bag_dir, team_clock, pose_source,
+  tf_convention) pass through:
 
     ros2 launch coverage_controller coverage.launch.xml scenario:=paper_three_areas record:=true
 

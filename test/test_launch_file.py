@@ -143,7 +143,7 @@ def test_sim_does_not_use_the_clock_it_publishes() -> None:
 
 def test_launch_arguments() -> None:
     assert [a.name for a in LAUNCH_ARGUMENTS] == ["scenario", "params_file", "namespace", "sim", "use_sim_time",
-                                                  "record", "bag_dir", "team_clock"]
+                                                  "record", "bag_dir", "team_clock", "pose_source", "tf_convention"]
     graph = describe_from_launch({})
     assert [n.name for n in graph.nodes] == ["sim_agents", "controller"] and graph.bag_dir is None
     assert graph.use_sim_time and not graph.team_clock and graph.namespace == ""
@@ -303,3 +303,16 @@ def test_the_launch_description_runs_into_the_described_nodes(tmp_path: Path) ->
     expected = describe_from_launch(args)
     assert [(n.node_package, n.node_executable) for n in nodes] == [("coverage_controller", e.executable)
                                                                     for e in expected.nodes]
+
+
+def test_pose_source_tf_sets_both_nodes_in_either_convention() -> None:
+    for convention in ("namespaced", "prefixed"):
+        graph = describe_from_launch({"pose_source": "tf", "tf_convention": convention})
+        ctl, sim = graph.node("controller").parameters, graph.node("sim_agents").parameters
+        assert (ctl["pose_source"], ctl["tf_convention"], ctl["world_frame"]) == ("tf", convention, "map")
+        assert (sim["publish_tf"], sim["world_frame"]) == (convention, "map")
+    real = describe_from_launch({"pose_source": "tf", "sim": "false"})
+    assert real.node("controller").parameters["pose_source"] == "tf"
+    assert "pose_source" not in describe_from_launch({}).node("controller").parameters
+    with pytest.raises(DescriptionError, match="tf_convention"):
+        describe_from_launch({"pose_source": "tf", "tf_convention": "global"})

@@ -5,13 +5,12 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
-from typing import Any
 
 from ..interface.dds import server_locator
 from ..interface.tf import TF_CONVENTIONS
 from ..results import compute_metrics
 from ..scenarios import load_scenario, scenario_text
-from ..tools.description import DescriptionError, check_namespace
+from ..tools.description import DescriptionError, check_namespace, tf_parameters
 from ..tools.graph import GraphError, run_graph
 from .common import Staging, UsageError, default_out, domain_id, positive_float, print_summary, progress_printer
 from .outputs import report_figures, write_results
@@ -58,15 +57,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress line")
 
 
-def tf_parameters(pose_source: str, convention: str) -> dict[str, dict[str, Any]] | None:
-    """The simulator's and the controller's parameters of ``--pose-source tf`` (None for odometry)."""
-    if pose_source != "tf":
-        return None
-    return {"sim_agents": {"publish_tf": convention, "world_frame": "map"},
-            "controller": {"pose_source": "tf", "tf_convention": convention, "world_frame": "map",
-                           "global_frame": "map"}}
-
-
 def _server(text: str) -> str:
     try:
         host, port = server_locator(text)
@@ -85,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         show = None if args.quiet else progress_printer(f"{scenario.name} (live, x{args.real_time_factor:g})")
         data, info = run_graph(args.scenario, log_dir=staging.tmp / "logs", duration=args.duration,
-                               node_parameters=tf_parameters(args.pose_source, args.tf_convention),
+                               node_parameters=tf_parameters(args.pose_source, args.tf_convention) or None,
                                real_time_factor=args.real_time_factor, domain_id=args.domain_id,
                                robot_model=args.robot_model, lockstep=not args.free_running, progress=show,
                                bag_dir=None if args.no_bag else staging.tmp / "bag", namespace=args.namespace,

@@ -33,12 +33,13 @@ from ..core.errors import ConfigError
 from ..interface.dds import package_file
 from ..interface.names import CLOCK_TOPIC, CONTROLLER_NODE_NAME, normalize_namespace, qualify
 from ..interface.params import ros_literal
+from ..interface.tf import TF_CONVENTIONS
 from ..nodes.recorder_node import recorder_parameters
 from ..scenarios import load_scenario
 
 __all__ = ["LAUNCH_ARGUMENTS", "DescriptionError", "GraphDescription", "LaunchArgument", "NodeDescription",
            "check_namespace", "default_bag_dir", "describe_from_launch", "describe_graph", "params_file_values",
-           "ros_match"]
+           "ros_match", "tf_parameters"]
 
 PACKAGE = "coverage_controller"
 DEFAULT_PARAMS = "config/params.yaml"
@@ -72,7 +73,30 @@ LAUNCH_ARGUMENTS: tuple[LaunchArgument, ...] = (
                    "bags/run_<scenario>_<time>/ under the working directory)"),
     LaunchArgument("team_clock", "auto", "remap /clock to <namespace>/clock for the team's nodes; auto: for a "
                    "simulated team outside the root namespace (its simulator's time is its own)"),
+    LaunchArgument("pose_source", "", "the controller's poses: odom, pose or tf (each robot's TF, as nav2 publishes "
+                   "it; with sim the simulator publishes it, and the frames are map/odom/base_link); empty: the "
+                   "params file's"),
+    LaunchArgument("tf_convention", "namespaced", "with pose_source:=tf: namespaced (<ns>/tf, <ns>/tf_static) or "
+                   "prefixed (the team's tf and tf_static, frames <ns>/odom, <ns>/base_link)"),
 )
+
+
+def tf_parameters(pose_source: str | None, convention: str, *, sim: bool = True) -> dict[str, dict[str, Any]]:
+    """``{node: {parameter: value}}`` of a pose source (none for an empty one): for ``tf``, the controller's
+    lookups in ``map`` in that convention and, with ``sim``, the simulator's TF the same way."""
+    if not pose_source:
+        return {}
+    if pose_source not in ("odom", "pose", "tf"):
+        raise DescriptionError("pose_source", f"must be odom, pose or tf, got {pose_source!r}")
+    if convention not in TF_CONVENTIONS:
+        raise DescriptionError("tf_convention", f"must be one of {', '.join(TF_CONVENTIONS)}, got {convention!r}")
+    if pose_source != "tf":
+        return {CONTROLLER_NODE_NAME: {"pose_source": pose_source}}
+    out: dict[str, dict[str, Any]] = {CONTROLLER_NODE_NAME: {"pose_source": "tf", "tf_convention": convention,
+                                                             "world_frame": "map", "global_frame": "map"}}
+    if sim:
+        out[SIM_NODE] = {"publish_tf": convention, "world_frame": "map"}
+    return out
 
 
 @dataclass(frozen=True)
@@ -217,7 +241,8 @@ def describe_graph(scenario: str = "paper_two_areas", *, params_file: str | Path
                    enclosing_namespace: str = "", sim: bool = True, use_sim_time: bool | None = None,
                    record: bool = False, bag_dir: str | Path | None = None, team_clock: bool | None = None,
                    robot_model: str | None = None, real_time_factor: float | None = None,
-                   lockstep: bool | None = None, observers: int = 0) -> GraphDescription:
+                   lockstep: bool | None = None, observers: int = 0, pose_source: str | None = None,
+                   tf_convention: str = "namespaced") -> GraphDescription:
     """The nodes of a coverage graph.
 
     Parameters
@@ -248,6 +273,8 @@ def describe_graph(scenario: str = "paper_two_areas", *, params_file: str | Path
     observers : int
         Further subscribers of the ground truth the simulator waits for before time starts (``covctl run``'s
         observer: 1).
+    pose_source, tf_convention : str, optional
+        The controller's pose source (:func:`tf_parameters`; None: the params file's).
 
     Raises
     ------
@@ -274,6 +301,7 @@ def describe_graph(scenario: str = "paper_two_areas", *, params_file: str | Path
     agents = tuple(str(a).strip("/") for a in given) if given else tuple(sc.agents.names)
     stepped = (bool(lockstep) and sim and bool(use_sim_time)
                and abs(sc.controller.rate_hz * sc.simulation.dt - 1.0) < 1e-9)
+    poses = tf_parameters(pose_source, tf_convention, sim=sim)
 
     nodes: list[NodeDescription] = []
     if record:
@@ -295,6 +323,7 @@ def describe_graph(scenario: str = "paper_two_areas", *, params_file: str | Path
         # the recorder subscribes the ground truth once it hears the whole graph: time starts with the recording
         if observers or record:
             sim_params["wait_for_observers"] = int(observers) + int(record)
+        sim_params.update(poses.get(SIM_NODE, {}))
         nodes.append(NodeDescription(SIM_NODE, "sim_agents", "sim_agents.sim_node", sim_params, params, remaps))
     ctl: dict[str, Any] = {"scenario": scenario_arg, "use_sim_time": use_sim_time}
     if robot_model is not None:
@@ -307,6 +336,7 @@ def describe_graph(scenario: str = "paper_two_areas", *, params_file: str | Path
     if record or observers:
         ctl["wait_for_status_readers"] = int(record)
         ctl["wait_for_cmd_readers"] = readers
+    ctl.update(poses.get(CONTROLLER_NODE_NAME, {}))
     nodes.append(NodeDescription(CONTROLLER_NODE_NAME, "controller", "coverage_controller.nodes.controller_node",
                                  ctl, params, remaps))
     bag_path = nodes[0].parameters["bag_dir"] if record else None
@@ -361,5 +391,6 @@ def describe_from_launch(values: Mapping[str, str], *, enclosing_namespace: str 
         v["scenario"], params_file=v["params_file"] or None, namespace=namespace,
         enclosing_namespace=enclosing_namespace, sim=bool(_bool("sim", v["sim"])),
         use_sim_time=_bool("use_sim_time", v["use_sim_time"], auto=True), record=record,
-        bag_dir=v["bag_dir"] or None, team_clock=_bool("team_clock", v["team_clock"], auto=True))
+        bag_dir=v["bag_dir"] or None, team_clock=_bool("team_clock", v["team_clock"], auto=True),
+        pose_source=v["pose_source"].strip() or None, tf_convention=v["tf_convention"].strip())
 
