@@ -35,7 +35,7 @@ from coverage_controller.interface.pose import odometry_message
 from coverage_controller.interface.twist import twist_to_velocity
 
 ROOT = Path(__file__).resolve().parents[1]
-DOMAIN = 160 + os.getpid() % 30  # domains of a test process: DOMAIN and DOMAIN + 31 to + 34
+DOMAIN = 160 + os.getpid() % 30  # domains of a test process: DOMAIN and DOMAIN + 31 to + 36
 
 
 def _env(domain: int) -> dict[str, str]:
@@ -45,14 +45,19 @@ def _env(domain: int) -> dict[str, str]:
 
 
 @pytest.mark.slow
-def test_coverage_run_reaches_the_headless_outcome(tmp_path: Path) -> None:
+@pytest.mark.parametrize("poses", ["odom", "tf-namespaced", "tf-prefixed"])
+def test_coverage_run_reaches_the_headless_outcome(tmp_path: Path, poses: str) -> None:
+    """Odometry, or each robot's TF the nav2 way (drifting odometry, a localiser's map -> odom with
+    relocalisation jumps) in either multi-robot convention: the same outcome, and the bag checks exactly."""
     out = tmp_path / "run"
+    tf = ["--pose-source", "tf", "--tf-convention", poses.split("-")[1], "--duration", "32"] if poses != "odom" else []
+    domain = DOMAIN + {"odom": 0, "tf-namespaced": 35, "tf-prefixed": 36}[poses]
     # lockstep (the default): the simulator waits for each step's commands, so x4 is an upper bound on speed.
-    # The scenario's own 64 s: headless, every agent senses from 13 s on.
+    # The scenario's own 64 s (32 s from TF): headless, every agent senses from 13 s on; from TF at 15-16 s.
     proc = subprocess.run(
         [sys.executable, "-m", "coverage_controller.cli", "run", "paper_two_areas", "--real-time-factor", "4",
-         "--out", str(out), "--quiet", "--domain-id", str(DOMAIN)],
-        cwd=tmp_path, env=_env(DOMAIN), capture_output=True, text=True, timeout=900)
+         "--out", str(out), "--quiet", "--domain-id", str(domain), *tf],
+        cwd=tmp_path, env=_env(domain), capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stderr[-3000:]
     metrics = json.loads((out / "metrics.json").read_text())
     summary = {k: metrics[k] for k in ("all_sensing", "agents_per_target", "min_pairwise_distance_m",
@@ -67,9 +72,17 @@ def test_coverage_run_reaches_the_headless_outcome(tmp_path: Path) -> None:
                  "logs/sim_agents.log", "bag/metadata.yaml"):
         assert (out / name).is_file(), name
     with np.load(out / "run.npz") as z:
-        assert z["positions"].shape[1:] == (10, 2) and z["t"][-1] == pytest.approx(64.0, abs=0.06)
+        assert z["positions"].shape[1:] == (10, 2)
+        assert z["t"][-1] == pytest.approx(64.0 if poses == "odom" else 32.0, abs=0.06)
         assert len(z["snap_t"]) == 4
     assert "all_sensing" in json.loads(proc.stdout.strip().splitlines()[-1])
+    if poses != "odom":
+        log = (out / "logs" / "controller.log").read_text()
+        assert "relocalised" in log and "not following its commands" not in log, log[-3000:]
+        assert "farther from its last pose" not in log, log[-3000:]
+        check = subprocess.run([sys.executable, "-m", "coverage_controller.cli", "check", str(out / "bag")],
+                               cwd=tmp_path, env=_env(domain), capture_output=True, text=True, timeout=900)
+        assert check.returncode == 0 and "steps identical" in check.stdout, check.stdout[-3000:] + check.stderr
 
 
 @pytest.mark.slow
