@@ -54,8 +54,12 @@ def test_the_colcon_command_line_is_what_colcon_reads() -> None:
     unknown = sorted(options - known)
     assert not unknown, f"colcon build does not know {unknown}: it would read them as base paths"
     (base,) = re.findall(r'--base-paths ("[^"]*"(?: "[^"]*")*)', call)
-    assert base == '"$ROOT/msg_defs"', base
+    assert base == '"${BASE_PATHS[@]}"', base
+    # msg_defs/, and the fallback tf2_msgs where no other tf2_msgs is installed (docs/setup.md)
+    assert re.findall(r'BASE_PATHS(\+?=)\(("[^"]*")\)', text) == [("=", '"$ROOT/msg_defs"'),
+                                                                   ("+=", '"$ROOT/fallback_interfaces/tf2_msgs"')]
     listed = subprocess.run([str(VENV / "bin" / "colcon"), "--log-base", os.devnull, "list", "--names-only",
-                             "--base-paths", str(ROOT / "msg_defs")], capture_output=True, text=True, timeout=120,
-                            env=_clean_env())
-    assert listed.returncode == 0 and listed.stdout.split() == ["coverage_interfaces"], listed.stdout + listed.stderr
+                             "--base-paths", str(ROOT / "msg_defs"), str(ROOT / "fallback_interfaces" / "tf2_msgs")],
+                            capture_output=True, text=True, timeout=120, env=_clean_env())
+    assert listed.returncode == 0 and listed.stdout.split() == ["coverage_interfaces", "tf2_msgs"], (
+        listed.stdout + listed.stderr)
