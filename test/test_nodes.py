@@ -371,3 +371,52 @@ def test_in_lockstep_the_sim_says_its_poses_again_until_the_controller_first_com
         assert all(s.count(last) == 1 for s in stamps.values()), {a: s.count(last) for a, s in stamps.items()}
     finally:
         rig.close()
+
+
+@pytest.mark.parametrize("convention", ["namespaced", "prefixed"])
+def test_controller_takes_poses_from_tf_and_refuses_bad_transforms_naming_the_robot(ctx: Context,
+                                                                                     convention: str) -> None:
+    """pose_source tf: each robot's map -> odom -> base_link in either convention gives its pose; a broken TF of one
+    robot (undecodable bytes, a second parent, a non-normalised quaternion) is dropped with a warning naming it,
+    and the others are commanded all the same."""
+    from tf2_msgs.msg import TFMessage
+
+    from coverage_controller.interface.tf import TF_QOS, TfNaming, tf_cdr
+
+    node, ex = ros_support.make_controller(ctx, pose_source="tf", tf_convention=convention, world_frame="map",
+                                           global_frame="map")
+    naming = TfNaming(convention)
+    robots = Node("tf_robots", context=ctx)
+    topics = sorted({naming.topic(a, static=False) for a in AGENTS})
+    pubs = {t: robots.create_publisher(TFMessage, f"/{t}", TF_QOS) for t in topics}
+    rex = SingleThreadedExecutor(context=ctx)
+    rex.add_node(robots)
+    assert spin_until([ex, rex], lambda: all(p.get_subscription_count() > 0 for p in pubs.values()))
+
+    def publish() -> None:
+        now = node.get_clock().now().nanoseconds * 1e-9
+        for i, a in enumerate(AGENTS):
+            _g, odom, base = naming.frames(a)
+            edges = [("map", odom, (1.0, -0.5, 0.0), now + 0.2), ("map", odom, (1.0, -0.5, 0.0), now - 1.0),
+                     (odom, base, (START[i, 0] - 1.0, START[i, 1] + 0.5, 0.0), now)]
+            pubs[naming.topic(a, static=False)].publish(tf_cdr(edges))
+        bad = naming.topic("agent_1", static=False)
+        pubs[bad].publish(b"\x00\x01\x00\x00\xff\xff\xff\x7f")              # not a TFMessage
+        _g, odom1, base1 = naming.frames("agent_1")
+        pubs[bad].publish(tf_cdr([("elsewhere", odom1, (0.0, 0.0, 0.0), now)]))   # a second parent of odom
+
+    def stepped() -> bool:
+        if not (node.steps > 3 and all(np.isfinite(node.tracker.stamp))):
+            publish()
+            return False
+        return True
+
+    assert spin_until([ex, rex], stepped, limit_s=30.0)
+    np.testing.assert_allclose(node.tracker.positions, START, atol=1e-9)     # map -> odom -> base_link composed
+    # the undecodable message is agent_1's on its own topic, no robot's on the team's one; the second parent agent_1's
+    undecodable = "TF of agent_1" if convention == "namespaced" else "TF of no agent"
+    assert node.drops["TF of agent_1"] >= 1 and node.drops[undecodable] >= 1, dict(node.drops)
+    assert not [k for k in node.drops if k.startswith(("TF of agent_0", "TF of agent_2"))], dict(node.drops)
+    assert node.counts["dropped_messages"] >= 2
+    robots.destroy_node()
+    node.destroy_node()

@@ -27,6 +27,7 @@ PYTHON_KEYS = {
 }
 ROS_PACKAGES = {"rclpy", "rcl_interfaces", "builtin_interfaces", "std_msgs", "geometry_msgs", "nav_msgs",
                 "diagnostic_msgs", "visualization_msgs", "rosgraph_msgs", "ament_index_python", "coverage_interfaces",
+                "tf2_msgs",
                 "launch", "launch_ros"}
 #: needed by files, not imports: the XML launch file (launch_xml) and the `ros2 launch` verb (ros2launch)
 NOT_IMPORTED = {"launch_xml": "launch/coverage.launch.xml", "ros2launch": "launch/coverage.launch.py"}
