@@ -94,7 +94,7 @@ def test_a_bag_of_tf_written_by_rosbags_gives_the_poses_in_both_conventions(tmp_
         naming = TfNaming(convention)
         with Writer(path, version=8) as w:
             conns = {}
-            for topic, static in naming.sources(agents):
+            for topic, _static in naming.sources(agents):
                 conns[topic] = w.add_connection(f"/{topic}", TF_MSGTYPE, typestore=STORE)
             for k in range(5):
                 for j, a in enumerate(agents):
