@@ -27,6 +27,7 @@ PYTHON_KEYS = {
 }
 ROS_PACKAGES = {"rclpy", "rcl_interfaces", "builtin_interfaces", "std_msgs", "geometry_msgs", "nav_msgs",
                 "diagnostic_msgs", "visualization_msgs", "rosgraph_msgs", "ament_index_python", "coverage_interfaces",
+                "tf2_msgs",
                 "launch", "launch_ros"}
 #: the pip distribution of an import whose name differs (requirements.txt pins the distribution)
 DISTRIBUTIONS = {"mujoco": "mujoco-core"}

@@ -209,6 +209,11 @@ class PeerChecks:
         headless run, a simulator); the controller node sets 0.5 m/s^2 and
         0.15 s on the wall clock, the slowest base and the longest latency
         the issue measured (docs/faults.md).  Declared dynamics replace them.
+    relocalisation_window : float
+        Seconds over which an agent's relocalisations (moves of the localiser's ``map -> odom``,
+        poses from TF) widen its safety radius: by the net move of that frame over them, since the
+        localiser was wrong by about that much and may be again (5 s: several times the second a
+        lost localiser of the simulator takes to relocalise).
     """
 
     pose_jump_tolerance: float = 0.3
@@ -220,10 +225,11 @@ class PeerChecks:
     min_speed_ratio: float = 0.2
     assumed_accel: float = math.inf
     assumed_latency: float = 0.0
+    relocalisation_window: float = 5.0
 
     def __post_init__(self) -> None:
         for name in ("pose_jump_tolerance", "follow_tolerance", "detection_tolerance", "consistent_after",
-                     "evade_horizon", "assumed_latency"):
+                     "evade_horizon", "assumed_latency", "relocalisation_window"):
             non_negative(getattr(self, name), name)
         finite_positive(self.follow_window, "follow_window")
         require(isinstance(self.min_speed_ratio, (int, float)) and 0.0 <= self.min_speed_ratio <= 1.0,
@@ -369,6 +375,7 @@ class PeerMonitor:
         # command history: times (K,), commands (K, N, 2) (world frame, or body (v, l w): body_frame)
         self._t = np.zeros(0)
         self._u = np.zeros((0, n, 2))
+        self._frame: list[tuple[float, float, float] | None] = [None] * n   # the localiser's frame (reframe)
 
     @property
     def body(self) -> np.ndarray:
@@ -428,6 +435,7 @@ class PeerMonitor:
         """The clock went back: the next pose of every agent starts its stream afresh (old times are meaningless)."""
         n = self.n
         self._rebased = [True] * n
+        self._frame = [None] * n
         self._ct = [-math.inf] * n
         self._jt = [-math.inf] * n
         self._eval_t[:] = -np.inf
@@ -442,6 +450,33 @@ class PeerMonitor:
         self.lag_peak[:] = 0.0
         self._behind[:] = 0.0
         self._t, self._u = self._t[:0], self._u[:0]
+
+    def reframe(self, agent: int, frame: tuple[float, float, float]) -> float:
+        """The agent's poses are now given through the localiser's frame ``frame`` (``(x, y, yaw)`` of its odometry
+        frame in the global one, :func:`~.transforms.locate`): what the monitor holds of the agent in the
+        previous frame (its last pose, the stream it checks, the point of its residual) is moved with the frame,
+        so that a relocalisation is no motion of the agent's.  Returns how far (m) it moved the last pose.
+        """
+        old, self._frame[agent] = self._frame[agent], frame
+        if old is None or old == frame or self._bt[agent] == -math.inf:
+            return 0.0
+        # p' = F_new * F_old^-1 * p, planar
+        c0, s0 = math.cos(old[2]), math.sin(old[2])
+        c1, s1 = math.cos(frame[2]), math.sin(frame[2])
+
+        def move(x: float, y: float) -> tuple[float, float]:
+            dx, dy = x - old[0], y - old[1]
+            ox, oy = c0 * dx + s0 * dy, -s0 * dx + c0 * dy        # in the odometry frame
+            return frame[0] + c1 * ox - s1 * oy, frame[1] + s1 * ox + c1 * oy
+
+        bx, by = self._bx[agent], self._by[agent]
+        self._bx[agent], self._by[agent] = move(bx, by)
+        self._px[agent], self._py[agent] = move(self._px[agent], self._py[agent])
+        if self._ct[agent] > -math.inf:
+            self._cx[agent], self._cy[agent] = move(self._cx[agent], self._cy[agent])
+        if np.isfinite(self._eval_t[agent]):
+            self._eval[agent] = move(float(self._eval[agent, 0]), float(self._eval[agent, 1]))
+        return math.hypot(self._bx[agent] - bx, self._by[agent] - by)
 
     # ------------------------------------------------------------------ commands
 
