@@ -34,6 +34,7 @@
   <exec_depend>python3-shapely</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-pil</exec_depend>
   <exec_depend>python3-rosbags-pip</exec_depend>
   <!-- No rosdep key exists for these (rosdistro has none; a key that does not resolve would make
        `rosdep install` fail for the whole workspace), so they are not declared here: install them with
@@ -42,7 +43,6 @@
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>
-  <test_depend>python3-pil</test_depend>
   <test_depend>mcap-ros2-support</test_depend>
 
   <export>
