@@ -1,0 +1,219 @@
+"""The geodesic partition: every free cell to the agent with the shortest free path to it.
+
+On a map with walls a Euclidean Voronoi cell reaches through a wall into the
+next room.  Here the distance is the length of the shortest path through free
+space, on the raster's cells: 8-connected, a diagonal step only where both
+cells beside it are passable too (a path never squeezes between two solid
+cells touching at a corner), edge lengths ``h`` and ``h sqrt(2)``.  One
+multi-source Dijkstra (:func:`.grid_kernels.multi_source_distances`) gives
+each cell its distance to the nearest agent and that agent: a distance, down which an agent reads the way to its goal.
+
+Two sets of cells:
+
+- **free**: the cells that count for coverage (their centre is in free space);
+- **passable**: free cells at least ``clearance`` from every obstacle (a
+  robot's centre can be there).  The graph is over these, so no path hugs a
+  wall closer than a robot can.  A free cell nearer a wall than that belongs
+  to the agent of the passable cell nearest to it.
+
+Chosen over fast marching (scikit-fmm): one Dijkstra gives the owner of each
+cell directly, where fast marching gives a distance from one front (the owners
+would need one run per agent).  Compiled with numba, as a bucket queue: scipy's
+``csgraph.dijkstra`` is 4 to 5 times slower on the benchmark maps
+(:mod:`.grid_kernels`).  The 8-neighbour distance over-estimates the Euclidean one by at
+most 8 % (1.082 in the worst direction), the same for every agent, so the
+partition's boundaries are those of the true geodesic one to within that.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+
+from .grid import Raster
+from .grid_kernels import multi_source_distances, spread_to_anchors, walk_back
+from .world_map import WorldMap
+
+__all__ = ["GeodesicCells", "GeodesicPartition", "free_and_passable"]
+
+
+def free_and_passable(world: WorldMap, raster: Raster, clearance: float) -> tuple[np.ndarray, np.ndarray]:
+    """Which cells of ``raster`` are free, and which are passable (``clearance`` from every obstacle).
+
+    A raster cell is free when its centre lies in the workspace and in a free
+    map cell; passable when, besides, the map's lower bound of the clearance
+    at the centre's map cell, less half that cell's diagonal (the centre may
+    lie anywhere in it), is at least ``clearance``.
+
+    Parameters
+    ----------
+    world : WorldMap
+    raster : Raster
+    clearance : float
+        Metres (>= 0).
+
+    Returns
+    -------
+    free, passable : (ny, nx) bool
+    """
+    ny, nx = raster.shape
+    gx, gy = np.meshgrid(raster.xs, raster.ys)
+    pts = np.column_stack([gx.ravel(), gy.ravel()])
+    iy, ix, on = world.cell_of(pts)
+    free = (on & world.free[iy, ix]).reshape(ny, nx) & raster.inside
+    lower = world.clearance[iy, ix] - math.sqrt(0.5) * world.resolution
+    passable = free & (lower.reshape(ny, nx) >= clearance)
+    return free, passable
+
+
+@dataclass(frozen=True)
+class GeodesicCells:
+    """One step's partition.
+
+    Attributes
+    ----------
+    owner : (ny * nx,) int
+        The agent each raster cell belongs to; -1 for a cell that is not free or that no agent can reach.
+    distance : (ny * nx,) float
+        Length (m) of the shortest free path from the owner to the cell (to its passable anchor for a cell
+        in a wall's band); inf where ``owner`` is -1.
+    field : (ny * nx,) float
+        The distances on the passable cells alone (inf elsewhere): what paths descend.
+    """
+
+    owner: np.ndarray
+    distance: np.ndarray
+    field: np.ndarray
+
+
+class GeodesicPartition:
+    """The free cells of a raster as a graph, and its multi-source shortest paths.
+
+    Parameters
+    ----------
+    raster : Raster
+    free, passable : (ny, nx) bool
+        :func:`free_and_passable`; ``passable`` within ``free``.
+    """
+
+    def __init__(self, *, raster: Raster, free: np.ndarray, passable: np.ndarray) -> None:
+        self.raster = raster
+        self.free = np.asarray(free, dtype=bool)
+        self.passable = np.asarray(passable, dtype=bool) & self.free
+        ny, nx = raster.shape
+        if self.free.shape != (ny, nx):
+            raise ValueError(f"free must be {(ny, nx)}, got {self.free.shape}")
+        self._cells = np.flatnonzero(self.passable.ravel())
+        # every cell's anchor: the nearest passable cell (itself when passable); -1 when there is none
+        self._any = np.full(ny * nx, -1, dtype=np.intp)
+        if len(self._cells):
+            iy, ix = ndimage.distance_transform_edt(~self.passable, return_distances=False, return_indices=True)
+            self._any = (np.asarray(iy) * nx + np.asarray(ix)).ravel().astype(np.intp)
+        self._anchor = np.where(self.free.ravel(), self._any, -1).astype(np.int64)   # the free cells' anchors
+        # compile the kernels now (or load them from numba's cache), not in the first step
+        field, origin = multi_source_distances(self.passable, np.zeros(0, dtype=np.int64), raster.resolution)
+        spread_to_anchors(field, origin, self._anchor, np.zeros(0, dtype=np.int64))
+
+    @property
+    def n_passable(self) -> int:
+        return len(self._cells)
+
+    def source_cells(self, sites: np.ndarray) -> np.ndarray:
+        """(N,) int: the cell each site starts from (its own cell, or the nearest passable one)."""
+        return self._any[self.raster.index_of(np.asarray(sites, dtype=float).reshape(-1, 2))]
+
+    def cells(self, sites: np.ndarray, *, active: np.ndarray | None = None) -> GeodesicCells:
+        """The geodesic partition of the raster among ``sites``.
+
+        Parameters
+        ----------
+        sites : (N, 2) float
+            Agent positions (finite).
+        active : (N,) bool, optional
+            Agents that own cells (default all).
+
+        Returns
+        -------
+        GeodesicCells
+        """
+        s = np.asarray(sites, dtype=float).reshape(-1, 2)
+        n = len(s)
+        use = np.ones(n, dtype=bool) if active is None else np.asarray(active, dtype=bool)
+        agents = np.flatnonzero(use)
+        if len(agents) == 0 or len(self._cells) == 0:
+            total = self.raster.shape[0] * self.raster.shape[1]
+            return GeodesicCells(np.full(total, -1, dtype=np.int64), np.full(total, np.inf), np.full(total, np.inf))
+        src = self.source_cells(s[agents]).astype(np.int64)
+        field, origin = multi_source_distances(self.passable, src, self.raster.resolution)
+        # an agent that shares its cell with an earlier one owns nothing
+        owner, distance = spread_to_anchors(field, origin, self._anchor, agents.astype(np.int64))
+        return GeodesicCells(owner, distance, field)
+
+    def waypoints(self, parts: GeodesicCells, sites: np.ndarray, goals: np.ndarray, *,
+                  lookahead: float) -> np.ndarray:
+        """Where each agent heads for its goal: the point of its shortest path ``lookahead`` metres along.
+
+        The path is the path tree's, from the goal's cell back to the agent;
+        a goal nearer than ``lookahead`` along the path is returned as it is,
+        and so is a goal whose cell the agent does not own (no path of its).
+
+        Parameters
+        ----------
+        parts : GeodesicCells
+            This step's partition of the same sites.
+        sites, goals : (N, 2) float
+        lookahead : float
+            Metres (> 0).
+
+        Returns
+        -------
+        (N, 2) float, a new array.
+        """
+        s = np.asarray(sites, dtype=float).reshape(-1, 2)
+        out = np.array(goals, dtype=float).reshape(-1, 2)
+        ok = np.flatnonzero(np.all(np.isfinite(s), axis=1) & np.all(np.isfinite(out), axis=1))
+        if len(ok) == 0 or len(self._cells) == 0:
+            return out
+        gcell = self.raster.index_of(out[ok])
+        mine = parts.owner[gcell] == ok
+        ok, gcell = ok[mine], gcell[mine]
+        node = self._anchor[gcell]
+        start = parts.field[node]
+        src_dist = parts.field[self.source_cells(s[ok])]
+        far = start - src_dist > lookahead
+        ok, node = ok[far], node[far]
+        if len(ok):
+            end = walk_back(parts.field, self.passable, node.astype(np.int64), src_dist[far] + lookahead)
+            out[ok] = self.raster.centres(end)
+        return out
+
+    def own_nearest(self, parts: GeodesicCells, agents: np.ndarray, points: np.ndarray) -> np.ndarray:
+        """Each point moved to the nearest passable cell centre that ``agents[k]`` owns (as it is when it is in
+        one already; as it is when the agent owns none).
+
+        Parameters
+        ----------
+        parts : GeodesicCells
+        agents : (K,) int
+        points : (K, 2) float
+
+        Returns
+        -------
+        (K, 2) float, a new array.
+        """
+        p = np.array(points, dtype=float).reshape(-1, 2)
+        ag = np.asarray(agents, dtype=np.intp)
+        fin = np.all(np.isfinite(p), axis=1)
+        cell = self.raster.index_of(np.where(fin[:, None], p, 0.0))
+        inside = fin & self.passable.ravel()[cell] & (parts.owner[cell] == ag)
+        for k in np.flatnonzero(fin & ~inside):
+            own = self._cells[parts.owner[self._cells] == ag[k]]
+            if len(own) == 0:
+                continue
+            c = self.raster.centres(own)
+            p[k] = c[np.argmin(((c - p[k]) ** 2).sum(axis=1))]
+        return p
+
