@@ -58,6 +58,7 @@ import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
 from .config import CBFConfig, workspace_barrier
+from .obstacle_barrier import ObstacleBarrier
 from .workspace import Workspace
 
 __all__ = ["CBFFilter", "CBFResult", "pairs_within", "project_polygons", "status_name"]
@@ -356,11 +357,13 @@ class CBFFilter:
     extra_rows : int
         Further linear rows per agent whose values change every step, given
         to :meth:`filter` (a unicycle's turn-rate limit: 2).
+    obstacles : ObstacleBarrier, optional
+        A map's obstacles: each agent gets its rows (:mod:`.obstacle_barrier`).
     """
 
     def __init__(self, *, n_agents: int, d_min: float, gamma: float, max_speed: float, period: float,
                  workspace: Sequence[Sequence[float]], settings: CBFConfig, prune: bool = True,
-                 extra_rows: int = 0) -> None:
+                 extra_rows: int = 0, obstacles: ObstacleBarrier | None = None) -> None:
         if gamma * period > 1.0 + 1e-12:
             raise ValueError(f"gamma * period must be <= 1, got {gamma * period:g}")
         self.n = int(n_agents)
@@ -386,6 +389,7 @@ class CBFFilter:
         normals /= np.linalg.norm(normals, axis=1, keepdims=True)
         self._edge_n = normals if self.barrier == "edges" else np.zeros((0, 2))
         self._edge_b = np.einsum("ij,ij->i", normals, ws) if self.barrier == "edges" else np.zeros(0)
+        self.obstacles = obstacles
         self.decompose = bool(settings.decompose)
         self._solver: osqp.OSQP | None = None        # the last OSQP problem solved (a new one every step)
         self._u: np.ndarray | None = None            # last step's accepted command, for warm_start
@@ -436,6 +440,11 @@ class CBFFilter:
             seg_a, seg_b = self._segment_rows(pos, fix, tol)
             parts_a.append(seg_a)
             parts_b.append(seg_b)
+        if self.obstacles is not None:
+            obs_a, obs_b = self.obstacles.rows(pos, fixed=fix, gamma=self.gamma, max_speed=self.vmax,
+                                               v_in=self.v_in, tol=tol)
+            parts_a.append(obs_a)
+            parts_b.append(obs_b)
         if self.extra_rows:
             assert extra_dirs is not None and extra_bounds is not None
             parts_a.append(extra_dirs)
