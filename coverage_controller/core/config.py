@@ -21,6 +21,7 @@ from .checks import finite_positive as _finite_positive
 from .checks import require as _check
 from .errors import ConfigError, ScenarioError
 from .workspace import Workspace, is_convex
+from .world_map import MapSettings
 
 __all__ = [
     "AgentsConfig",
@@ -380,6 +381,17 @@ class ScenarioConfig:
     agents: AgentsConfig
     controller: ControllerConfig
     simulation: SimulationConfig
+    #: ``map``: a map_server YAML (as written, relative to the scenario's folder); "" for none
+    map_file: str = ""
+    #: ``obstacles``: polygons inside the workspace (holes), counter-clockwise
+    obstacles: tuple[tuple[tuple[float, float], ...], ...] = ()
+    #: the ``map`` section's settings (:class:`~.world_map.MapSettings`)
+    map_settings: MapSettings = field(default_factory=MapSettings)
+
+    @property
+    def has_walls(self) -> bool:
+        """Whether the scenario has a map or obstacles."""
+        return bool(self.map_file or self.obstacles)
 
     def with_overrides(self, *, duration: float | None = None, seed: int | None = None) -> ScenarioConfig:
         """Copy with the command-line overrides applied (validated)."""
@@ -575,7 +587,8 @@ def controller_from_mapping(
     )
 
 
-_TOP_KEYS = ("name", "workspace", "targets", "agents", "controller", "simulation", "description")
+_TOP_KEYS = ("name", "workspace", "targets", "agents", "controller", "simulation", "description", "map",
+             "obstacles")
 
 
 def scenario_from_mapping(data: Any, *, default_name: str = "scenario") -> ScenarioConfig:
@@ -656,8 +669,31 @@ def scenario_from_mapping(data: Any, *, default_name: str = "scenario") -> Scena
     for i, t in enumerate(simulation.snapshot_times):
         _check(0 <= t, f"simulation.snapshot_times[{i}]", "must be >= 0", ScenarioError)
     _finite_positive_s(simulation.position_noise, "simulation.position_noise", allow_zero=True)
+    map_file, map_settings = _map_section(data.get("map"))
+    obstacles_raw = data.get("obstacles", [])
+    _check(isinstance(obstacles_raw, list), "obstacles", "must be a list of polygons", ScenarioError)
+    obstacles = tuple(ccw(_check_polygon(o, f"obstacles[{i}]")) for i, o in enumerate(obstacles_raw))
     return ScenarioConfig(name=name, workspace=workspace, targets=tuple(targets), agents=agents,
-                          controller=controller, simulation=simulation)
+                          controller=controller, simulation=simulation, map_file=map_file, obstacles=obstacles,
+                          map_settings=map_settings)
+
+
+def _check_polygon(raw: Any, key: str) -> Any:
+    _polygon(raw, key, ScenarioError)
+    return raw
+
+
+def _map_section(raw: Any) -> tuple[str, MapSettings]:
+    """The ``map`` key: a file name, or a mapping with ``file`` (optional) and :class:`MapSettings` keys."""
+    if raw is None:
+        return "", MapSettings()
+    if isinstance(raw, str):
+        _check(raw != "", "map", "must be a map_server YAML file name or a mapping", ScenarioError)
+        return raw, MapSettings()
+    section = dict(_section(raw, "map"))
+    file = section.pop("file", "")
+    _check(isinstance(file, str), "map.file", f"must be a file name, got {file!r}", ScenarioError)
+    return file, _build(MapSettings, section, "map")
 
 
 def _finite_positive_s(value: float, key: str, *, allow_zero: bool = False) -> None:

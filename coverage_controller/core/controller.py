@@ -39,6 +39,7 @@ from .errors import ConfigError, StateError
 from .geometry import min_pairwise_distance
 from .grid import Raster
 from .partition import labels_at, raster_labels
+from .walls import Walls
 from .workspace import Workspace
 
 __all__ = ["CoverageController", "StepDiagnostics", "MODES"]
@@ -148,15 +149,25 @@ class CoverageController:
     extra_rows : int
         Linear rows per agent given to every :meth:`step` as ``agent_rows``
         (a unicycle's turn-rate limit, :func:`~.robot_model.turn_rate_rows`: 2).
+    walls : Walls, optional
+        A map's obstacles (:mod:`.walls`): free-space rasters, geodesic cells,
+        goals routed along free paths, the obstacle barrier.  None: no map, the
+        workspace polygon alone (as before).
     """
 
-    def __init__(self, config: ControllerConfig, *, extra_rows: int = 0) -> None:
+    def __init__(self, config: ControllerConfig, *, extra_rows: int = 0, walls: Walls | None = None) -> None:
         self.config = config
         self.extra_rows = int(extra_rows)
         self.n = config.n_agents
         self.workspace = Workspace(config.workspace)
+        self.walls = walls
         self.fine = Raster.over(config.workspace, config.grid_resolution)
         self.coarse = Raster.over(config.workspace, config.exploration.resolution)
+        if walls is not None:
+            self.fine = walls.free_raster(self.fine)
+            self.coarse = walls.free_raster(self.coarse)
+            self._geo_fine = walls.partition(self.fine)
+            self._geo_coarse = walls.partition(self.coarse)
         self.map = DetectedMap(self.fine, self.coarse, min_shift=config.report_min_shift)
         self.cbf = self._make_cbf(config)
         self.rho = np.zeros(self.n, dtype=bool)
@@ -178,7 +189,8 @@ class CoverageController:
     def _make_cbf(self, config: ControllerConfig) -> CBFFilter:
         return CBFFilter(n_agents=self.n, d_min=config.d_min, gamma=config.gamma, max_speed=config.max_speed,
                          period=config.period, workspace=config.workspace, settings=config.cbf,
-                         extra_rows=self.extra_rows)
+                         extra_rows=self.extra_rows,
+                         obstacles=self.walls.barrier if self.walls is not None else None)
 
     @property
     def seats(self) -> np.ndarray:
@@ -348,7 +360,13 @@ class CoverageController:
                 self.fine, d_flat, means=np.where(rho[:, None], centres, 0.0), rho=rho,
                 weights=cfg.density.weight, sigmas=sig, cutoff=cfg.density.cutoff)
             marks.append(time.perf_counter())
-            owner = labels_at(self.fine, d_flat, pos, block=cfg.partition_block)
+            if self.walls is None:
+                owner = labels_at(self.fine, d_flat, pos, block=cfg.partition_block)
+            else:
+                # geodesic cells; a detected cell no agent can reach weighs nothing
+                owner = self._geo_fine.cells(pos).owner[d_flat]
+                phi = np.where(owner >= 0, phi, 0.0)
+                owner = np.maximum(owner, 0)
         else:
             phi = np.zeros(0)
             owner = np.zeros(0, dtype=np.intp)
@@ -400,7 +418,9 @@ class CoverageController:
             has = assign >= 0
             nearest_cells = self.fine.index_of(near[np.arange(n), np.maximum(assign, 0)])
             self._prev_cell[idx[has]] = nearest_cells[has]
-        if cfg.route_goals and not self.workspace.convex:
+        if self.walls is not None:
+            goal = self._along_free_paths(pos, goal)
+        elif cfg.route_goals and not self.workspace.convex:
             goal = self.workspace.route(pos, goal, cfg.goal_clearance)
         goal_all[idx] = goal
         mode_all[idx] = mode
@@ -470,6 +490,21 @@ class CoverageController:
             min_distance=min_pairwise_distance(pos_all[present]), step_time_s=time.perf_counter() - t0, held=held,
         )
         return u, diag
+
+    def _along_free_paths(self, pos: np.ndarray, goals: np.ndarray) -> np.ndarray:
+        """Where each agent heads on a map: its goal moved into its own geodesic cell (a passable cell), then
+        the point ``lookahead`` metres along its shortest free path to it."""
+        assert self.walls is not None
+        geo = self._geo_fine
+        parts = geo.cells(pos)
+        goals = geo.own_nearest(parts, np.arange(len(pos)), goals)
+        return geo.waypoints(parts, pos, goals, lookahead=self.walls.settings.lookahead)
+
+    def _explorer_owner(self, epos: np.ndarray) -> np.ndarray:
+        """(C,) int: the explorer owning each coarse workspace cell (geodesic on a map, -1: none reaches it)."""
+        if self.walls is None:
+            return raster_labels(self.coarse, epos).ravel()[self._coarse_idx]
+        return self._geo_coarse.cells(epos).owner[self._coarse_idx]
 
     def _inside(self, goals: np.ndarray) -> np.ndarray:
         """Goals brought into a non-convex workspace (``goal_clearance`` inside); as they are in a convex one.
@@ -573,9 +608,12 @@ class CoverageController:
         r = self.config.sensor_radius
         unexplored = ~self.map.explored.ravel()[self._coarse_idx]
         epos = pos[explorers]
-        owner = raster_labels(self.coarse, epos).ravel()[self._coarse_idx]
+        owner = self._explorer_owner(epos)
+        reach = owner >= 0                           # all of them without a map
+        unexplored &= reach
         if not unexplored.any():
-            mom = cell_moments(self._coarse_pts, np.ones(len(owner)), owner, epos, cell_area=self.coarse.cell_area)
+            mom = cell_moments(self._coarse_pts[reach], np.ones(int(reach.sum())), owner[reach], epos,
+                               cell_area=self.coarse.cell_area)
             goal[explorers] = self._inside(mom.centroid)
             mode[explorers] = _SPREAD
             return

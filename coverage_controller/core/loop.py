@@ -27,6 +27,7 @@ from .detected import SensorReport
 from .errors import ConfigError, StateError
 from .health import UNCONTROLLED_REACTION_S, AgentTracker, PeerChecks, PeerMonitor, PoseCheck, TrackState
 from .robot_model import RobotModel
+from .walls import Walls
 
 __all__ = ["ControlLoop", "LoopStep", "PoseVerdict", "RefusedReport", "StampPolicy"]
 
@@ -189,6 +190,8 @@ class ControlLoop:
         Seconds (stamp policy).
     checks : PeerChecks, optional
         The tolerances of the peer checks (default :class:`PeerChecks`).
+    walls : Walls, optional
+        A map's obstacles, for the controller (:mod:`.walls`); None: no map.
 
     Attributes
     ----------
@@ -204,9 +207,10 @@ class ControlLoop:
     """
 
     def __init__(self, config: ControllerConfig, *, robot: RobotModel | None = None, sim_time: bool = True,
-                 future_stamp_tolerance: float = 0.1, checks: PeerChecks | None = None) -> None:
+                 future_stamp_tolerance: float = 0.1, checks: PeerChecks | None = None,
+                 walls: Walls | None = None) -> None:
         self.robot = robot if robot is not None else RobotModel()
-        self.controller = CoverageController(config, extra_rows=self.robot.extra_rows)
+        self.controller = CoverageController(config, extra_rows=self.robot.extra_rows, walls=walls)
         self.n = config.n_agents
         self.tracker = AgentTracker(self.n, stale_timeout=config.stale_timeout,
                                     dropout_timeout=config.dropout_timeout, max_speed=config.max_speed)

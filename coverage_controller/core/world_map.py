@@ -28,11 +28,12 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+import shapely
 from scipy import ndimage
 
-from .errors import CoverageError
+from .errors import ConfigError, CoverageError
 
-__all__ = ["MapError", "WorldMap"]
+__all__ = ["MapError", "MapSettings", "WorldMap", "rasterise_obstacles"]
 
 
 class MapError(CoverageError, ValueError):
@@ -305,3 +306,83 @@ def _boundary_segments(free: np.ndarray, origin: np.ndarray, h: float) -> tuple[
     a.setflags(write=False)
     b.setflags(write=False)
     return a, b
+
+
+@dataclass(frozen=True)
+class MapSettings:
+    """How the controller treats a map (the scenario's ``map`` section).
+
+    Attributes
+    ----------
+    obstacle_margin : float
+        Metres every robot's centre keeps from every obstacle: the body radius plus a guard.  0.15 m: the
+        radius of a small differential-drive base (0.1 m) with 5 cm to spare.
+    lookahead : float
+        Metres along its shortest path an agent heads for, when its goal is farther.
+    free_max : int
+        Largest OccupancyGrid value that is free (0: only cells a map calls free).
+    unknown_free : bool
+        Unknown cells (-1) are traversable (default not).
+    resolution : float
+        Cell side (m) of the map rasterised from a scenario's obstacle polygons.
+    """
+
+    obstacle_margin: float = 0.15
+    lookahead: float = 1.0
+    free_max: int = 0
+    unknown_free: bool = False
+    resolution: float = 0.05
+
+    def __post_init__(self) -> None:
+        for key in ("obstacle_margin", "lookahead", "resolution"):
+            v = getattr(self, key)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+                raise ConfigError(key, f"must be a positive finite number, got {v!r}")
+        if isinstance(self.free_max, bool) or not isinstance(self.free_max, int) or not 0 <= self.free_max <= 100:
+            raise ConfigError("free_max", f"must be an integer in 0..100, got {self.free_max!r}")
+        if not isinstance(self.unknown_free, bool):
+            raise ConfigError("unknown_free", f"must be true or false, got {self.unknown_free!r}")
+
+
+def rasterise_obstacles(*, workspace: Sequence[Sequence[float]], obstacles: Sequence[Sequence[Sequence[float]]],
+                        resolution: float) -> WorldMap:
+    """A map of a workspace polygon with polygonal obstacles (holes).
+
+    A cell is free when its square lies in the workspace and meets no
+    obstacle (a cell an obstacle only touches is solid: the map errs on the
+    side of the wall).
+
+    Parameters
+    ----------
+    workspace : (V, 2) float
+    obstacles : sequence of (K, 2) float
+    resolution : float
+        Cell side (m).
+
+    Raises
+    ------
+    MapError
+        A resolution that cannot be used, an obstacle that is not a valid polygon, no free cell.
+    """
+    res = float(resolution)
+    if not math.isfinite(res) or res <= 0.0:
+        raise MapError(f"map: resolution must be a positive finite number of metres, got {resolution!r}")
+    ws = shapely.Polygon(workspace)
+    holes = []
+    for i, ob in enumerate(obstacles):
+        poly = shapely.Polygon(ob)
+        if not poly.is_valid or poly.area <= 0.0:
+            raise MapError(f"obstacles[{i}]: not a valid polygon with an area")
+        holes.append(poly)
+    x0, y0, x1, y1 = ws.bounds
+    nx = max(1, int(math.ceil((x1 - x0) / res - 1e-9)))
+    ny = max(1, int(math.ceil((y1 - y0) / res - 1e-9)))
+    gx, gy = np.meshgrid(x0 + np.arange(nx) * res, y0 + np.arange(ny) * res)
+    boxes = shapely.box(gx.ravel(), gy.ravel(), gx.ravel() + res, gy.ravel() + res)
+    free = shapely.covers(ws, boxes)
+    if holes:
+        blocked = shapely.union_all(holes)
+        shapely.prepare(blocked)
+        free &= ~shapely.intersects(blocked, boxes)
+    values = np.where(free, 0, 100).astype(np.int8)
+    return WorldMap.from_occupancy(values, width=nx, height=ny, resolution=res, origin=(x0, y0))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from importlib import resources
 from pathlib import Path
 
@@ -56,7 +57,14 @@ def parse_scenario(text: str, *, source: str = "<string>", default_name: str = "
 
 
 def load_scenario(name_or_path: str | Path) -> ScenarioConfig:
-    """Load and validate a scenario by built-in name or YAML path."""
+    """Load and validate a scenario by built-in name or YAML path.
+
+    A relative ``map`` file is taken from the scenario's folder (a built-in's: the package's scenarios).
+    """
     text, source = scenario_text(name_or_path)
     stem = Path(str(name_or_path)).stem
-    return parse_scenario(text, source=source, default_name=stem)
+    scenario = parse_scenario(text, source=source, default_name=stem)
+    if scenario.map_file and not Path(scenario.map_file).is_absolute():
+        base = Path(str(resources.files(__name__))) if source.startswith("builtin:") else Path(source).parent
+        scenario = replace(scenario, map_file=str(base / scenario.map_file))
+    return scenario

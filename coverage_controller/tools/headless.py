@@ -16,6 +16,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from sim_agents.walls import WallMonitor
 from sim_agents.world import World
 
 from ..core.config import ScenarioConfig
@@ -24,6 +25,7 @@ from ..core.detected import SensorReport
 from ..core.geometry import min_pairwise_distance
 from ..core.loop import ControlLoop, LoopStep
 from ..results import RunData, Snapshot
+from .map_scenario import scenario_walls
 
 __all__ = ["Fault", "StepRecord", "run_headless"]
 
@@ -134,7 +136,11 @@ def run_headless(scenario: ScenarioConfig, *, scenario_text: str = "",
     sim = scenario.simulation
     # a headless run is deterministic: no wall-clock time limit on the QP (live nodes keep theirs)
     ctl_cfg = replace(scenario.controller, cbf=replace(scenario.controller.cbf, time_limit_fraction=0.0))
-    loop = ControlLoop(ctl_cfg)
+    walls = scenario_walls(scenario)
+    loop = ControlLoop(ctl_cfg, walls=walls)
+    # a robot's body: the margin the controller keeps, less its guard (MapSettings.obstacle_margin's 5 cm)
+    monitor = (WallMonitor(walls.world, body_radius=max(walls.settings.obstacle_margin - 0.05, 0.0))
+               if walls is not None else None)
     world = World(targets=scenario.targets, positions=np.array(scenario.agents.positions),
                   sensor_radius=scenario.agents.sensor_radius, max_speed=scenario.agents.max_speed,
                   seed=sim.seed, position_noise=sim.position_noise)
@@ -194,6 +200,8 @@ def run_headless(scenario: ScenarioConfig, *, scenario_text: str = "",
                 on_step(StepRecord(step=out, positions=delivered, truth=world.positions.copy(),
                                    truth_yaws=world.yaws.copy()))
         sensing = world.sensing()
+        if monitor is not None:
+            monitor.observe(world.positions)
         ts.append(t)
         pos_log.append(world.positions.copy())
         cmd_log.append(u.copy())
@@ -223,5 +231,7 @@ def run_headless(scenario: ScenarioConfig, *, scenario_text: str = "",
         snapshots=snapshots,
         extra={"non_finite_commands": non_finite, "dropped_poses": dropped,
                "killed": np.flatnonzero(dead).tolist(), "held_agent_steps": held,
-               "step_errors": int(loop.counts["step_errors"])},
+               "step_errors": int(loop.counts["step_errors"]),
+               **({"wall_collisions": monitor.collisions, "min_wall_clearance": monitor.min_clearance}
+                  if monitor is not None else {})},
     )

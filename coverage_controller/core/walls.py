@@ -1,0 +1,50 @@
+"""A map's walls as the controller uses them: free rasters, geodesic partitions, the obstacle barrier.
+
+With no map the controller is what it was (the paper's runs bit for bit).  With
+one (:class:`Walls`):
+
+- the rasters count only free space: a cell whose centre is solid is no part
+  of the workspace, so neither density nor exploration ever lies in a wall;
+- the partition is geodesic (:mod:`.geodesic`): on the fine raster for the
+  detected region, on the coarse one for the explorers;
+- every goal is moved into its agent's own geodesic cell, at a passable cell
+  (``obstacle_margin`` from the walls), and the agent heads along its shortest
+  free path, ``lookahead`` metres ahead (:meth:`.geodesic.GeodesicPartition.waypoints`);
+- the CBF-QP gets the obstacle rows (:mod:`.obstacle_barrier`).
+"""
+
+from __future__ import annotations
+
+from .geodesic import GeodesicPartition, free_and_passable
+from .grid import Raster
+from .obstacle_barrier import ObstacleBarrier
+from .world_map import MapSettings, WorldMap
+
+__all__ = ["MapSettings", "Walls"]
+
+
+class Walls:
+    """A map and its settings, and what the controller derives from them.
+
+    Parameters
+    ----------
+    world : WorldMap
+    settings : MapSettings
+    """
+
+    def __init__(self, world: WorldMap, settings: MapSettings | None = None) -> None:
+        self.world = world
+        self.settings = settings if settings is not None else MapSettings()
+        self.barrier = ObstacleBarrier(world, margin=self.settings.obstacle_margin)
+
+    def free_raster(self, raster: Raster) -> Raster:
+        """``raster`` with only the cells whose centre is in free space inside."""
+        free, _ = free_and_passable(self.world, raster, 0.0)
+        inside = free & raster.inside
+        inside.setflags(write=False)
+        return Raster(origin=raster.origin, resolution=raster.resolution, shape=raster.shape, inside=inside)
+
+    def partition(self, raster: Raster) -> GeodesicPartition:
+        """The geodesic partition over ``raster``: paths keep ``obstacle_margin`` and a cell more from walls."""
+        free, passable = free_and_passable(self.world, raster, self.settings.obstacle_margin + raster.resolution)
+        return GeodesicPartition(raster=raster, free=free & raster.inside, passable=passable & raster.inside)
