@@ -36,6 +36,7 @@ from .config import ControllerConfig
 from .density import mixture_at_cells, mixture_on_raster
 from .detected import DetectedMap, SensorReport, clean_polygons
 from .errors import ConfigError, StateError
+from .geodesic import GeodesicCells
 from .geometry import min_pairwise_distance
 from .grid import Raster
 from .partition import labels_at, raster_labels
@@ -176,6 +177,7 @@ class CoverageController:
         self._coarse_idx = np.flatnonzero(self.coarse.inside.ravel())
         self._coarse_pts = self.coarse.centres(self._coarse_idx)
         self._frontier = np.full(self.n, -1, dtype=np.intp)    # sticky frontier goal per explorer
+        self._parts: GeodesicCells | None = None               # a map's geodesic cells of this step
         self._coarse_pos = np.full(self.coarse.shape[0] * self.coarse.shape[1], -1, dtype=np.intp)
         self._coarse_pos[self._coarse_idx] = np.arange(len(self._coarse_idx))   # flat cell -> row of _coarse_pts
         self._boundary_trees: dict[bytes, cKDTree] = {}      # k-d tree of each cluster's boundary cells, by cells
@@ -344,6 +346,7 @@ class CoverageController:
         flat_labels = labels.ravel()
         d_flat, d_pts, d_lab, areas = self._detected_cells(k, flat_labels, ca)
         dist, near = self._cluster_distances(pos, labels, k)
+        self._parts = None                                # this step's geodesic cells, once computed
         members = np.full(n, EXPLORE, dtype=int)
         if k:
             best = np.argmin(dist, axis=1)
@@ -364,7 +367,8 @@ class CoverageController:
                 owner = labels_at(self.fine, d_flat, pos, block=cfg.partition_block)
             else:
                 # geodesic cells; a detected cell no agent can reach weighs nothing
-                owner = self._geo_fine.cells(pos).owner[d_flat]
+                self._parts = self._geo_fine.cells(pos)
+                owner = self._parts.owner[d_flat]
                 phi = np.where(owner >= 0, phi, 0.0)
                 owner = np.maximum(owner, 0)
         else:
@@ -496,15 +500,16 @@ class CoverageController:
         the point ``lookahead`` metres along its shortest free path to it."""
         assert self.walls is not None
         geo = self._geo_fine
-        parts = geo.cells(pos)
-        goals = geo.own_nearest(parts, np.arange(len(pos)), goals)
+        parts = self._parts if self._parts is not None else geo.cells(pos)
         return geo.waypoints(parts, pos, goals, lookahead=self.walls.settings.lookahead)
 
-    def _explorer_owner(self, epos: np.ndarray) -> np.ndarray:
-        """(C,) int: the explorer owning each coarse workspace cell (geodesic on a map, -1: none reaches it)."""
+    def _explorer_owner(self, epos: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """(C,) int: the explorer owning each coarse workspace cell (geodesic on a map, -1: none reaches it),
+        and on a map (C,) float, the length of its free path to the cell (None without a map)."""
         if self.walls is None:
-            return raster_labels(self.coarse, epos).ravel()[self._coarse_idx]
-        return self._geo_coarse.cells(epos).owner[self._coarse_idx]
+            return raster_labels(self.coarse, epos).ravel()[self._coarse_idx], None
+        parts = self._geo_coarse.cells(epos)
+        return parts.owner[self._coarse_idx], parts.distance[self._coarse_idx]
 
     def _inside(self, goals: np.ndarray) -> np.ndarray:
         """Goals brought into a non-convex workspace (``goal_clearance`` inside); as they are in a convex one.
@@ -608,7 +613,7 @@ class CoverageController:
         r = self.config.sensor_radius
         unexplored = ~self.map.explored.ravel()[self._coarse_idx]
         epos = pos[explorers]
-        owner = self._explorer_owner(epos)
+        owner, path_length = self._explorer_owner(epos)
         reach = owner >= 0                           # all of them without a map
         unexplored &= reach
         if not unexplored.any():
@@ -634,7 +639,7 @@ class CoverageController:
         use_centroid = (area >= max(e.min_frontier_area, 1e-12)) & seen_from_c
         # the nearest unexplored cell of each explorer's own cell (a frontier): least d2 per owner, ties to the
         # lowest position, found without sorting the unexplored cells
-        d2 = ((upts - epos[uown]) ** 2).sum(axis=1)
+        d2 = ((upts - epos[uown]) ** 2).sum(axis=1) if path_length is None else path_length[unexplored] ** 2
         least = np.full(ne, np.inf)
         np.minimum.at(least, uown, d2)
         cand = np.flatnonzero(d2 == least[uown])

@@ -157,8 +157,9 @@ class GeodesicPartition:
         """Where each agent heads for its goal: the point of its shortest path ``lookahead`` metres along.
 
         The path is the path tree's, from the goal's cell back to the agent;
-        a goal nearer than ``lookahead`` along the path is returned as it is,
-        and so is a goal whose cell the agent does not own (no path of its).
+        a goal nearer than ``lookahead`` along the path is returned as it is.
+        A goal in another agent's cell is reached by a path of its own (one
+        more Dijkstra, from the goal).
 
         Parameters
         ----------
@@ -179,6 +180,8 @@ class GeodesicPartition:
             return out
         gcell = self.raster.index_of(out[ok])
         mine = parts.owner[gcell] == ok
+        for k in ok[~mine]:
+            out[k] = self._towards(s[k], out[k], lookahead)
         ok, gcell = ok[mine], gcell[mine]
         node = self._anchor[gcell]
         start = parts.field[node]
@@ -189,6 +192,20 @@ class GeodesicPartition:
             end = walk_back(parts.field, self.passable, node.astype(np.int64), src_dist[far] + lookahead)
             out[ok] = self.raster.centres(end)
         return out
+
+    def _towards(self, site: np.ndarray, goal: np.ndarray, lookahead: float) -> np.ndarray:
+        """The point ``lookahead`` along the shortest free path from ``site`` to ``goal`` (the goal when nearer
+        or unreachable)."""
+        gcell = self._any[self.raster.index_of(goal[None])]
+        start = self._any[self.raster.index_of(site[None])]
+        if gcell[0] < 0 or start[0] < 0:
+            return goal
+        field, _ = multi_source_distances(self.passable, gcell.astype(np.int64), self.raster.resolution)
+        d = field[start[0]]
+        if not np.isfinite(d) or d <= lookahead:
+            return goal
+        end = walk_back(field, self.passable, start.astype(np.int64), np.array([d - lookahead]))
+        return self.raster.centres(end)[0]
 
     def own_nearest(self, parts: GeodesicCells, agents: np.ndarray, points: np.ndarray) -> np.ndarray:
         """Each point moved to the nearest passable cell centre that ``agents[k]`` owns (as it is when it is in
