@@ -33,7 +33,7 @@ setup(
         include=['coverage_controller', 'coverage_controller.*', 'sim_agents', 'sim_agents.*'],
         exclude=['test', 'test.*'],
     ),
-    package_data={package_name: ['scenarios/*.yaml']},
+    package_data={package_name: ['scenarios/*.yaml', 'scenarios/maps/*.yaml', 'scenarios/maps/*.pgm']},
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
