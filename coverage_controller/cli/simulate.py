@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 from ..recording import HeadlessBagWriter
@@ -24,10 +25,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=positive_float, metavar="S", help="simulated seconds (default: scenario's)")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.add_argument("--no-bag", action="store_true", help="do not write DIR/bag (the run's rosbag2/MCAP bag)")
+    p.add_argument("--map", metavar="FILE",
+                   help="a map_server YAML (+ its PGM/PNG): the walls, instead of the scenario's map or obstacles")
 
 
 def run(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario).with_overrides(duration=args.duration, seed=args.seed)
+    if args.map:
+        scenario = replace(scenario, map_file=str(Path(args.map).resolve()), obstacles=())
     text, source = scenario_text(args.scenario)
     out = Path(args.out) if args.out else default_out("simulate", scenario.name)
     staging = Staging(out)

@@ -168,7 +168,9 @@ class CoverageController:
             self.fine = walls.free_raster(self.fine)
             self.coarse = walls.free_raster(self.coarse)
             self._geo_fine = walls.partition(self.fine)
-            self._geo_coarse = walls.partition(self.coarse)
+            # the explorers' cells are the fine raster's, read at the coarse cells' centres: a coarse raster of
+            # its own would close passages narrower than a few of its cells
+            self._coarse_on_fine = self.fine.index_of(self.coarse.centres(np.flatnonzero(self.coarse.inside.ravel())))
         self.map = DetectedMap(self.fine, self.coarse, min_shift=config.report_min_shift)
         self.cbf = self._make_cbf(config)
         self.rho = np.zeros(self.n, dtype=bool)
@@ -508,8 +510,8 @@ class CoverageController:
         and on a map (C,) float, the length of its free path to the cell (None without a map)."""
         if self.walls is None:
             return raster_labels(self.coarse, epos).ravel()[self._coarse_idx], None
-        parts = self._geo_coarse.cells(epos)
-        return parts.owner[self._coarse_idx], parts.distance[self._coarse_idx]
+        parts = self._geo_fine.cells(epos)
+        return parts.owner[self._coarse_on_fine], parts.distance[self._coarse_on_fine]
 
     def _inside(self, goals: np.ndarray) -> np.ndarray:
         """Goals brought into a non-convex workspace (``goal_clearance`` inside); as they are in a convex one.

@@ -39,6 +39,9 @@ from .world_map import WorldMap
 
 __all__ = ["GeodesicCells", "GeodesicPartition", "free_and_passable"]
 
+#: distance fields from goal cells kept for agents whose goal lies in another agent's cell
+_GOAL_FIELDS = 64
+
 
 def free_and_passable(world: WorldMap, raster: Raster, clearance: float) -> tuple[np.ndarray, np.ndarray]:
     """Which cells of ``raster`` are free, and which are passable (``clearance`` from every obstacle).
@@ -113,6 +116,8 @@ class GeodesicPartition:
             iy, ix = ndimage.distance_transform_edt(~self.passable, return_distances=False, return_indices=True)
             self._any = (np.asarray(iy) * nx + np.asarray(ix)).ravel().astype(np.intp)
         self._anchor = np.where(self.free.ravel(), self._any, -1).astype(np.int64)   # the free cells' anchors
+        # the distance field from each recent goal cell (the map does not change, goals are sticky)
+        self._goal_fields: dict[int, np.ndarray] = {}
         # compile the kernels now (or load them from numba's cache), not in the first step
         field, origin = multi_source_distances(self.passable, np.zeros(0, dtype=np.int64), raster.resolution)
         spread_to_anchors(field, origin, self._anchor, np.zeros(0, dtype=np.int64))
@@ -200,7 +205,13 @@ class GeodesicPartition:
         start = self._any[self.raster.index_of(site[None])]
         if gcell[0] < 0 or start[0] < 0:
             return goal
-        field, _ = multi_source_distances(self.passable, gcell.astype(np.int64), self.raster.resolution)
+        key = int(gcell[0])
+        field = self._goal_fields.pop(key, None)
+        if field is None:
+            field, _ = multi_source_distances(self.passable, gcell.astype(np.int64), self.raster.resolution)
+        self._goal_fields[key] = field                    # the most recent last
+        while len(self._goal_fields) > _GOAL_FIELDS:
+            self._goal_fields.pop(next(iter(self._goal_fields)))
         d = field[start[0]]
         if not np.isfinite(d) or d <= lookahead:
             return goal

@@ -378,7 +378,8 @@ def rasterise_obstacles(*, workspace: Sequence[Sequence[float]], obstacles: Sequ
     nx = max(1, int(math.ceil((x1 - x0) / res - 1e-9)))
     ny = max(1, int(math.ceil((y1 - y0) / res - 1e-9)))
     gx, gy = np.meshgrid(x0 + np.arange(nx) * res, y0 + np.arange(ny) * res)
-    boxes = shapely.box(gx.ravel(), gy.ravel(), gx.ravel() + res, gy.ravel() + res)
+    eps = 1e-9 * res                       # the last row and column end on the workspace's edge, to rounding
+    boxes = shapely.box(gx.ravel() + eps, gy.ravel() + eps, gx.ravel() + res - eps, gy.ravel() + res - eps)
     free = shapely.covers(ws, boxes)
     if holes:
         blocked = shapely.union_all(holes)
