@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import json
 from pathlib import Path
 
 from ..tools.bench import run_bench
+from ..tools.bench_maps import bench_map_case
 from .common import UsageError, nonneg_int
 
 __all__ = ["add_arguments", "run"]
@@ -35,11 +37,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--anchor-venv", metavar="PATH",
                    help="a venv with coverage-control: time its CentralizedCVT on each case's map and robots")
     p.add_argument("--anchor-steps", type=nonneg_int, default=100, help="timed anchor steps (default 100)")
+    p.add_argument("--map-case", type=_case, action="append", metavar="N,CELLS",
+                   help="N agents on a warehouse map of CELLS cells: the step with its geodesic partition (repeatable;"
+                        " only these cases run)")
     p.add_argument("--window", action="store_true",
                    help="the older figure: --repeat steps after a 40-step warm-up, with the dense baseline")
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.map_case:
+        for n, cells in args.map_case:
+            print(json.dumps(bench_map_case(n, cells, steps=args.steps or 200)), flush=True)
+        return 0
     if args.anchor_venv is not None and not Path(args.anchor_venv, "bin", "python").exists():
         raise UsageError(f"--anchor-venv {args.anchor_venv}: no bin/python there")
     return run_bench(json_lines=args.json, repeat=args.repeat, quick=args.quick, cases=args.case,

@@ -180,6 +180,7 @@ class CoverageController:
         self._coarse_pts = self.coarse.centres(self._coarse_idx)
         self._frontier = np.full(self.n, -1, dtype=np.intp)    # sticky frontier goal per explorer
         self._parts: GeodesicCells | None = None               # a map's geodesic cells of this step
+        self.n_present = 0                                     # agents taking part in this step
         self._coarse_pos = np.full(self.coarse.shape[0] * self.coarse.shape[1], -1, dtype=np.intp)
         self._coarse_pos[self._coarse_idx] = np.arange(len(self._coarse_idx))   # flat cell -> row of _coarse_pts
         self._boundary_trees: dict[bytes, cKDTree] = {}      # k-d tree of each cluster's boundary cells, by cells
@@ -349,6 +350,7 @@ class CoverageController:
         d_flat, d_pts, d_lab, areas = self._detected_cells(k, flat_labels, ca)
         dist, near = self._cluster_distances(pos, labels, k)
         self._parts = None                                # this step's geodesic cells, once computed
+        self.n_present = len(pos)
         members = np.full(n, EXPLORE, dtype=int)
         if k:
             best = np.argmin(dist, axis=1)
@@ -510,7 +512,10 @@ class CoverageController:
         and on a map (C,) float, the length of its free path to the cell (None without a map)."""
         if self.walls is None:
             return raster_labels(self.coarse, epos).ravel()[self._coarse_idx], None
-        parts = self._geo_fine.cells(epos)
+        every = len(epos) == self.n_present                   # every agent explores: the step's own cells
+        parts = self._parts if every and self._parts is not None else self._geo_fine.cells(epos)
+        if every:
+            self._parts = parts
         return parts.owner[self._coarse_on_fine], parts.distance[self._coarse_on_fine]
 
     def _inside(self, goals: np.ndarray) -> np.ndarray:
