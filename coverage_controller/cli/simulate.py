@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 from sim_agents.plants import KINEMATIC, MUJOCO, PLANTS
@@ -31,6 +32,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-accel", type=positive_float, metavar="A",
                    help="with --sim mujoco: the bodies' acceleration limit (m/s^2; default 0.5)")
     p.add_argument("--no-bag", action="store_true", help="do not write DIR/bag (the run's rosbag2/MCAP bag)")
+    p.add_argument("--map", metavar="FILE",
+                   help="a map_server YAML (+ its PGM/PNG): the walls, instead of the scenario's map or obstacles")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -38,6 +41,8 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--max-accel is a body value of --sim mujoco")
     plant = {"plant": args.sim, "bodies": {"max_accel": args.max_accel} if args.max_accel is not None else None}
     scenario = load_scenario(args.scenario).with_overrides(duration=args.duration, seed=args.seed)
+    if args.map:
+        scenario = replace(scenario, map_file=str(Path(args.map).resolve()), obstacles=())
     text, source = scenario_text(args.scenario)
     out = Path(args.out) if args.out else default_out("simulate", scenario.name)
     staging = Staging(out)

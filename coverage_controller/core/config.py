@@ -23,6 +23,7 @@ from .dynamics import DYNAMICS_KEYS, Dynamics
 from .errors import ConfigError, ScenarioError
 from .robot_model import RobotModel
 from .workspace import Workspace, is_convex
+from .world_map import MapSettings
 
 __all__ = [
     "AgentsConfig",
@@ -486,6 +487,17 @@ class ScenarioConfig:
     def declared_dynamics(self) -> Dynamics:
         """What the controller is told: :attr:`dynamics` without the plant-only ``speed_factor``, or nothing."""
         return replace(self.dynamics, speed_factor=1.0) if self.dynamics_declared else Dynamics()
+    #: ``map``: a map_server YAML (as written, relative to the scenario's folder); "" for none
+    map_file: str = ""
+    #: ``obstacles``: polygons inside the workspace (holes), counter-clockwise
+    obstacles: tuple[tuple[tuple[float, float], ...], ...] = ()
+    #: the ``map`` section's settings (:class:`~.world_map.MapSettings`)
+    map_settings: MapSettings = field(default_factory=MapSettings)
+
+    @property
+    def has_walls(self) -> bool:
+        """Whether the scenario has a map or obstacles."""
+        return bool(self.map_file or self.obstacles)
 
     def with_overrides(self, *, duration: float | None = None, seed: int | None = None) -> ScenarioConfig:
         """Copy with the command-line overrides applied (validated)."""
@@ -695,7 +707,7 @@ def controller_from_mapping(
 
 
 _TOP_KEYS = ("name", "workspace", "targets", "agents", "controller", "simulation", "description", "robot",
-             "dynamics")
+             "dynamics", "map", "obstacles")
 _ROBOT_KEYS = {"model": "kind", "lookahead": "lookahead", "max_angular_speed": "max_angular_speed",
                "max_reverse_speed": "max_reverse_speed", "goal_deadband": "goal_deadband"}
 
@@ -815,9 +827,32 @@ def scenario_from_mapping(data: Any, *, default_name: str = "scenario") -> Scena
     _finite_positive_s(simulation.position_noise, "simulation.position_noise", allow_zero=True)
     robot = _robot(data.get("robot"))
     dynamics, declared = _dynamics(data.get("dynamics"))
+    map_file, map_settings = _map_section(data.get("map"))
+    obstacles_raw = data.get("obstacles", [])
+    _check(isinstance(obstacles_raw, list), "obstacles", "must be a list of polygons", ScenarioError)
+    obstacles = tuple(ccw(_check_polygon(o, f"obstacles[{i}]")) for i, o in enumerate(obstacles_raw))
     return ScenarioConfig(name=name, workspace=workspace, targets=tuple(targets), agents=agents,
                           controller=controller, simulation=simulation, robot=robot, dynamics=dynamics,
-                          dynamics_declared=declared)
+                          dynamics_declared=declared, map_file=map_file, obstacles=obstacles,
+                          map_settings=map_settings)
+
+
+def _check_polygon(raw: Any, key: str) -> Any:
+    _polygon(raw, key, ScenarioError)
+    return raw
+
+
+def _map_section(raw: Any) -> tuple[str, MapSettings]:
+    """The ``map`` key: a file name, or a mapping with ``file`` (optional) and :class:`MapSettings` keys."""
+    if raw is None:
+        return "", MapSettings()
+    if isinstance(raw, str):
+        _check(raw != "", "map", "must be a map_server YAML file name or a mapping", ScenarioError)
+        return raw, MapSettings()
+    section = dict(_section(raw, "map"))
+    file = section.pop("file", "")
+    _check(isinstance(file, str), "map.file", f"must be a file name, got {file!r}", ScenarioError)
+    return file, _build(MapSettings, section, "map")
 
 
 def _finite_positive_s(value: float, key: str, *, allow_zero: bool = False) -> None:

@@ -36,9 +36,11 @@ from .config import ControllerConfig
 from .density import mixture_at_cells, mixture_on_raster
 from .detected import DetectedMap, SensorReport, clean_polygons
 from .errors import ConfigError, StateError
+from .geodesic import GeodesicCells
 from .geometry import min_pairwise_distance
 from .grid import Raster
 from .partition import labels_at, raster_labels
+from .walls import Walls
 from .workspace import Workspace
 
 __all__ = ["CoverageController", "StepDiagnostics", "MODES"]
@@ -148,15 +150,27 @@ class CoverageController:
     extra_rows : int
         Linear rows per agent given to every :meth:`step` as ``agent_rows``
         (a unicycle's turn-rate limit, :func:`~.robot_model.turn_rate_rows`: 2).
+    walls : Walls, optional
+        A map's obstacles (:mod:`.walls`): free-space rasters, geodesic cells,
+        goals routed along free paths, the obstacle barrier.  None: no map, the
+        workspace polygon alone (as before).
     """
 
-    def __init__(self, config: ControllerConfig, *, extra_rows: int = 0) -> None:
+    def __init__(self, config: ControllerConfig, *, extra_rows: int = 0, walls: Walls | None = None) -> None:
         self.config = config
         self.extra_rows = int(extra_rows)
         self.n = config.n_agents
         self.workspace = Workspace(config.workspace)
+        self.walls = walls
         self.fine = Raster.over(config.workspace, config.grid_resolution)
         self.coarse = Raster.over(config.workspace, config.exploration.resolution)
+        if walls is not None:
+            self.fine = walls.free_raster(self.fine)
+            self.coarse = walls.free_raster(self.coarse)
+            self._geo_fine = walls.partition(self.fine)
+            # the explorers' cells are the fine raster's, read at the coarse cells' centres: a coarse raster of
+            # its own would close passages narrower than a few of its cells
+            self._coarse_on_fine = self.fine.index_of(self.coarse.centres(np.flatnonzero(self.coarse.inside.ravel())))
         self.map = DetectedMap(self.fine, self.coarse, min_shift=config.report_min_shift, evidence=config.evidence)
         self.cbf = self._make_cbf(config)
         self.rho = np.zeros(self.n, dtype=bool)
@@ -167,6 +181,8 @@ class CoverageController:
         self._frontier = np.full(self.n, -1, dtype=np.intp)    # sticky frontier goal per explorer
         self._blind_since = np.full(self.n, np.nan)           # since when a covering agent senses nothing at its goal
         self._reexamining = np.zeros(self.n, dtype=bool)       # heading for its cluster's nearest cell to look again
+        self._parts: GeodesicCells | None = None               # a map's geodesic cells of this step
+        self.n_present = 0                                     # agents taking part in this step
         self._coarse_pos = np.full(self.coarse.shape[0] * self.coarse.shape[1], -1, dtype=np.intp)
         self._coarse_pos[self._coarse_idx] = np.arange(len(self._coarse_idx))   # flat cell -> row of _coarse_pts
         self._boundary_trees: dict[bytes, cKDTree] = {}      # k-d tree of each cluster's boundary cells, by cells
@@ -180,7 +196,8 @@ class CoverageController:
     def _make_cbf(self, config: ControllerConfig) -> CBFFilter:
         return CBFFilter(n_agents=self.n, d_min=config.d_min, gamma=config.gamma, max_speed=config.max_speed,
                          period=config.period, workspace=config.workspace, settings=config.cbf,
-                         extra_rows=self.extra_rows)
+                         extra_rows=self.extra_rows,
+                         obstacles=self.walls.barrier if self.walls is not None else None)
 
     @property
     def seats(self) -> np.ndarray:
@@ -337,6 +354,8 @@ class CoverageController:
         flat_labels = labels.ravel()
         d_flat, d_pts, d_lab, areas = self._detected_cells(k, flat_labels, ca)
         dist, near = self._cluster_distances(pos, labels, k)
+        self._parts = None                                # this step's geodesic cells, once computed
+        self.n_present = len(pos)
         members = np.full(n, EXPLORE, dtype=int)
         if k:
             best = np.argmin(dist, axis=1)
@@ -353,7 +372,14 @@ class CoverageController:
                 self.fine, d_flat, means=np.where(rho[:, None], centres, 0.0), rho=rho,
                 weights=cfg.density.weight, sigmas=sig, cutoff=cfg.density.cutoff)
             marks.append(time.perf_counter())
-            owner = labels_at(self.fine, d_flat, pos, block=cfg.partition_block)
+            if self.walls is None:
+                owner = labels_at(self.fine, d_flat, pos, block=cfg.partition_block)
+            else:
+                # geodesic cells; a detected cell no agent can reach weighs nothing
+                self._parts = self._geo_fine.cells(pos)
+                owner = self._parts.owner[d_flat]
+                phi = np.where(owner >= 0, phi, 0.0)
+                owner = np.maximum(owner, 0)
         else:
             phi = np.zeros(0)
             owner = np.zeros(0, dtype=np.intp)
@@ -407,7 +433,9 @@ class CoverageController:
             has = assign >= 0
             nearest_cells = self.fine.index_of(near[np.arange(n), np.maximum(assign, 0)])
             self._prev_cell[idx[has]] = nearest_cells[has]
-        if cfg.route_goals and not self.workspace.convex:
+        if self.walls is not None:
+            goal = self._along_free_paths(pos, goal)
+        elif cfg.route_goals and not self.workspace.convex:
             goal = self.workspace.route(pos, goal, cfg.goal_clearance)
         goal_all[idx] = goal
         mode_all[idx] = mode
@@ -515,6 +543,25 @@ class CoverageController:
         )
         return u, diag
 
+    def _along_free_paths(self, pos: np.ndarray, goals: np.ndarray) -> np.ndarray:
+        """Where each agent heads on a map: its goal moved into its own geodesic cell (a passable cell), then
+        the point ``lookahead`` metres along its shortest free path to it."""
+        assert self.walls is not None
+        geo = self._geo_fine
+        parts = self._parts if self._parts is not None else geo.cells(pos)
+        return geo.waypoints(parts, pos, goals, lookahead=self.walls.settings.lookahead)
+
+    def _explorer_owner(self, epos: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """(C,) int: the explorer owning each coarse workspace cell (geodesic on a map, -1: none reaches it),
+        and on a map (C,) float, the length of its free path to the cell (None without a map)."""
+        if self.walls is None:
+            return raster_labels(self.coarse, epos).ravel()[self._coarse_idx], None
+        every = len(epos) == self.n_present                   # every agent explores: the step's own cells
+        parts = self._parts if every and self._parts is not None else self._geo_fine.cells(epos)
+        if every:
+            self._parts = parts
+        return parts.owner[self._coarse_on_fine], parts.distance[self._coarse_on_fine]
+
     def _inside(self, goals: np.ndarray) -> np.ndarray:
         """Goals brought into a non-convex workspace (``goal_clearance`` inside); as they are in a convex one.
 
@@ -617,9 +664,12 @@ class CoverageController:
         r = self.config.sensor_radius
         unexplored = ~self.map.explored.ravel()[self._coarse_idx]
         epos = pos[explorers]
-        owner = raster_labels(self.coarse, epos).ravel()[self._coarse_idx]
+        owner, path_length = self._explorer_owner(epos)
+        reach = owner >= 0                           # all of them without a map
+        unexplored &= reach
         if not unexplored.any():
-            mom = cell_moments(self._coarse_pts, np.ones(len(owner)), owner, epos, cell_area=self.coarse.cell_area)
+            mom = cell_moments(self._coarse_pts[reach], np.ones(int(reach.sum())), owner[reach], epos,
+                               cell_area=self.coarse.cell_area)
             goal[explorers] = self._inside(mom.centroid)
             mode[explorers] = _SPREAD
             return
@@ -640,7 +690,7 @@ class CoverageController:
         use_centroid = (area >= max(e.min_frontier_area, 1e-12)) & seen_from_c
         # the nearest unexplored cell of each explorer's own cell (a frontier): least d2 per owner, ties to the
         # lowest position, found without sorting the unexplored cells
-        d2 = ((upts - epos[uown]) ** 2).sum(axis=1)
+        d2 = ((upts - epos[uown]) ** 2).sum(axis=1) if path_length is None else path_length[unexplored] ** 2
         least = np.full(ne, np.inf)
         np.minimum.at(least, uown, d2)
         cand = np.flatnonzero(d2 == least[uown])

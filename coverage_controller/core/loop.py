@@ -28,6 +28,7 @@ from .dynamics import Dynamics
 from .errors import ConfigError, StateError
 from .health import UNCONTROLLED_REACTION_S, AgentTracker, PeerChecks, PeerMonitor, PoseCheck, TrackState
 from .robot_model import RobotModel
+from .walls import Walls
 
 __all__ = ["ControlLoop", "LoopStep", "PoseVerdict", "RefusedReport", "StampPolicy"]
 
@@ -208,6 +209,8 @@ class ControlLoop:
     braking_margin : bool
         Whether the braking distance is added (True; False only to show what
         it holds, in tests).
+    walls : Walls, optional
+        A map's obstacles, for the controller (:mod:`.walls`); None: no map.
 
     Attributes
     ----------
@@ -225,11 +228,12 @@ class ControlLoop:
 
     def __init__(self, config: ControllerConfig, *, robot: RobotModel | None = None, sim_time: bool = True,
                  future_stamp_tolerance: float = 0.1, checks: PeerChecks | None = None,
-                 dynamics: Dynamics | None = None, braking_margin: bool = True) -> None:
+                 dynamics: Dynamics | None = None, braking_margin: bool = True,
+                 walls: Walls | None = None) -> None:
         self.robot = robot if robot is not None else RobotModel()
         self.dynamics = dynamics if dynamics is not None else Dynamics()
         self.use_braking_margin = bool(braking_margin)
-        self.controller = CoverageController(config, extra_rows=self.robot.extra_rows)
+        self.controller = CoverageController(config, extra_rows=self.robot.extra_rows, walls=walls)
         self.n = config.n_agents
         self.tracker = AgentTracker(self.n, stale_timeout=config.stale_timeout,
                                     dropout_timeout=config.dropout_timeout, max_speed=config.max_speed)

@@ -18,6 +18,7 @@ import numpy as np
 import shapely
 
 from sim_agents.plants import KINEMATIC, make_world
+from sim_agents.walls import WallMonitor
 
 from ..core.config import ScenarioConfig
 from ..core.controller import StepDiagnostics
@@ -26,6 +27,7 @@ from ..core.geometry import footprints, min_pairwise_distance
 from ..core.health import PeerChecks
 from ..core.loop import ControlLoop, LoopStep
 from ..results import RunData, Snapshot
+from .map_scenario import scenario_walls
 
 __all__ = ["Fault", "StepRecord", "false_claim", "run_headless"]
 
@@ -169,15 +171,19 @@ def run_headless(scenario: ScenarioConfig, *, scenario_text: str = "",
     sim = scenario.simulation
     # a headless run is deterministic: no wall-clock time limit on the QP (live nodes keep theirs)
     ctl_cfg = replace(scenario.controller, cbf=replace(scenario.controller.cbf, time_limit_fraction=0.0))
+    walls = scenario_walls(scenario)
     robot = scenario.robot
     if robot.unicycle:
         ctl_cfg = replace(ctl_cfg, d_min=ctl_cfg.d_min + robot.d_min_inflation)
     loop = ControlLoop(ctl_cfg, robot=robot, checks=checks, dynamics=scenario.declared_dynamics,
-                       braking_margin=braking_margin)
+                       braking_margin=braking_margin, walls=walls)
     world = make_world(plant, targets=scenario.targets, positions=np.array(scenario.agents.positions),
                        sensor_radius=scenario.agents.sensor_radius, max_speed=scenario.agents.max_speed,
                        seed=sim.seed, position_noise=sim.position_noise, robot=robot, bodies=bodies,
                        dynamics=scenario.dynamics, sensor_noise=sim.sensor_noise)
+    # a robot's body: the margin the controller keeps, less its guard (MapSettings.obstacle_margin's 5 cm)
+    monitor = (WallMonitor(walls.world, body_radius=max(walls.settings.obstacle_margin - 0.05, 0.0))
+               if walls is not None else None)
     n = world.n
     fault_rng = np.random.default_rng(sim.seed + 7919)
     dt = sim.dt
@@ -239,6 +245,8 @@ def run_headless(scenario: ScenarioConfig, *, scenario_text: str = "",
                 on_step(StepRecord(step=out, positions=delivered, truth=world.positions.copy(),
                                    truth_yaws=world.yaws.copy()))
         sensing = world.sensing()
+        if monitor is not None:
+            monitor.observe(world.positions)
         ts.append(t)
         pos_log.append(world.positions.copy())
         cmd_log.append(u.copy())
@@ -269,5 +277,7 @@ def run_headless(scenario: ScenarioConfig, *, scenario_text: str = "",
         extra={"non_finite_commands": non_finite, "dropped_poses": dropped,
                "killed": np.flatnonzero(dead).tolist(), "held_agent_steps": held,
                "step_errors": int(loop.counts["step_errors"]), "uncontrolled_agent_steps": uncontrolled,
-               "inconsistent_agent_steps": inconsistent},
+               "inconsistent_agent_steps": inconsistent,
+               **({"wall_collisions": monitor.collisions, "min_wall_clearance": monitor.min_clearance}
+                  if monitor is not None else {})},
     )
