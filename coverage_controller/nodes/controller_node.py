@@ -41,7 +41,7 @@ from ..core.checkpoint import load_maps, save_maps
 from ..core.controller import CoverageController, StepDiagnostics
 from ..core.errors import ConfigError, StateError
 from ..core.health import AgentTracker, PeerChecks, response_report
-from ..core.loop import ControlLoop, PoseVerdict, RefusedReport
+from ..core.loop import ControlLoop, PoseVerdict
 from ..core.robot_model import HOLONOMIC, RobotModel
 from ..interface.detection import detection_origin, detection_problem, report_from_cdr
 from ..interface.frames import base_link

@@ -24,8 +24,8 @@ from __future__ import annotations
 import bisect
 import json
 import math
-import zlib
 import re
+import zlib
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path

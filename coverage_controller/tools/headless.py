@@ -19,6 +19,7 @@ import shapely
 
 from sim_agents.plants import KINEMATIC, make_world
 from sim_agents.walls import WallMonitor
+from sim_agents.world import World
 
 from ..core.config import ScenarioConfig
 from ..core.controller import StepDiagnostics
