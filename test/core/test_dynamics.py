@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 import yaml
 
+from coverage_controller.cli.main import main
 from coverage_controller.core.config import scenario_from_mapping
 from coverage_controller.core.dynamics import Dynamics, Plant
 from coverage_controller.core.errors import ConfigError, ScenarioError
-from coverage_controller.cli.main import main
 from coverage_controller.core.health import PeerChecks, response_report
 from coverage_controller.core.loop import ControlLoop
 from coverage_controller.core.robot_model import RobotModel
