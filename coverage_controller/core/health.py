@@ -282,9 +282,9 @@ class PeerMonitor:
         Control period (s): the growth of an uncontrolled agent's radius is ``max_speed * period``.
     checks : PeerChecks
     window : float
-        The response window (s, :meth:`~.dynamics.Dynamics.response_window`):
-        how long after a command change the velocity may still lie between
-        the old and the new command (0: the single integrator).
+        How late (s) a base may start to follow a command (its latency and
+        four time constants; 0: the single integrator).  With
+        :attr:`slow_accel` it bounds the admissible responses.
     body_frame : bool
         Judge velocities in the body frame ``(v, l w)`` (a unicycle's look-ahead
         point, whose two axes respond independently).
@@ -333,6 +333,9 @@ class PeerMonitor:
         non_negative(window, "window")
         self.window = float(window) if math.isfinite(window) else self.HISTORY_S
         self.body_frame = bool(body_frame)
+        #: (2,) the slowest admissible base's acceleration per judge axis (m/s^2; inf: it follows at once)
+        self.slow_accel = np.full(2, np.inf)
+        self._slow = np.zeros((n, 2))
         # a unicycle's (v, l w) respond independently: its admissible set is a box (4 directions); a holonomic
         # base's velocity moves on the segment between commands: its hull, to within cos(pi/16) (16 directions)
         m = 4 if self.body_frame else 16
@@ -364,6 +367,7 @@ class PeerMonitor:
         # command history: times (K,), commands (K, N, 2) (world frame, or body (v, l w): body_frame)
         self._t = np.zeros(0)
         self._u = np.zeros((0, n, 2))
+        self._s = np.zeros((0, n, 2))                # the slowest admissible base's velocity at each command
 
     @property
     def body(self) -> np.ndarray:
@@ -436,7 +440,8 @@ class PeerMonitor:
         self.lag[:] = 0.0
         self.lag_peak[:] = 0.0
         self._behind[:] = 0.0
-        self._t, self._u = self._t[:0], self._u[:0]
+        self._t, self._u, self._s = self._t[:0], self._u[:0], self._s[:0]
+        self._slow[:] = 0.0
 
     # ------------------------------------------------------------------ commands
 
@@ -445,26 +450,44 @@ class PeerMonitor:
 
         ``yaws`` (N,): the headings they were computed for; a body-frame
         monitor (:attr:`body_frame`) keeps each command as ``(v, l w)``, the
-        frame in which a unicycle's two axes respond independently.
+        frame in which a unicycle's two axes respond independently.  The
+        slowest admissible base (:attr:`slow_accel`, after :attr:`window`) is
+        advanced to ``t`` on the commands so far.
         """
         u = np.where(np.isfinite(u), u, 0.0)
         if self._first_command_t == math.inf and np.any(u != 0.0):
             self._first_command_t = t
         if len(self._t) and t < self._t[-1]:
-            self._t, self._u = self._t[:0], self._u[:0]
+            self._t, self._u, self._s = self._t[:0], self._u[:0], self._s[:0]
         if self.body_frame and yaws is not None:
             u = _rotate(u, -np.asarray(yaws, dtype=float).reshape(self.n))
+        if len(self._t):
+            k = int(np.searchsorted(self._t, t - self.window, side="right")) - 1
+            target = u if self.window <= 0 else (self._u[k] if k >= 0 else np.zeros((self.n, 2)))
+            step = self.slow_accel * (t - self._t[-1])
+            if self.body_frame:
+                self._slow = self._slow + np.clip(target - self._slow, -step, step)
+            else:
+                d = target - self._slow
+                size = np.hypot(d[:, 0], d[:, 1])
+                scale = np.where(size > step[0], step[0] / np.maximum(size, 1e-300), 1.0)
+                self._slow = self._slow + scale[:, None] * d
+        elif self.window <= 0:
+            self._slow = u.copy()
         keep = self._t >= t - self.HISTORY_S - self.window
         keep[-1:] = True                               # the newest entry always stays
         self._t = np.append(self._t[keep], t)
         self._u = np.concatenate([self._u[keep], u[None]])
+        self._s = np.concatenate([self._s[keep], self._slow[None]])
 
     def _admissible(self, v: np.ndarray, a: np.ndarray, b: np.ndarray, agents: np.ndarray
                     ) -> tuple[np.ndarray, np.ndarray]:
         """How far the mean velocities ``v`` (A, 2) over ``[a, b]`` lie outside what the commands allow.
 
         The admissible set is the convex hull of every command in force in
-        ``[a - window, b]`` and of ``min_speed_ratio`` times each (a base
+        ``[a - window, b]``, of the slowest admissible base's velocity over
+        ``[a, b]`` (rate-limited at :attr:`slow_accel` towards the commands a
+        ``window`` late), and of ``min_speed_ratio`` times each (a base
         between its old and its new command, or slower along it); a velocity
         below ``min_speed_ratio`` of the command in force at ``b`` is judged
         against that command in full (a stuck or opposed robot).
@@ -487,6 +510,10 @@ class PeerMonitor:
         proj = np.einsum("kad,md->kam", self._u[:, agents], dirs)                                 # (K, A, M)
         proj = np.maximum(proj, ratio * proj)
         support = np.where(live[:, :, None], proj, -np.inf).max(axis=0)                           # (A, M)
+        during = (self._t[:, None] <= b[None, :]) & (ends[:, None] > a[None, :])
+        slow = np.einsum("kad,md->kam", self._s[:, agents], dirs)
+        slow = np.maximum(slow, ratio * slow)
+        support = np.maximum(support, np.where(during[:, :, None], slow, -np.inf).max(axis=0))
         none = ~live.any(axis=0)
         support[none] = 0.0                                                                       # nothing: at rest
         out = np.einsum("ad,md->am", v, dirs) - support
@@ -495,8 +522,8 @@ class PeerMonitor:
         excess = dirs[worst] * size[:, None]
         speed = np.hypot(current[:, 0], current[:, 1])
         along = np.sum(v * current, axis=1) / np.maximum(speed, 1e-12)
-        slow = (size > 0) & (speed > self.MOVING_SPEED) & (along < ratio * speed)
-        excess[slow] = v[slow] - current[slow]
+        short = (size > 0) & (speed > self.MOVING_SPEED) & (along < ratio * speed)
+        excess[short] = v[short] - current[short]
         return excess, current
 
     def follow(self, now: float) -> None:

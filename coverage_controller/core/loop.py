@@ -240,15 +240,20 @@ class ControlLoop:
         return self.controller.config
 
     def _set_window(self) -> None:
-        """The follow check's response window: of the declared dynamics, else of the checks' assumed response."""
-        c = self.monitor.checks
-        # undeclared: a turn rate as slow as the point's lateral speed at the assumed acceleration
-        turn = c.assumed_accel / self.robot.lookahead
-        response = self.dynamics if self.dynamics.limited else Dynamics(
-            max_accel=c.assumed_accel, max_decel=c.assumed_accel, max_angular_accel=turn, max_angular_decel=turn,
-            latency=c.assumed_latency)
-        w_max = self.robot.max_angular_speed if self.robot.unicycle else 0.0
-        self.monitor.window = response.response_window(max_speed=self.config.max_speed, max_angular_speed=w_max)
+        """The follow check's admissible responses: of the declared dynamics, else of the checks' assumed response.
+
+        The latency (and four time constants) a base may start late by, and the slowest acceleration it
+        may follow with, per judge axis (a unicycle's turn rate as its look-ahead point's lateral speed).
+        """
+        c, d, l = self.monitor.checks, self.dynamics, self.robot.lookahead
+        if d.limited:
+            self.monitor.window = d.latency + 4.0 * d.time_constant
+            lateral = (l * min(d.max_angular_accel, d.max_angular_decel) if self.robot.unicycle
+                       else min(d.max_accel, d.max_decel))
+            self.monitor.slow_accel = np.array([min(d.max_accel, d.max_decel), lateral])
+        else:
+            self.monitor.window = c.assumed_latency
+            self.monitor.slow_accel = np.full(2, c.assumed_accel)
 
     def braking_margin(self) -> np.ndarray:
         """(N,) float: metres each agent may still cover once told to stop.
