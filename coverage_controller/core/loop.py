@@ -245,10 +245,10 @@ class ControlLoop:
         The latency (and four time constants) a base may start late by, and the slowest acceleration it
         may follow with, per judge axis (a unicycle's turn rate as its look-ahead point's lateral speed).
         """
-        c, d, l = self.monitor.checks, self.dynamics, self.robot.lookahead
+        c, d, look = self.monitor.checks, self.dynamics, self.robot.lookahead
         if d.limited:
             self.monitor.window = d.latency + 4.0 * d.time_constant
-            lateral = (l * min(d.max_angular_accel, d.max_angular_decel) if self.robot.unicycle
+            lateral = (look * min(d.max_angular_accel, d.max_angular_decel) if self.robot.unicycle
                        else min(d.max_accel, d.max_decel))
             self.monitor.slow_accel = np.array([min(d.max_accel, d.max_decel), lateral])
         else:

@@ -152,10 +152,12 @@ PEER_PARAMETERS: tuple[ParamSpec, ...] = (
               "within which the others step out of its path (0: they only keep the barrier)", read_only=True),
     ParamSpec("min_speed_ratio", float, PeerChecks.min_speed_ratio, "an agent moving along its command at this "
               "fraction of it or more follows it (slower: judged against the command in full)", read_only=True),
-    ParamSpec("follow_assumed_accel", float, 0.5, "with no dynamics declared: the slowest base acceleration "
-              "(m/s^2) the follow check allows (inf: the single integrator)", read_only=True),
-    ParamSpec("follow_assumed_latency", float, 0.15, "with no dynamics declared: the longest command latency (s) "
-              "the follow check allows", read_only=True),
+    ParamSpec("follow_assumed_accel", float, -1.0, "with no dynamics declared: the slowest base acceleration "
+              "(m/s^2) the follow check allows (inf: the single integrator; negative: automatic, 0.5 on the wall "
+              "clock, inf under use_sim_time)", read_only=True),
+    ParamSpec("follow_assumed_latency", float, -1.0, "with no dynamics declared: the longest command latency (s) "
+              "the follow check allows (negative: automatic, 0.15 on the wall clock, 0 under use_sim_time)",
+              read_only=True),
     ParamSpec("graph_check_period", float, 1.0, "how often (wall s) the publishers of every agent's pose, "
               "detection and cmd_vel topics are counted (a second one is named in a warning); 0: never",
               read_only=True),
@@ -211,7 +213,12 @@ def _check_node_values(v: dict[str, Any]) -> None:
             raise ConfigError(key, reason)
 
 
-def _peer_checks(v: dict[str, Any]) -> PeerChecks:
+#: the follow check's automatic envelope on the wall clock (with no dynamics declared): a real base as slow as
+#: 0.5 m/s^2 and 0.15 s late is not taken as not following (docs/faults.md)
+WALL_CLOCK_ENVELOPE = (0.5, 0.15)
+
+
+def _peer_checks(v: dict[str, Any], *, sim_time: bool = False) -> PeerChecks:
     """The loop's :class:`PeerChecks` of the node's parameters (ConfigError naming a bad one)."""
     for key in ("graph_check_period", "checkpoint_period"):
         if not (math.isfinite(v[key]) and v[key] >= 0):
@@ -219,8 +226,16 @@ def _peer_checks(v: dict[str, Any]) -> PeerChecks:
     return PeerChecks(pose_jump_tolerance=v["pose_jump_tolerance"], consistent_after=v["consistent_after"],
                       follow_window=v["follow_window"], follow_tolerance=v["follow_tolerance"],
                       detection_tolerance=v["detection_tolerance"], evade_horizon=v["evade_horizon"],
-                      min_speed_ratio=v["min_speed_ratio"], assumed_accel=v["follow_assumed_accel"],
-                      assumed_latency=v["follow_assumed_latency"])
+                      min_speed_ratio=v["min_speed_ratio"],
+                      assumed_accel=_automatic(v["follow_assumed_accel"], math.inf if sim_time
+                                               else WALL_CLOCK_ENVELOPE[0]),
+                      assumed_latency=_automatic(v["follow_assumed_latency"], 0.0 if sim_time
+                                                 else WALL_CLOCK_ENVELOPE[1]))
+
+
+def _automatic(value: float, automatic: float) -> float:
+    """``value``, or ``automatic`` where it is negative (the parameter's "automatic")."""
+    return automatic if value < 0 else value
 
 
 def _node_value_problem(key: str, value: Any) -> str:
@@ -275,7 +290,7 @@ class ControllerNode(Node):
             "goal_deadband": robot.goal_deadband})
         _check_node_values(v)
         peer = declare(self, PEER_PARAMETERS)
-        checks = _peer_checks(peer)
+        checks = _peer_checks(peer, sim_time=bool(self.get_parameter("use_sim_time").value))
         self.agents: list[str] = [a.strip("/") for a in v["agents"]]
         self.n = len(self.agents)
         self.world_frame: str = v["world_frame"]
