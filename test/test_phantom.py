@@ -43,7 +43,8 @@ def test_the_noise_campaign_of_two_runs_is_clean() -> None:
     totals = run_noise_campaign(runs=2, seed=0, jobs=1, out=out)
     assert totals["runs"] == 2 and totals["failed"] == [], totals
     assert totals["d_min_broken"] == 0 and totals["parked_on_phantom"] == 0, totals
-    assert totals["phantom_cells_at_end"] == 0, totals
+    # false blobs come every step and go with the next look: none is old at the end
+    assert totals["oldest_phantom_at_end_s"] <= 1.0, totals
     lines = out.getvalue().splitlines()
     assert len(lines) == 3 and all(line.endswith(" ok") for line in lines[:2]), lines
     assert lines[2].startswith("total: 2 noisy runs, 0 failed, 2 with every agent on a target"), lines

@@ -40,6 +40,9 @@ __all__ = ["MapWatch", "noise_run", "random_noise", "run_noise_campaign", "run_p
 
 #: a run's d_min counts as held down to this much below it (m), as the safety campaign's
 VIOLATION_TOL = 1e-3
+#: an agent is parked on a phantom at the end when it was seated on a cluster of phantom cells only at every
+#: step of this many final seconds (a false blob seats agents the step it appears and goes at the next look)
+PARKED_S = 1.0
 
 
 def _new_map(scenario: ScenarioConfig) -> DetectedMap:
@@ -71,6 +74,8 @@ class MapWatch:
         Phantom cells of the map after each step.
     phantom_seated : list of tuple of int
         The agents each step seated on a cluster that holds phantom cells only.
+    oldest_phantom : list of int
+        Steps the oldest phantom cell of the map after each step has been detected without a break (0: none).
     """
 
     scenario: ScenarioConfig
@@ -78,9 +83,11 @@ class MapWatch:
     t: list[float] = field(default_factory=list)
     phantom_cells: list[int] = field(default_factory=list)
     phantom_seated: list[tuple[int, ...]] = field(default_factory=list)
+    oldest_phantom: list[int] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         self.map = _new_map(self.scenario)
+        self._age = np.zeros(self.map.fine.shape, dtype=np.int64)
         fine = self.map.fine
         union = shapely.union_all([shapely.Polygon(t) for t in self.scenario.targets])
         if self.tolerance > 0:
@@ -95,6 +102,8 @@ class MapWatch:
         phantom = det & ~self.real
         self.t.append(record.t)
         self.phantom_cells.append(int(np.count_nonzero(phantom)))
+        self._age = np.where(phantom, self._age + 1, 0)
+        self.oldest_phantom.append(int(self._age.max()))
         seated: tuple[int, ...] = ()
         diag = record.diagnostics
         if diag is not None and phantom.any():
@@ -121,6 +130,15 @@ def _distance_to_targets(scenario: ScenarioConfig, positions: np.ndarray) -> np.
     return np.asarray(shapely.distance(shapely.points(positions), union), dtype=float)
 
 
+def _parked(scenario: ScenarioConfig, watch: MapWatch) -> list[int]:
+    """The agents seated on a cluster of phantom cells only at every step of the last :data:`PARKED_S` s."""
+    steps = max(1, int(round(PARKED_S * scenario.controller.rate_hz)))
+    tail = watch.phantom_seated[-steps:]
+    if len(tail) < steps:
+        return []
+    return sorted(set(tail[0]).intersection(*tail[1:]))
+
+
 def _ending(scenario: ScenarioConfig, run: Any, watch: MapWatch) -> dict[str, Any]:
     """How a run ended, from the ground truth and the watched map."""
     m = compute_metrics(run)
@@ -134,7 +152,12 @@ def _ending(scenario: ScenarioConfig, run: Any, watch: MapWatch) -> dict[str, An
         "min_pairwise_distance_m": round(float(np.min(run.min_distance)), 4),
         "d_min_held": bool(np.min(run.min_distance) >= run.d_min - VIOLATION_TOL),
         "phantom_cells_at_end": watch.phantom_cells[-1] if watch.phantom_cells else 0,
-        "parked_on_phantom_at_end": list(watch.phantom_seated[-1]) if watch.phantom_seated else [],
+        # the longest any phantom cell stayed detected, and the oldest one at the end (s)
+        "longest_phantom_s": round(max(watch.oldest_phantom, default=0) * scenario.controller.period, 3),
+        "oldest_phantom_at_end_s": round((watch.oldest_phantom[-1] if watch.oldest_phantom else 0)
+                                         * scenario.controller.period, 3),
+        "parked_on_phantom_at_end": _parked(scenario, watch),
+        "seated_on_phantom_last_step": list(watch.phantom_seated[-1]) if watch.phantom_seated else [],
         "off_target_m": {str(i): round(float(gap[i]), 3) for i in np.flatnonzero(~run.sensing[-1])},
     }
 
@@ -230,8 +253,13 @@ def noise_run(seed: int) -> dict[str, Any]:
         quiet = replace(sc, simulation=replace(sc.simulation, sensor_noise=SensorNoiseConfig()))
         twin = run_headless(quiet)
         out["noise_free_all_on_targets"] = bool(twin.sensing[-1].all())
-    out["ok"] = bool(out["d_min_held"] and not out["parked_on_phantom_at_end"]
-                     and (out["all_on_targets"] or not out.get("noise_free_all_on_targets", True)))
+    why = [text for text, bad in (("d_min broken", not out["d_min_held"]),
+                                  ("parked on a phantom", bool(out["parked_on_phantom_at_end"])),
+                                  ("not every agent on a target (the noise-free twin is)",
+                                   not out["all_on_targets"] and out.get("noise_free_all_on_targets", True)))
+           if bad]
+    out["ok"] = not why
+    out["failed_because"] = "; ".join(why)
     return out
 
 
@@ -239,21 +267,26 @@ def run_noise_campaign(*, runs: int, seed: int, json_lines: bool = False, jobs: 
                        out: TextIO | None = None) -> dict[str, Any]:
     """``covctl campaign --noise N --seed S``: N random scenarios with random sensor noise, headless.
 
-    A run fails when ``d_min`` breaks (by more than 1 mm), when an agent is seated on a cluster of phantom
-    cells at the end, or when not every agent ends on a real target although the noise-free twin does.
+    A run fails when ``d_min`` breaks (by more than 1 mm), when an agent is parked on a phantom at the end
+    (seated on a cluster of phantom cells only throughout the last :data:`PARKED_S` s), or when not every
+    agent ends on a real target although the noise-free twin does.
 
     Returns
     -------
     dict
         ``runs``, ``failed`` (the failed runs' seeds), ``all_on_targets`` (runs), ``noise_free_short``
         (runs whose noise-free twin does not end on the targets either), ``d_min_broken``,
-        ``parked_on_phantom``, ``phantom_cells_at_end`` (summed) and ``min_pairwise_distance_m``.
+        ``parked_on_phantom``, ``phantom_cells_at_end`` (summed), ``longest_phantom_s`` and
+        ``oldest_phantom_at_end_s`` (the most of any run: how long a phantom cell stayed detected, and the age of
+        the oldest at the end; false blobs come every step, each goes with the next look) and
+        ``min_pairwise_distance_m``.
     """
     out = sys.stdout if out is None else out
     seeds = [scenario_seed(seed, i) for i in range(runs)]
     jobs = max(1, min(jobs or os.cpu_count() or 1, max(runs, 1)))
     totals: dict[str, Any] = {"runs": 0, "failed": [], "all_on_targets": 0, "noise_free_short": 0,
                               "d_min_broken": 0, "parked_on_phantom": 0, "phantom_cells_at_end": 0,
+                              "longest_phantom_s": 0.0, "oldest_phantom_at_end_s": 0.0,
                               "min_pairwise_distance_m": math.inf}
     pool = ProcessPoolExecutor(max_workers=jobs) if jobs > 1 else None
     results = pool.map(noise_run, seeds, chunksize=1) if pool is not None else map(noise_run, seeds)
@@ -265,6 +298,8 @@ def run_noise_campaign(*, runs: int, seed: int, json_lines: bool = False, jobs: 
             totals["d_min_broken"] += int(not r["d_min_held"])
             totals["parked_on_phantom"] += int(bool(r["parked_on_phantom_at_end"]))
             totals["phantom_cells_at_end"] += r["phantom_cells_at_end"]
+            for key in ("longest_phantom_s", "oldest_phantom_at_end_s"):
+                totals[key] = max(totals[key], r[key])
             totals["min_pairwise_distance_m"] = min(totals["min_pairwise_distance_m"], r["min_pairwise_distance_m"])
             if not r["ok"]:
                 totals["failed"].append(r["seed"])
@@ -272,11 +307,15 @@ def run_noise_campaign(*, runs: int, seed: int, json_lines: bool = False, jobs: 
                 print(json.dumps({"run": i, **r}), file=out, flush=True)
             else:
                 n = r["noise"]
+                verdict = "ok" if r["ok"] else "FAILED: " + r["failed_because"]
                 print(f"run {i:3d} seed {r['seed']}: {r['n_agents']:2d} agents, fp {n['false_positive_rate']:g} "
                       f"fn {n['false_negative_rate']:g} vertex {n['vertex_sigma']:g} m origin {n['origin_sigma']:g} m"
                       f"  on targets {r['on_targets']}/{r['agents']}  min distance {r['min_pairwise_distance_m']:.3f} "
-                      f"m  phantom cells {r['phantom_cells_at_end']}  parked on phantom "
-                      f"{r['parked_on_phantom_at_end'] or '-'}  {'ok' if r['ok'] else 'FAILED'}", file=out, flush=True)
+                      f"m  phantom cells at the end {r['phantom_cells_at_end']} "
+                      f"(oldest {r['oldest_phantom_at_end_s']:g} s, "
+                      f"longest-lived {r['longest_phantom_s']:g} s)  parked on phantom "
+                      f"{r['parked_on_phantom_at_end'] or '-'}  {verdict}",
+                      file=out, flush=True)
     finally:
         if pool is not None:
             pool.shutdown(cancel_futures=True)
@@ -285,6 +324,8 @@ def run_noise_campaign(*, runs: int, seed: int, json_lines: bool = False, jobs: 
           f"{' (seeds ' + ', '.join(map(str, totals['failed'])) + ')' if totals['failed'] else ''}, "
           f"{totals['all_on_targets']} with every agent on a target ({totals['noise_free_short']} whose noise-free "
           f"twin is short too), {totals['d_min_broken']} d_min broken, {totals['parked_on_phantom']} with an agent "
-          f"parked on a phantom, {totals['phantom_cells_at_end']} phantom cells at the end, smallest distance "
+          f"parked on a phantom, {totals['phantom_cells_at_end']} phantom cells at the end (the oldest "
+          f"{totals['oldest_phantom_at_end_s']:g} s old; the longest-lived {totals['longest_phantom_s']:g} s), "
+          "smallest distance "
           f"{totals['min_pairwise_distance_m']:.3f} m", file=out, flush=True)
     return totals
