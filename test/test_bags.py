@@ -146,6 +146,7 @@ def make_status(i: int, ns: int):
         bad_stamps=i % 3,
         pose_times=np.array([k + i + 5e-9 * k for k in range(n)], dtype=float),
         detection_stamps=[T["builtin_interfaces/msg/Time"](sec=0 if k else i, nanosec=7) for k in range(n)],
+        detection_digests=np.array([0 if k else 4_000_000_000 + i for k in range(n)], dtype=np.uint32),
         actuation_delay_s=0.05 + 0.001 * i,
         inconsistent_agents=["agent_1"] if i % 3 == 1 else [],
         uncontrolled_agents=["agent_0"] if i % 4 == 1 else [],
