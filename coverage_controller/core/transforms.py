@@ -115,9 +115,9 @@ def _slerp(a: Quat, b: Quat, s: float) -> Quat:
     dot = a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3]
     if dot < 0.0:                                   # the shorter way round
         b, dot = (-b[0], -b[1], -b[2], -b[3]), -dot
-    if dot > 0.9995:                                # nearly the same: linear, then normalised
-        return _normalised(tuple(x + s * (y - x) for x, y in zip(a, b)))  # type: ignore[arg-type]
     theta = math.acos(min(dot, 1.0))
+    if theta < 1e-9:                                # the same rotation (sin(theta) would divide by ~0)
+        return _normalised(tuple(x + s * (y - x) for x, y in zip(a, b)))  # type: ignore[arg-type]
     sa, sb = math.sin((1.0 - s) * theta), math.sin(s * theta)
     k = 1.0 / math.sin(theta)
     return _normalised(tuple(k * (sa * x + sb * y) for x, y in zip(a, b)))  # type: ignore[arg-type]
