@@ -39,7 +39,7 @@
   <!-- No rosdep key exists for these (rosdistro has none; a key that does not resolve would make
        `rosdep install` fail for the whole workspace), so they are not declared here: install them with
        pip at the versions requirements.txt pins (docs/ros.md, "Building with colcon").
-       no-rosdep-key: osqp mcap lz4 zstandard -->
+       no-rosdep-key: osqp mcap lz4 zstandard numba -->
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>

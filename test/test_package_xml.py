@@ -102,7 +102,7 @@ def test_nothing_is_declared_that_nothing_uses() -> None:
 
 def test_packages_without_a_key_are_pinned_and_documented() -> None:
     _, no_key = manifest()
-    assert no_key == {"osqp", "mcap", "lz4", "zstandard"}
+    assert no_key == {"osqp", "mcap", "lz4", "zstandard", "numba"}
     pinned = {re.split(r"[=<>\[ ]", ln.strip())[0].lower() for ln in
               (ROOT / "requirements.txt").read_text(encoding="utf-8").splitlines() if ln.strip()
               and not ln.startswith("#")}
