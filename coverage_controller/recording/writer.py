@@ -118,8 +118,9 @@ class HeadlessBagWriter:
             self.bag.close()
             raise
 
-    def _write(self, topic: str, ts: int, msg: Any) -> None:
-        self.bag.write_raw(topic, ts, serialize_message(msg))
+    def _write(self, topic: str, ts: int, msg: Any, data: bytes | None = None) -> None:
+        """Write ``msg`` (``data``: its CDR bytes, already serialised)."""
+        self.bag.write_raw(topic, ts, serialize_message(msg) if data is None else data)
 
     def write_step(self, step: LoopStep, *, positions: np.ndarray, truth: np.ndarray | None = None,
                    truth_yaws: np.ndarray | None = None) -> None:
@@ -157,9 +158,11 @@ class HeadlessBagWriter:
         digests = np.zeros(len(self.agents), dtype=np.int64)
         for rep in step.reports:
             ns = self.agents[rep.agent]
+            # serialised once: the digest must be that of the bytes in the bag (CDR padding is not always zeroed)
             det = report_to_detection(rep, agent=ns, stamp=stamp, frame_id=self.frame)
-            self._write(agent_topic(ns, "detection"), ts, det)
-            digests[rep.agent] = zlib.crc32(serialize_message(det))     # the bytes _write wrote
+            data = serialize_message(det)
+            self._write(agent_topic(ns, "detection"), ts, det, data)
+            digests[rep.agent] = zlib.crc32(data)
         for i, ns in enumerate(self.agents):
             self._write(agent_topic(ns, "cmd_vel"), ts, velocity_to_twist(step.velocities[i], stamped=False))
         self.steps += 1
