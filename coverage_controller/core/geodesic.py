@@ -217,31 +217,3 @@ class GeodesicPartition:
             return goal
         end = walk_back(field, self.passable, start.astype(np.int64), np.array([d - lookahead]))
         return self.raster.centres(end)[0]
-
-    def own_nearest(self, parts: GeodesicCells, agents: np.ndarray, points: np.ndarray) -> np.ndarray:
-        """Each point moved to the nearest passable cell centre that ``agents[k]`` owns (as it is when it is in
-        one already; as it is when the agent owns none).
-
-        Parameters
-        ----------
-        parts : GeodesicCells
-        agents : (K,) int
-        points : (K, 2) float
-
-        Returns
-        -------
-        (K, 2) float, a new array.
-        """
-        p = np.array(points, dtype=float).reshape(-1, 2)
-        ag = np.asarray(agents, dtype=np.intp)
-        fin = np.all(np.isfinite(p), axis=1)
-        cell = self.raster.index_of(np.where(fin[:, None], p, 0.0))
-        inside = fin & self.passable.ravel()[cell] & (parts.owner[cell] == ag)
-        for k in np.flatnonzero(fin & ~inside):
-            own = self._cells[parts.owner[self._cells] == ag[k]]
-            if len(own) == 0:
-                continue
-            c = self.raster.centres(own)
-            p[k] = c[np.argmin(((c - p[k]) ** 2).sum(axis=1))]
-        return p
-

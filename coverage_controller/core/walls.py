@@ -7,9 +7,10 @@ one (:class:`Walls`):
   of the workspace, so neither density nor exploration ever lies in a wall;
 - the partition is geodesic (:mod:`.geodesic`): on the fine raster for the
   detected region, on the coarse one for the explorers;
-- every goal is moved into its agent's own geodesic cell, at a passable cell
-  (``obstacle_margin`` from the walls), and the agent heads along its shortest
-  free path, ``lookahead`` metres ahead (:meth:`.geodesic.GeodesicPartition.waypoints`);
+- every agent heads along its shortest free path to its goal (kept
+  ``obstacle_margin`` and a cell from the walls), ``lookahead`` metres ahead
+  (:meth:`.geodesic.GeodesicPartition.waypoints`): down the step's distance
+  field for a goal in its own cell, down a field from the goal otherwise;
 - the CBF-QP gets the obstacle rows (:mod:`.obstacle_barrier`).
 """
 

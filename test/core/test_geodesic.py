@@ -152,16 +152,19 @@ def test_waypoints_follow_the_path_through_the_door() -> None:
     assert np.linalg.norm(p - goal) < 0.2
 
 
-def test_own_nearest_moves_a_goal_into_the_agents_own_cell() -> None:
+def test_a_goal_in_another_agents_cell_is_reached_by_a_free_path_of_its_own() -> None:
     world = _two_rooms()
     g = _partition(world, clearance=0.2)
-    sites = np.array([[1.0, 1.0], [5.0, 1.0]])
+    sites = np.array([[1.0, 0.5], [5.0, 1.5]])
     parts = g.cells(sites)
-    goal = g.own_nearest(parts, np.array([0, 1]), np.array([[3.05, 1.0], [3.05, 1.0]]))   # in the wall
-    cells = g.raster.index_of(goal)
-    assert parts.owner[cells].tolist() == [0, 1]
-    assert g.passable.ravel()[cells].all()
-    assert goal[0, 0] < 3.0 < goal[1, 0]
+    goal = np.array([[4.0, 0.5], [5.0, 1.5]])              # agent 0's goal: in agent 1's room, behind the wall
+    assert parts.owner[g.raster.index_of(goal[:1])][0] == 1
+    w = g.waypoints(parts, sites, goal, lookahead=1.0)
+    # up towards the door, about the look-ahead away (a descent of the field: a free path, not the shortest)
+    assert w[0, 1] > 0.5 + 0.3 and np.linalg.norm(w[0] - sites[0]) <= 1.0 + 3 * world.resolution
+    np.testing.assert_array_equal(w[1], goal[1])
+    again = g.waypoints(parts, sites, goal, lookahead=1.0)  # the goal's field is kept: the same answer
+    np.testing.assert_array_equal(again, w)
 
 
 @pytest.mark.parametrize("shape", [(3, 4)])
