@@ -61,10 +61,12 @@ class CheckReport:
         the density was not the controller's).
     startup_steps : int
         Steps at the start of a live run during which the controller had not
-        yet heard every agent (its status lists them as missing), and the
-        first step after them: which of the published poses and detections
-        it had is not in the bag, so these steps are compared but not held
-        against the tolerance (nor counted in ``differences``).
+        yet heard every agent (its status lists them as missing), or whose
+        inputs named in the status the bag does not hold (the recorder
+        matched the publishers after the controller), and the first step
+        after them: which of the published poses and detections it had is
+        not in the bag, so these steps are compared but not held against the
+        tolerance (nor counted in ``differences``).
     startup_difference : float
         Their largest difference.
     dropped : dict
@@ -136,7 +138,8 @@ class CheckReport:
             lines.append(f"{self.time_limited} steps hit the QP's time limit live (every agent stopped): compared "
                          "with that fallback")
         if self.startup_steps:
-            lines.append(f"start-up: {self.startup_steps} steps before the controller had heard every agent, "
+            lines.append(f"start-up: {self.startup_steps} steps before the controller had heard every agent "
+                         "(or before the bag held every input they used), "
                          f"not held against the tolerance (largest difference {self.startup_difference:.3g})")
         if self.worst is not None:
             step, t, agent = self.worst
@@ -240,12 +243,16 @@ def check_recorded(rec: RecordedRun, *, tolerance: float = 1e-9,
             err = np.abs(vel[have] - s.velocities[have]).max(axis=1)
             worst = int(np.argmax(err))
             d = float(err[worst])
-            if starting and (s.status["missing_agents"] or report.startup_steps):
-                # start-up: the controller has not heard every agent yet (and what it had is not in the bag),
+            # inputs the status names that the bag does not hold: the recorder matched the publishers after
+            # the controller did, and what reached the controller first is not in the bag
+            unrecorded = (not s.named_inputs and s.status.get("pose_times") is not None
+                          and s.status.get("detection_stamps_ns") is not None)
+            if starting and (s.status["missing_agents"] or report.startup_steps or unrecorded):
+                # start-up: the controller has not heard every agent yet, or the bag lacks what it heard first,
                 # up to and with its first step that has them all (which folds the late ones' first reports)
                 report.startup_steps += 1
                 report.startup_difference = max(report.startup_difference, d)
-                starting = bool(s.status["missing_agents"])
+                starting = bool(s.status["missing_agents"]) or unrecorded
             else:
                 starting = False
                 if d > report.max_difference or report.worst is None:
