@@ -45,7 +45,8 @@ import numpy as np
 
 from .checks import finite_positive, non_negative, require
 
-__all__ = ["AgentTracker", "PeerChecks", "PeerMonitor", "TrackState", "UNCONTROLLED_REACTION_S", "response_report"]
+__all__ = ["ASSUMED_ENVELOPE", "AgentTracker", "PeerChecks", "PeerMonitor", "TrackState", "UNCONTROLLED_REACTION_S",
+           "follow_envelope", "response_report"]
 
 #: an agent whose response along its commands is below this fraction of them is reported (status, diagnostics)
 SLOW_RATIO = 0.9
@@ -151,6 +152,21 @@ class AgentTracker:
         )
 
 
+#: the base the follow check assumes when no dynamics are declared (m/s^2, s): as slow to accelerate and as late
+#: as the slowest real bases issue #23 names (loaded bases at 0.5 m/s^2, commands up to 150 ms late), on any
+#: clock (a physics simulator under use_sim_time has inertia too); measured on the kinematic simulator's paper
+#: run in lockstep, it changes nothing there (all sensing at 15.85 s, [5, 5], 0.687 m, as without it)
+ASSUMED_ENVELOPE = (0.5, 0.15)
+
+
+def follow_envelope(accel: float, latency: float) -> tuple[float, float]:
+    """The follow check's assumed ``(accel, latency)`` of the controller's ``follow_assumed_accel`` and
+    ``follow_assumed_latency``: a negative value is automatic (:data:`ASSUMED_ENVELOPE`).  One rule for the
+    node and for ``covctl check``."""
+    return (ASSUMED_ENVELOPE[0] if accel < 0 else float(accel),
+            ASSUMED_ENVELOPE[1] if latency < 0 else float(latency))
+
+
 @dataclass(frozen=True)
 class PeerChecks:
     """The tolerances of :class:`PeerMonitor`'s checks (the paper assumes well-behaved peers and has none).
@@ -206,9 +222,9 @@ class PeerChecks:
         s): after a command change the velocity may lie between the old and
         the new command for ``assumed_latency + 2 max_speed / assumed_accel``
         seconds.  ``inf`` and 0 (the defaults): the single integrator (a
-        headless run, a simulator); the controller node sets 0.5 m/s^2 and
-        0.15 s on the wall clock, the slowest base and the longest latency
-        the issue measured (docs/faults.md).  Declared dynamics replace them.
+        headless run); the controller node sets :data:`ASSUMED_ENVELOPE`
+        unless its parameters say otherwise (:func:`follow_envelope`).
+        Declared dynamics replace them.
     relocalisation_window : float
         Seconds over which an agent's relocalisations (moves of the localiser's ``map -> odom``,
         poses from TF) widen its safety radius: by the net move of that frame over them, since the

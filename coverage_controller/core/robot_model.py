@@ -23,13 +23,23 @@ import numpy as np
 
 from .errors import ConfigError
 
-__all__ = ["HOLONOMIC", "ROBOT_MODELS", "UNICYCLE", "GuardResult", "RobotModel", "saturate",
-           "single_integrator_step", "turn_rate_rows", "unicycle_displacement"]
+__all__ = ["AUTOMATIC", "HOLONOMIC", "ROBOT_MODELS", "UNICYCLE", "GuardResult", "RobotModel", "saturate",
+           "UNICYCLE_GOAL_DEADBAND", "UNICYCLE_REVERSE_SPEED", "single_integrator_step", "turn_rate_rows",
+           "unicycle_displacement"]
 
 HOLONOMIC = "holonomic"
 UNICYCLE = "unicycle"
 ROBOT_MODELS = (HOLONOMIC, UNICYCLE)
 
+#: a robot setting's "automatic" value (:class:`RobotModel`: chosen by the kind)
+AUTOMATIC = -1.0
+#: a unicycle's automatic reverse-speed limit (m/s): measured on MuJoCo differential drives at 0.5 m/s^2, the
+#: share of full-speed reverse-and-turn commands went from 0.6 % to 0 and the agent-steps held as not following
+#: their commands from 2.8 % to 1.4 % (docs/safety.md, "Commands a differential drive can follow")
+UNICYCLE_REVERSE_SPEED = 0.1
+#: a unicycle's automatic goal deadband (m): 3 cm, 30 % of the default look-ahead; with it the turn command's sign
+#: flips at rest went from 11.6 to 1.2 a minute on the same runs
+UNICYCLE_GOAL_DEADBAND = 0.03
 #: a command faster than its limit by more than this relative amount is clamped (and counted: a bug)
 _LIMIT_SLACK = 1e-9
 
@@ -147,7 +157,9 @@ class RobotModel:
     max_angular_speed : float
         Unicycle turn-rate limit (rad/s, > 0).
     max_reverse_speed : float
-        Unicycle reverse-speed limit (m/s, >= 0; ``inf``: none): one more
+        Unicycle reverse-speed limit (m/s, >= 0; ``inf``: none; negative, the
+        default: automatic, :data:`UNICYCLE_REVERSE_SPEED` for a unicycle and
+        none for a holonomic robot): one more
         linear QP row ``-(cos th, sin th) . u <= max_reverse_speed`` (zero
         stays feasible, so the barrier's argument is untouched).  A goal
         behind the robot is then reached by turning first, as a
@@ -158,7 +170,9 @@ class RobotModel:
         goal its nominal command is zero until it is twice as far (hysteresis),
         so that a unicycle at rest does not dither its heading (a look-ahead
         point 1 cm off its goal otherwise turns the body back and forth every
-        step).  The barrier still acts on it.
+        step).  The barrier still acts on it.  Negative, the default:
+        automatic, :data:`UNICYCLE_GOAL_DEADBAND` for a unicycle and 0 for a
+        holonomic robot (which has no heading to dither: the paper's runs).
 
     Raises
     ------
@@ -169,12 +183,18 @@ class RobotModel:
     kind: str = HOLONOMIC
     lookahead: float = 0.1
     max_angular_speed: float = 2.0
-    max_reverse_speed: float = math.inf
-    goal_deadband: float = 0.0
+    max_reverse_speed: float = AUTOMATIC
+    goal_deadband: float = AUTOMATIC
 
     def __post_init__(self) -> None:
         if self.kind not in ROBOT_MODELS:
             raise ConfigError("robot_model", f"must be one of {', '.join(ROBOT_MODELS)}, got {self.kind!r}")
+        uni = self.kind == UNICYCLE
+        for key, automatic in (("max_reverse_speed", UNICYCLE_REVERSE_SPEED if uni else math.inf),
+                               ("goal_deadband", UNICYCLE_GOAL_DEADBAND if uni else 0.0)):
+            value = getattr(self, key)
+            if isinstance(value, (int, float)) and not isinstance(value, bool) and value < 0:
+                object.__setattr__(self, key, automatic)
         for key in ("lookahead", "max_angular_speed"):
             value = getattr(self, key)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
@@ -185,6 +205,13 @@ class RobotModel:
                 raise ConfigError(key, f"must be a number >= 0, got {value!r}")
         if not math.isfinite(self.goal_deadband):
             raise ConfigError("goal_deadband", f"must be finite, got {self.goal_deadband!r}")
+
+    def overridable(self) -> dict[str, float]:
+        """``max_reverse_speed`` and ``goal_deadband`` as defaults for settings that may change the kind: a
+        value that is this kind's automatic one is given as :data:`AUTOMATIC` (so it follows the new kind)."""
+        auto = RobotModel(kind=self.kind, lookahead=self.lookahead, max_angular_speed=self.max_angular_speed)
+        return {key: AUTOMATIC if getattr(self, key) == getattr(auto, key) else float(getattr(self, key))
+                for key in ("max_reverse_speed", "goal_deadband")}
 
     @property
     def reverse_row(self) -> bool:

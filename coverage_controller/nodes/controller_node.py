@@ -40,9 +40,9 @@ from visualization_msgs.msg import MarkerArray
 from ..core.checkpoint import load_maps, save_maps
 from ..core.controller import CoverageController, StepDiagnostics
 from ..core.errors import ConfigError, StateError
-from ..core.health import AgentTracker, PeerChecks, response_report
+from ..core.health import AgentTracker, PeerChecks, follow_envelope, response_report
 from ..core.loop import ControlLoop, PoseVerdict
-from ..core.robot_model import HOLONOMIC, RobotModel
+from ..core.robot_model import AUTOMATIC, HOLONOMIC, RobotModel
 from ..interface.detection import detection_origin, detection_problem, report_from_cdr
 from ..interface.frames import base_link
 from ..interface.names import (
@@ -101,11 +101,12 @@ NODE_PARAMETERS: tuple[ParamSpec, ...] = (
               "core is d_min + 2 l", read_only=True),
     ParamSpec("max_angular_speed", float, 2.0, "unicycle angular speed limit (rad/s) the robots can follow",
               guard=Guard("higher", "the turn-rate limit the robots can follow")),
-    ParamSpec("max_reverse_speed", float, float("inf"), "unicycle reverse-speed limit (m/s), a QP row: a goal "
-              "behind is reached by turning first (inf: none; 0.1 suits a torque-limited base)", read_only=True),
-    ParamSpec("goal_deadband", float, 0.0, "metres from its goal within which a point's nominal command is zero "
-              "until it is twice as far (no heading dither at rest; 0: none, 0.03 suits a unicycle)",
+    ParamSpec("max_reverse_speed", float, AUTOMATIC, "unicycle reverse-speed limit (m/s), a QP row: a goal "
+              "behind is reached by turning first (inf: none; negative: automatic, 0.1 for a unicycle)",
               read_only=True),
+    ParamSpec("goal_deadband", float, AUTOMATIC, "metres from its goal within which a point's nominal command is "
+              "zero until it is twice as far (no heading dither at rest; 0: none; negative: automatic, 0.03 for a "
+              "unicycle, 0 for a holonomic robot)", read_only=True),
     ParamSpec("pose_source", str, "odom", "odom: <ns>/odom (nav_msgs/Odometry); pose: <ns>/pose "
               "(geometry_msgs/PoseStamped); tf: each robot's base frame in global_frame from TF (tf_convention)",
               read_only=True),
@@ -157,11 +158,10 @@ PEER_PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("min_speed_ratio", float, PeerChecks.min_speed_ratio, "an agent moving along its command at this "
               "fraction of it or more follows it (slower: judged against the command in full)", read_only=True),
     ParamSpec("follow_assumed_accel", float, -1.0, "with no dynamics declared: the slowest base acceleration "
-              "(m/s^2) the follow check allows (inf: the single integrator; negative: automatic, 0.5 on the wall "
-              "clock, inf under use_sim_time)", read_only=True),
-    ParamSpec("follow_assumed_latency", float, -1.0, "with no dynamics declared: the longest command latency (s) "
-              "the follow check allows (negative: automatic, 0.15 on the wall clock, 0 under use_sim_time)",
+              "(m/s^2) the follow check allows (inf: the single integrator; negative: automatic, 0.5)",
               read_only=True),
+    ParamSpec("follow_assumed_latency", float, -1.0, "with no dynamics declared: the longest command latency (s) "
+              "the follow check allows (negative: automatic, 0.15)", read_only=True),
     ParamSpec("relocalisation_window", float, PeerChecks.relocalisation_window, "pose_source tf: seconds an "
               "agent's safety radius stays grown by its largest recent relocalisation (a map -> odom jump)",
               read_only=True),
@@ -222,30 +222,17 @@ def _check_node_values(v: dict[str, Any]) -> None:
             raise ConfigError(key, reason)
 
 
-#: the follow check's automatic envelope on the wall clock (with no dynamics declared): a real base as slow as
-#: 0.5 m/s^2 and 0.15 s late is not taken as not following (docs/faults.md)
-WALL_CLOCK_ENVELOPE = (0.5, 0.15)
-
-
-def _peer_checks(v: dict[str, Any], *, sim_time: bool = False) -> PeerChecks:
+def _peer_checks(v: dict[str, Any]) -> PeerChecks:
     """The loop's :class:`PeerChecks` of the node's parameters (ConfigError naming a bad one)."""
     for key in ("graph_check_period", "checkpoint_period"):
         if not (math.isfinite(v[key]) and v[key] >= 0):
             raise ConfigError(key, f"must be a non-negative finite number of seconds, got {v[key]!r}")
+    accel, latency = follow_envelope(v["follow_assumed_accel"], v["follow_assumed_latency"])
     return PeerChecks(pose_jump_tolerance=v["pose_jump_tolerance"], consistent_after=v["consistent_after"],
                       follow_window=v["follow_window"], follow_tolerance=v["follow_tolerance"],
                       detection_tolerance=v["detection_tolerance"], evade_horizon=v["evade_horizon"],
-                      min_speed_ratio=v["min_speed_ratio"],
-                      assumed_accel=_automatic(v["follow_assumed_accel"], math.inf if sim_time
-                                               else WALL_CLOCK_ENVELOPE[0]),
-                      assumed_latency=_automatic(v["follow_assumed_latency"], 0.0 if sim_time
-                                                 else WALL_CLOCK_ENVELOPE[1]),
+                      min_speed_ratio=v["min_speed_ratio"], assumed_accel=accel, assumed_latency=latency,
                       relocalisation_window=v["relocalisation_window"])
-
-
-def _automatic(value: float, automatic: float) -> float:
-    """``value``, or ``automatic`` where it is negative (the parameter's "automatic")."""
-    return automatic if value < 0 else value
 
 
 def _node_value_problem(key: str, value: Any) -> str:
@@ -296,11 +283,10 @@ class ControllerNode(Node):
         robot = view.robot                                  # a scenario's robot and dynamics are the defaults
         v = declare(self, NODE_PARAMETERS, defaults={
             "agents": list(view.agents.names), "robot_model": robot.kind, "lookahead": robot.lookahead,
-            "max_angular_speed": robot.max_angular_speed, "max_reverse_speed": robot.max_reverse_speed,
-            "goal_deadband": robot.goal_deadband})
+            "max_angular_speed": robot.max_angular_speed, **robot.overridable()})
         _check_node_values(v)
         peer = declare(self, PEER_PARAMETERS)
-        checks = _peer_checks(peer, sim_time=bool(self.get_parameter("use_sim_time").value))
+        checks = _peer_checks(peer)
         tf_values = declare(self, TF_PARAMETERS)
         naming = naming_of(tf_values, world_frame=v["world_frame"]) if v["pose_source"] == "tf" else None
         self.agents: list[str] = [a.strip("/") for a in v["agents"]]

@@ -10,6 +10,7 @@ model and the stamp policy.
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, fields, replace
 from typing import Any
@@ -17,10 +18,17 @@ from typing import Any
 import numpy as np
 
 from ..core.config import ControllerConfig, ScenarioConfig
+from ..core.dynamics import Dynamics
 from ..core.errors import ConfigError
-from ..core.health import PeerChecks
+from ..core.health import PeerChecks, follow_envelope
 from ..core.robot_model import HOLONOMIC, RobotModel
-from ..interface.params import CONTROLLER_TABLE, config_from_values, controller_values
+from ..interface.params import (
+    CONTROLLER_TABLE,
+    DYNAMICS_PARAMETERS,
+    config_from_values,
+    controller_values,
+    dynamics_from_values,
+)
 from ..interface.tf import TfNaming
 
 __all__ = ["ControllerSetup", "PEER_CHECK_NAMES", "controller_parameters", "headless_controller_parameters",
@@ -44,17 +52,24 @@ def json_values(values: Mapping[str, Any]) -> dict[str, str]:
 def headless_controller_parameters(scenario: ScenarioConfig) -> dict[str, Any]:
     """The ``/controller`` node parameters that compute exactly what a headless run computes.
 
-    Holonomic agents, plain Twist commands, poses from odometry in ``world``,
-    and the scenario's controller settings as the headless runner uses them
-    (no wall-clock time limit on the QP: a headless run is deterministic).
+    The scenario's robot model and declared dynamics, plain Twist commands,
+    poses from odometry in ``world``, the peer checks' defaults (the single
+    integrator's follow check), and the scenario's controller settings as
+    the headless runner uses them (no wall-clock time limit on the QP: a
+    headless run is deterministic).
     """
     ctl = replace(scenario.controller, cbf=replace(scenario.controller.cbf, time_limit_fraction=0.0))
-    robot = RobotModel()
+    robot = scenario.robot
+    dynamics = scenario.declared_dynamics
+    checks = PeerChecks()
     return {"scenario": scenario.name, "agents": list(scenario.agents.names), "world_frame": "world",
             "cmd_vel_stamped": False, "robot_model": robot.kind, "lookahead": robot.lookahead,
-            "max_angular_speed": robot.max_angular_speed, "pose_source": "odom", "use_sim_time": True,
+            "max_angular_speed": robot.max_angular_speed, "max_reverse_speed": robot.max_reverse_speed,
+            "goal_deadband": robot.goal_deadband, "pose_source": "odom", "use_sim_time": True,
             "actuation_delay": 0.0, "future_stamp_tolerance": 0.1,
-            **{k: getattr(PeerChecks(), k) for k in PEER_CHECK_NAMES}, **controller_values(ctl)}
+            **{k: getattr(checks, k) for k in PEER_CHECK_NAMES},
+            "follow_assumed_accel": checks.assumed_accel, "follow_assumed_latency": checks.assumed_latency,
+            **{spec.name: getattr(dynamics, spec.name) for spec in DYNAMICS_PARAMETERS}, **controller_values(ctl)}
 
 
 @dataclass(frozen=True)
@@ -83,6 +98,8 @@ class ControllerSetup:
         The node's peer checks (its defaults for a bag of a controller without them).
     tf_naming : TfNaming or None
         ``pose_source: tf``: the TF convention and frames the node looked its poses up with.
+    dynamics : Dynamics
+        The robots' declared dynamics (the braking margin, the rate limit, the follow check's window).
     """
 
     config: ControllerConfig
@@ -96,6 +113,7 @@ class ControllerSetup:
     source: str
     checks: PeerChecks = PeerChecks()
     tf_naming: TfNaming | None = None
+    dynamics: Dynamics = Dynamics()
 
 
 def controller_parameters(scenario: ScenarioConfig, values: Mapping[str, Any] | None, *, n_agents: int
@@ -116,8 +134,17 @@ def controller_parameters(scenario: ScenarioConfig, values: Mapping[str, Any] | 
         A recorded value is not valid for the core (one line).
     """
     v = dict(values or {})
+    # a controller older than the setting had none of it (no reverse row, no deadband, no dynamics, the
+    # single integrator's follow check): so an absent value is that, not today's default
     robot = RobotModel(kind=str(v.get("robot_model", HOLONOMIC)), lookahead=float(v.get("lookahead", 0.1)),
-                       max_angular_speed=float(v.get("max_angular_speed", 2.0)))
+                       max_angular_speed=float(v.get("max_angular_speed", 2.0)),
+                       max_reverse_speed=float(v.get("max_reverse_speed", math.inf)),
+                       goal_deadband=float(v.get("goal_deadband", 0.0)))
+    dynamics = (dynamics_from_values(v) if all(spec.name in v for spec in DYNAMICS_PARAMETERS) else Dynamics())
+    checks = PeerChecks(**{k: float(v[k]) for k in PEER_CHECK_NAMES if k in v})
+    if "follow_assumed_accel" in v and "follow_assumed_latency" in v:
+        accel, latency = follow_envelope(float(v["follow_assumed_accel"]), float(v["follow_assumed_latency"]))
+        checks = replace(checks, assumed_accel=accel, assumed_latency=latency)
     names = {s.name for s in CONTROLLER_TABLE}
     base = replace(scenario.controller, n_agents=n_agents)
     config = config_from_values({k: val for k, val in v.items() if k in names}, base=base,
@@ -139,5 +166,4 @@ def controller_parameters(scenario: ScenarioConfig, values: Mapping[str, Any] | 
                            future_stamp_tolerance=float(v.get("future_stamp_tolerance", 0.1)),
                            actuation_delay=float(v.get("actuation_delay", 0.0 if not values else -1.0)),
                            source="bag" if values else "scenario defaults",
-                           checks=PeerChecks(**{k: float(v[k]) for k in PEER_CHECK_NAMES if k in v}),
-                           tf_naming=naming)
+                           checks=checks, tf_naming=naming, dynamics=dynamics)

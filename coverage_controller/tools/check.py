@@ -173,7 +173,8 @@ def check_recorded(rec: RecordedRun, *, tolerance: float = 1e-9,
     setup = rec.setup
     cfg = setup.config
     loop = ControlLoop(cfg, robot=setup.robot, sim_time=setup.use_sim_time,
-                       future_stamp_tolerance=setup.future_stamp_tolerance, checks=setup.checks)
+                       future_stamp_tolerance=setup.future_stamp_tolerance, checks=setup.checks,
+                       dynamics=setup.dynamics)
     tracker = loop.tracker
     report = CheckReport(path=rec.path, mode=rec.mode, agents=len(rec.agents), tolerance=tolerance,
                          parameters=setup.source, dropped=dict(rec.dropped), foreign=dict(rec.foreign))

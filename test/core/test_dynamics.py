@@ -176,7 +176,20 @@ def test_the_reverse_row_bounds_reverse_speed_and_zero_stays_feasible() -> None:
     assert dirs.shape == (2, 3, 2) and np.all(bounds >= 0)      # zero satisfies every row
     np.testing.assert_allclose(dirs[:, 2], [[-1.0, 0.0], [0.0, -1.0]], atol=1e-12)
     np.testing.assert_allclose(bounds[:, 2], 0.1)
-    assert RobotModel(kind="unicycle").extra_rows == 2 and RobotModel().qp_rows(np.zeros(1)) is None
+    assert RobotModel(kind="unicycle", max_reverse_speed=np.inf).extra_rows == 2
+    assert RobotModel().qp_rows(np.zeros(1)) is None
+
+
+def test_a_unicycle_turns_first_and_holds_its_heading_at_rest_by_default_a_holonomic_robot_neither() -> None:
+    uni, holo = RobotModel(kind="unicycle"), RobotModel()
+    assert (uni.max_reverse_speed, uni.goal_deadband, uni.extra_rows) == (0.1, 0.03, 3)
+    assert (holo.max_reverse_speed, holo.goal_deadband, holo.extra_rows) == (np.inf, 0.0, 0)
+    # as defaults of settings that may change the kind, automatic values stay automatic, given ones stay
+    assert uni.overridable() == {"max_reverse_speed": -1.0, "goal_deadband": -1.0}
+    assert RobotModel(kind="holonomic", goal_deadband=0.05).overridable() == {"max_reverse_speed": -1.0,
+                                                                              "goal_deadband": 0.05}
+    with pytest.raises(ConfigError, match="goal_deadband"):
+        RobotModel(goal_deadband=np.inf)
 
 
 def test_the_goal_deadband_holds_a_point_at_its_goal_with_hysteresis() -> None:

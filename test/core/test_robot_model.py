@@ -41,7 +41,7 @@ def test_unicycle_mapping_moves_the_lookahead_point_as_commanded() -> None:
 
 
 def test_unicycle_angular_limit_rows_and_inflation() -> None:
-    robot = RobotModel(kind="unicycle", lookahead=0.1, max_angular_speed=1.5)
+    robot = RobotModel(kind="unicycle", lookahead=0.1, max_angular_speed=1.5, max_reverse_speed=np.inf)
     vw = robot.to_body(np.array([[0.0, 0.5]]), np.zeros(1))
     assert vw[0, 2] == 1.5 and vw[0, 0] == pytest.approx(0.0)
     assert robot.d_min_inflation == pytest.approx(0.2) and robot.extra_rows == 2
