@@ -549,14 +549,20 @@ class ControlLoop:
         """Why a report of ``agent`` with footprint centre ``origin`` stamped ``stamp_ns`` is refused at ``now``
         (None: it is not).
 
-        A stamp ahead of the clock by more than ``future_stamp_tolerance`` is refused, as a pose's stamp
-        would not be believed (``reason`` ``"future"``): taken at its stamp, it would be checked against a
+        A stamp ahead of the clock (or of the agent's latest pose time, if later) by more than
+        ``future_stamp_tolerance`` is refused, as a pose's stamp would not be believed (``reason``
+        ``"future"``): taken at its stamp, it would be checked against a
         pose time it does not belong to.  Otherwise its origin must lie within
         :meth:`~.health.PeerMonitor.report_check` of the agent's tracked pose (which must be known).
         """
         xy = (float(origin[0]), float(origin[1]))
         stamp = int(stamp_ns) * 1e-9
-        if not (self.stamps.sim_time and now == 0.0) and stamp > now + self.stamps.future_tolerance:
+        # ahead of the clock or of the agent's own latest pose, whichever is later: a simulator stamps a pose
+        # and its report alike, and its pose may come before the /clock tick of its time (measured under load
+        # in lockstep: honest reports 0.100 s ahead of the controller's clock); a pose's time is never more than
+        # future_stamp_tolerance ahead of the clock (StampPolicy), so neither is what this allows
+        ref = max(now, float(self.tracker.stamp[agent]))
+        if not (self.stamps.sim_time and now == 0.0) and stamp > ref + self.stamps.future_tolerance:
             return RefusedReport(agent, xy, math.nan, math.nan, reason="future", ahead=stamp - now)
         ok, distance, allowed = self.monitor.report_check(agent, xy, stamp)
         return None if ok else RefusedReport(agent, xy, distance, allowed)
