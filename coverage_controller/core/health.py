@@ -152,11 +152,13 @@ class AgentTracker:
         )
 
 
-#: the base the follow check assumes when no dynamics are declared (m/s^2, s): as slow to accelerate and as late
-#: as the slowest real bases issue #23 names (loaded bases at 0.5 m/s^2, commands up to 150 ms late), on any
-#: clock (a physics simulator under use_sim_time has inertia too); measured on the kinematic simulator's paper
-#: run in lockstep, it changes nothing there (all sensing at 15.85 s, [5, 5], 0.687 m, as without it)
-ASSUMED_ENVELOPE = (0.5, 0.15)
+#: the base the follow check assumes when no dynamics are declared (m/s^2, s), on any clock (a physics simulator
+#: under use_sim_time has inertia too): slower than the slowest real bases issue #23 names (loaded bases at
+#: 0.5 m/s^2, commands up to 150 ms late), so that a base at that edge is not judged at its own limit. Measured
+#: live on MuJoCo differential drives at 0.5 m/s^2 (paper_two_areas, 64 s): 2.7 % of agent-steps held as not
+#: following with 0.5 m/s^2 assumed, 1.4 % with 0.3 (0.3 m/s^2 is also the dynamics campaign's slowest base).
+#: On the kinematic simulator's paper run in lockstep the envelope changes nothing (15.85 s, [5, 5], 0.687 m).
+ASSUMED_ENVELOPE = (0.3, 0.15)
 
 
 def follow_envelope(accel: float, latency: float) -> tuple[float, float]:

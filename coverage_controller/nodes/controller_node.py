@@ -158,7 +158,7 @@ PEER_PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("min_speed_ratio", float, PeerChecks.min_speed_ratio, "an agent moving along its command at this "
               "fraction of it or more follows it (slower: judged against the command in full)", read_only=True),
     ParamSpec("follow_assumed_accel", float, -1.0, "with no dynamics declared: the slowest base acceleration "
-              "(m/s^2) the follow check allows (inf: the single integrator; negative: automatic, 0.5)",
+              "(m/s^2) the follow check allows (inf: the single integrator; negative: automatic, 0.3)",
               read_only=True),
     ParamSpec("follow_assumed_latency", float, -1.0, "with no dynamics declared: the longest command latency (s) "
               "the follow check allows (negative: automatic, 0.15)", read_only=True),
