@@ -199,3 +199,47 @@ def test_an_agent_that_senses_nothing_at_its_goal_looks_again_and_the_cluster_go
     assert left == 1 and np.hypot(*(stuck - 5.0)) < 0.05
     _, left, gone = _annulus_run(2.0, 40.0)
     assert left == 0 and gone < 30.0, gone
+
+
+def _seated_controller():
+    """A controller with one detected square (3..5 m) and one agent 1.5 m from it, seated on it after a step."""
+    from coverage_controller.core.config import ControllerConfig
+    from coverage_controller.core.controller import CoverageController
+
+    cfg = ControllerConfig(workspace=((0.0, 0.0), (10.0, 0.0), (10.0, 10.0), (0.0, 10.0)), n_agents=1, d_min=0.5)
+    ctl = CoverageController(cfg)
+    centres = ctl.fine.centres(np.arange(ctl.fine.shape[0] * ctl.fine.shape[1]))
+    square = ((centres[:, 0] > 3.0) & (centres[:, 0] < 5.0) & (centres[:, 1] > 3.0) & (centres[:, 1] < 5.0))
+    ctl.map.detected = square.reshape(ctl.fine.shape)
+    ctl.map.explored = np.ones(ctl.coarse.shape, dtype=bool)
+    pos = np.array([[6.5, 4.0]])
+    _, diag = ctl.step(pos, [empty(tuple(pos[0]), agent=0, r=0.5)], 0.0)
+    assert diag.assignment[0] == 0
+    return ctl
+
+
+def _previous(ctl) -> int:
+    labels, k = ctl.map.clusters(ctl.config.allocation.merge_distance)
+    flat = labels.ravel()
+    d_flat, d_pts, d_lab, _ = ctl._detected_cells(k, flat, ctl.fine.cell_area)
+    return int(ctl._previous_seats(ctl._prev_cell.copy(), flat, d_pts, d_lab)[0])
+
+
+def test_a_seat_outlives_its_remembered_edge_cell_but_not_its_cluster() -> None:
+    """The seat is remembered by the agent's nearest cell of its cluster, an edge cell that a noisy report can
+    clear for a step: the seat then maps to the cluster of a detected cell next to it (issue 26's noise
+    campaign: an agent on its way flipped between clusters and exploring every step and never arrived); when
+    the cluster is gone, so is the seat."""
+    ctl = _seated_controller()
+    cell = int(ctl._prev_cell[0])
+    assert cell >= 0 and ctl.map.detected.ravel()[cell]
+    ev = ctl.map.evidence.copy()
+    ev.ravel()[cell] = 0
+    ctl.map.set_evidence(ev)
+    assert not ctl.map.detected.ravel()[cell]
+    assert _previous(ctl) == 0
+    centres = ctl.fine.centres(np.arange(ev.size))
+    elsewhere = (centres[:, 0] > 8.0) & (centres[:, 0] < 9.0) & (centres[:, 1] > 8.0) & (centres[:, 1] < 9.0)
+    ctl.map.set_evidence(np.where(elsewhere, 8, 0).reshape(ev.shape))       # the square gone, another cluster
+    assert ctl.map.clusters(0.25)[1] == 1
+    assert _previous(ctl) == -1
