@@ -40,6 +40,13 @@ __all__ = ["MapWatch", "noise_run", "random_noise", "run_noise_campaign", "run_p
 
 #: a run's d_min counts as held down to this much below it (m), as the safety campaign's
 VIOLATION_TOL = 1e-3
+#: the evidence threshold the campaign's controller runs with: a noisy detector's setting (docs/design.md,
+#: "Evidence"). A false blob is claimed once, where no report claims it again; at threshold 1 (the default, the
+#: paper's latch) every blob is a cluster for a step, and each one seats the agents within reach of it: seed
+#: 1000015 (23 agents, 8 % false positives) kept 2 to 5 explorers seated on blobs, explored at half the
+#: noise-free rate and had not found its fourth target after 80 s. At 2 a blob is never a target and a real
+#: target is detected one report later.
+NOISY_EVIDENCE_THRESHOLD = 2
 #: an agent is parked on a phantom at the end when it was seated on a cluster of phantom cells only at every
 #: step of this many final seconds (a false blob seats agents the step it appears and goes at the next look)
 PARKED_S = 1.0
@@ -232,7 +239,8 @@ def random_noise(rng: np.random.Generator, seed: int) -> SensorNoiseConfig:
 
 def noise_run(seed: int) -> dict[str, Any]:
     """One campaign run: the random scenario of ``seed`` (twice its drawn duration, at least 40 s) with random
-    sensor noise, headless, judged; the noise-free twin tells whether the scenario alone ends on the targets."""
+    sensor noise and the controller's evidence threshold at :data:`NOISY_EVIDENCE_THRESHOLD`, headless, judged;
+    the noise-free twin (the same controller and duration) tells whether the scenario alone ends on the targets."""
     rng = np.random.default_rng(seed + 17)
     data, info = random_scenario(seed)
     dur = max(40.0, 2.0 * float(data["simulation"]["duration"]))
@@ -242,6 +250,7 @@ def noise_run(seed: int) -> dict[str, Any]:
     data["simulation"]["sensor_noise"] = {k: getattr(noise, k) for k in
                                           ("false_positive_rate", "false_negative_rate", "vertex_sigma",
                                            "origin_sigma", "seed")}
+    data.setdefault("controller", {})["evidence"] = {"threshold": NOISY_EVIDENCE_THRESHOLD}
     sc = scenario_from_mapping(data)
     # a phantom cell lies farther than the vertex noise can carry an edge (3 sigma) and one cell from every target
     tol = 3.0 * noise.vertex_sigma + sc.controller.grid_resolution

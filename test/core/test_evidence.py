@@ -243,3 +243,20 @@ def test_a_seat_outlives_its_remembered_edge_cell_but_not_its_cluster() -> None:
     ctl.map.set_evidence(np.where(elsewhere, 8, 0).reshape(ev.shape))       # the square gone, another cluster
     assert ctl.map.clusters(0.25)[1] == 1
     assert _previous(ctl) == -1
+
+
+def test_with_a_threshold_of_two_a_one_off_blob_is_never_a_target_and_a_still_agent_confirms_a_real_one() -> None:
+    """``threshold`` 2 (a detector with false positives): a claim made once does not detect; a target the agent
+    keeps claiming is detected at its second report, even when it stands still (its reports are not skipped as
+    unchanged while a cell it claims is below the threshold), and an empty report after a one-off claim leaves
+    nothing (the cell below the threshold is cleared as well)."""
+    m = fresh(threshold=2)
+    blob = SensorReport(agent=0, origin=(5.0, 5.0), radius=1.0, detected=True,
+                        polygons=(disk_ring((5.3, 5.0), 0.2),))
+    m.update_many([blob])
+    assert not m.detected.any() and m.evidence.max() == 1
+    m.update_many([empty((5.0, 5.0), agent=0)])
+    assert m.evidence.max() == 0
+    m.update_many([blob])
+    m.update_many([blob])                                   # the same place, not moved: folded all the same
+    assert m.detected.any()
