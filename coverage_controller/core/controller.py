@@ -452,6 +452,7 @@ class CoverageController:
         if len(lost) and len(d_pts):
             reach = float(self.config.allocation.merge_distance) + 0.5 * self.fine.resolution
             dist, row = cKDTree(d_pts).query(self.fine.centres(prev_cell[lost]), distance_upper_bound=reach)
+            dist, row = np.atleast_1d(dist), np.atleast_1d(np.asarray(row, dtype=np.intp))
             found = np.isfinite(dist)
             prev[lost[found]] = d_lab[row[found]]
         return prev
