@@ -273,8 +273,11 @@ def noise_run(seed: int) -> dict[str, Any]:
 
 
 def run_noise_campaign(*, runs: int, seed: int, json_lines: bool = False, jobs: int | None = None,
-                       out: TextIO | None = None) -> dict[str, Any]:
+                       out: TextIO | None = None, seeds: list[int] | None = None) -> dict[str, Any]:
     """``covctl campaign --noise N --seed S``: N random scenarios with random sensor noise, headless.
+
+    ``seeds`` (``covctl campaign --noise-seed SEED``): run these run seeds (as a campaign line names them)
+    instead of the N of the campaign seed.
 
     A run fails when ``d_min`` breaks (by more than 1 mm), when an agent is parked on a phantom at the end
     (seated on a cluster of phantom cells only throughout the last :data:`PARKED_S` s), or when not every
@@ -291,8 +294,8 @@ def run_noise_campaign(*, runs: int, seed: int, json_lines: bool = False, jobs: 
         ``min_pairwise_distance_m``.
     """
     out = sys.stdout if out is None else out
-    seeds = [scenario_seed(seed, i) for i in range(runs)]
-    jobs = max(1, min(jobs or os.cpu_count() or 1, max(runs, 1)))
+    seeds = [scenario_seed(seed, i) for i in range(runs)] if seeds is None else [int(s) for s in seeds]
+    jobs = max(1, min(jobs or os.cpu_count() or 1, max(len(seeds), 1)))
     totals: dict[str, Any] = {"runs": 0, "failed": [], "all_on_targets": 0, "noise_free_short": 0,
                               "d_min_broken": 0, "parked_on_phantom": 0, "phantom_cells_at_end": 0,
                               "longest_phantom_s": 0.0, "oldest_phantom_at_end_s": 0.0,
