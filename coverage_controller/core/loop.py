@@ -550,8 +550,8 @@ class ControlLoop:
         (None: it is not).
 
         A stamp ahead of the clock (or of the agent's latest pose time, if later) by more than
-        ``future_stamp_tolerance`` is refused, as a pose's stamp would not be believed (``reason``
-        ``"future"``): taken at its stamp, it would be checked against a
+        ``future_stamp_tolerance`` or ``stale_timeout``, whichever is longer, is refused, as a pose's stamp
+        would not be believed (``reason`` ``"future"``): taken at its stamp, it would be checked against a
         pose time it does not belong to.  Otherwise its origin must lie within
         :meth:`~.health.PeerMonitor.report_check` of the agent's tracked pose (which must be known).
         """
@@ -561,8 +561,12 @@ class ControlLoop:
         # and its report alike, and its pose may come before the /clock tick of its time (measured under load
         # in lockstep: honest reports 0.100 s ahead of the controller's clock); a pose's time is never more than
         # future_stamp_tolerance ahead of the clock (StampPolicy), so neither is what this allows
+        # (the clock's: poses stamped ahead of it are re-stamped, StampPolicy); ahead by up to stale_timeout it
+        # is of a robot whose clock runs ahead (measured: robots 0.3 s ahead lost every detection at
+        # future_stamp_tolerance, 4 of 10 sensing), further it belongs to no pose the controller could hold fresh
         ref = max(now, float(self.tracker.stamp[agent]))
-        if not (self.stamps.sim_time and now == 0.0) and stamp > ref + self.stamps.future_tolerance:
+        limit = max(self.stamps.future_tolerance, self.tracker.stale_timeout)
+        if not (self.stamps.sim_time and now == 0.0) and stamp > ref + limit:
             return RefusedReport(agent, xy, math.nan, math.nan, reason="future", ahead=stamp - now)
         ok, distance, allowed = self.monitor.report_check(agent, xy, stamp)
         return None if ok else RefusedReport(agent, xy, distance, allowed)

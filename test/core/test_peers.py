@@ -266,8 +266,10 @@ def test_a_report_stamped_ahead_of_the_clock_is_refused_and_a_far_stamp_opens_no
     cfg = loop.config
     assert ref.reason == "origin" and ref.allowed == pytest.approx(cfg.max_speed * cfg.dropout_timeout + 0.3)
     assert loop.check_report(2, (6.0, 10.0), int(-99.0e9), 1.1) == ref
-    # a pose stamped 0.08 s ahead of the clock (within the tolerance, taken at its stamp) and its report, stamped
-    # alike 0.15 s ahead of the clock: within the tolerance of the agent's own pose, so folded; 0.25 s is not
+    # a robot whose clock runs 0.3 s ahead: its report is folded (ahead by less than stale_timeout, 0.5 s); and a
+    # pose taken 0.08 s ahead of the clock (within future_stamp_tolerance) moves the reference with it
+    assert loop.check_report(0, (4.0, 5.0), int(1.4e9), 1.1) is None
+    assert loop.check_report(0, (4.0, 5.0), int(1.65e9), 1.1).reason == "future"
     loop.pose_at(0, (4.0, 5.0, 0.0), 1.18)
-    assert loop.check_report(0, (4.0, 5.0), int(1.25e9), 1.1) is None
-    assert loop.check_report(0, (4.0, 5.0), int(1.35e9), 1.1).reason == "future"
+    assert loop.check_report(0, (4.0, 5.0), int(1.65e9), 1.1) is None
+    assert loop.check_report(0, (4.0, 5.0), int(1.75e9), 1.1).reason == "future"
