@@ -95,9 +95,9 @@ class CapturingWriter(HeadlessBagWriter):
         self.written: list[tuple[str, int, object]] = []
         super().__init__(*args, **kwargs)
 
-    def _write(self, topic, ts, msg) -> None:
+    def _write(self, topic, ts, msg, data=None) -> None:
         self.written.append((topic, ts, msg))
-        super()._write(topic, ts, msg)
+        super()._write(topic, ts, msg, data)
 
 
 def cli(*args: str) -> subprocess.CompletedProcess:
