@@ -37,8 +37,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="instead: N random scenarios, headless, each with a random noisy sensor (false positives, "
                         "false negatives, noise on the polygons' vertices and on the origins); every agent must end "
                         "on a real target, d_min hold, and no agent be parked on a phantom at the end")
-    p.add_argument("--noise-seed", type=nonneg_int, default=None, metavar="SEED",
-                   help="instead: the noisy run of this seed alone (as a --noise campaign line names it)")
     s = p.add_argument_group("scenario fuzzing (--scenarios N)")
     s.add_argument("--scenarios", type=nonneg_int, default=0, metavar="N",
                    help="instead: N random scenarios (workspaces convex or not, odd targets, grids, lines, circles, "
@@ -65,8 +63,7 @@ def run(args: argparse.Namespace) -> int:
     scenario_mode = bool(args.scenarios) or args.scenario_seed is not None
     modes = [name for name, on in (("--fuzz", bool(args.fuzz)), ("--scenarios", scenario_mode),
                                    ("--peer-faults", bool(args.peer_faults)),
-                                   ("--dynamics", bool(args.dynamics)),
-                                   ("--noise", bool(args.noise) or args.noise_seed is not None)) if on]
+                                   ("--dynamics", bool(args.dynamics)), ("--noise", bool(args.noise))) if on]
     if len(modes) > 1:
         raise UsageError(f"{' and '.join(modes)} are different campaigns: give one")
     if args.peer_faults:
@@ -87,15 +84,11 @@ def run(args: argparse.Namespace) -> int:
         totals = run_dynamics_campaign(runs=args.dynamics, seed=args.seed, duration=args.duration,
                                        json_lines=args.json)
         return 1 if totals["d_min_violations"] else 0
-    if args.noise or args.noise_seed is not None:
+    if args.noise:
         for flag in ("duration", "out"):
             if getattr(args, flag) is not None:
                 raise UsageError(f"--{flag} belongs to --scenarios or --peer-faults")
-        if args.noise and args.noise_seed is not None:
-            raise UsageError("--noise N runs a campaign, --noise-seed SEED one run: give one")
-        one = None if args.noise_seed is None else [args.noise_seed]
-        noisy = run_noise_campaign(runs=args.noise, seed=args.seed, json_lines=args.json, jobs=args.jobs,
-                                   seeds=one)
+        noisy = run_noise_campaign(runs=args.noise, seed=args.seed, json_lines=args.json, jobs=args.jobs)
         return 1 if noisy["failed"] else 0
     if args.fuzz:
         fuzzed = run_fuzz_campaign(inputs=args.fuzz, seed=args.seed, json_lines=args.json, jobs=args.jobs)

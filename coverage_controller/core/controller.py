@@ -397,7 +397,7 @@ class CoverageController:
         prev_cell = self._prev_cell[idx]
         prev = None
         if k and np.any(prev_cell >= 0):
-            prev = self._previous_seats(prev_cell, flat_labels, d_pts, d_lab)
+            prev = np.where(prev_cell >= 0, flat_labels[np.maximum(prev_cell, 0)] - 1, EXPLORE)
         alloc = allocate(
             distances=dist, members=members, areas=areas, unexplored_area=self.map.unexplored_area(),
             active=np.ones(n, dtype=bool), previous=prev, explore_weight=cfg.allocation.explore_weight,
@@ -447,43 +447,6 @@ class CoverageController:
         return self._finish(t0, t, pos_all, present, act, goal_all, mode_all, assign_all, extra_radius,
                             agent_rows, cost=float(cover.cost.sum()), mass=mass_all, centroid=centroid_all, k=k,
                             quotas=alloc.quotas, explorers=int(len(explorers)), nominal=nominal)
-
-    def _previous_seats(self, prev_cell: np.ndarray, flat_labels: np.ndarray, d_pts: np.ndarray,
-                        d_lab: np.ndarray) -> np.ndarray:
-        """Last step's seats in today's cluster labels, through each agent's remembered cell.
-
-        The remembered cell is the agent's nearest cell of its cluster: for an agent still on its way, a
-        cell of the cluster's edge, which a noisy report can take out of the map for a step (a vertex a
-        little off, a missed detection).  Such a seat is not lost: it maps to the cluster of the nearest
-        detected cell within ``allocation.merge_distance`` of the remembered one (the distance within
-        which cells are one cluster), and is lost only when none is (the cluster is gone).  With exact
-        reports a detected cell never clears, so this never applies (the paper runs are unchanged).
-
-        Parameters
-        ----------
-        prev_cell : (n,) int
-            Each active agent's remembered fine cell (-1: it explored).
-        flat_labels : (ny * nx,) int
-            Today's cluster label of every fine cell (0: not detected; 1..K).
-        d_pts : (D, 2) float
-            Today's detected cells' centres.
-        d_lab : (D,) int
-            Their clusters, 0..K-1.
-
-        Returns
-        -------
-        (n,) int
-            The cluster (0..K-1) of each agent's last seat, or ``EXPLORE``.
-        """
-        prev = np.where(prev_cell >= 0, flat_labels[np.maximum(prev_cell, 0)] - 1, EXPLORE)
-        lost = np.flatnonzero((prev_cell >= 0) & (prev < 0))
-        if len(lost) and len(d_pts):
-            reach = float(self.config.allocation.merge_distance) + 0.5 * self.fine.resolution
-            dist, row = cKDTree(d_pts).query(self.fine.centres(prev_cell[lost]), distance_upper_bound=reach)
-            dist, row = np.atleast_1d(dist), np.atleast_1d(np.asarray(row, dtype=np.intp))
-            found = np.isfinite(dist)
-            prev[lost[found]] = d_lab[row[found]]
-        return prev
 
     def _reexamine(self, t: float, idx: np.ndarray, pos: np.ndarray, assign: np.ndarray, near: np.ndarray,
                    goal: np.ndarray, mode: np.ndarray) -> None:

@@ -273,11 +273,9 @@ class DetectedMap:
         self._explore(origins, radii)
         # on the fine raster, a report that claims nothing can only clear detected cells: skip those whose window
         # holds none (tested on the map before this batch, which is exact: a batch clears before it sets)
-        # (with a negative floor, or a threshold above one hit, a miss changes undetected cells too: every report
-        # goes to the fine raster)
+        # (with a negative floor a miss changes undetected cells too: every report goes to the fine raster)
         claims = np.array([bool(rep.detected and rep.polygons) for _, _, rep in todo])
-        rule = self.evidence_rule
-        fine = claims | self._any_detected_near(origins, radii) | (rule.floor < 0 or rule.threshold > rule.hit)
+        fine = claims | self._any_detected_near(origins, radii) | (self.evidence_rule.floor < 0)
         for k in np.flatnonzero(~fine):
             self._unsettled.discard(todo[k][2].agent)            # no detected cell near: nothing left to clear
         if fine.any():
@@ -416,8 +414,7 @@ class DetectedMap:
             unseen &= core | ~_dilate_windows(seen, rule.rim_guard)
         miss_k, miss_i, miss_j = np.nonzero(unseen)
         miss = flat_rc[miss_k, miss_i, miss_j]
-        hit_k, hit_i, hit_j = np.nonzero(seen & inside)
-        hit = flat_rc[hit_k, hit_i, hit_j]
+        hit = flat_rc[seen & inside]
         cells, inverse = np.unique(np.concatenate([miss, hit]), return_inverse=True)
         if len(cells) == 0:
             return
@@ -430,10 +427,8 @@ class DetectedMap:
         ev[cells] = new
         now = new >= rule.threshold
         flipped = now != (old >= rule.threshold)
-        # an agent whose report left a cell it saw empty still detected, or a cell it claims not yet detected (a
-        # threshold above one hit), looks again even when it stands still
-        left = ((np.bincount(miss_k[now[inverse[: len(miss)]]], minlength=kk) > 0)
-                | (np.bincount(hit_k[~now[inverse[len(miss):]]], minlength=kk) > 0))
+        # an agent whose report left a cell it saw empty still detected looks again even when it stands still
+        left = np.bincount(miss_k[now[inverse[: len(miss)]]], minlength=kk) > 0
         for k, rep in enumerate(reports):
             if left[k]:
                 self._unsettled.add(rep.agent)

@@ -40,13 +40,6 @@ __all__ = ["MapWatch", "noise_run", "random_noise", "run_noise_campaign", "run_p
 
 #: a run's d_min counts as held down to this much below it (m), as the safety campaign's
 VIOLATION_TOL = 1e-3
-#: the evidence threshold the campaign's controller runs with: a noisy detector's setting (docs/design.md,
-#: "Evidence"). A false blob is claimed once, where no report claims it again; at threshold 1 (the default, the
-#: paper's latch) every blob is a cluster for a step, and each one seats the agents within reach of it: seed
-#: 1000015 (23 agents, 8 % false positives) kept 2 to 5 explorers seated on blobs, explored at half the
-#: noise-free rate and had not found its fourth target after 80 s. At 2 a blob is never a target and a real
-#: target is detected one report later.
-NOISY_EVIDENCE_THRESHOLD = 2
 #: an agent is parked on a phantom at the end when it was seated on a cluster of phantom cells only at every
 #: step of this many final seconds (a false blob seats agents the step it appears and goes at the next look)
 PARKED_S = 1.0
@@ -239,8 +232,7 @@ def random_noise(rng: np.random.Generator, seed: int) -> SensorNoiseConfig:
 
 def noise_run(seed: int) -> dict[str, Any]:
     """One campaign run: the random scenario of ``seed`` (twice its drawn duration, at least 40 s) with random
-    sensor noise and the controller's evidence threshold at :data:`NOISY_EVIDENCE_THRESHOLD`, headless, judged;
-    the noise-free twin (the same controller and duration) tells whether the scenario alone ends on the targets."""
+    sensor noise, headless, judged; the noise-free twin tells whether the scenario alone ends on the targets."""
     rng = np.random.default_rng(seed + 17)
     data, info = random_scenario(seed)
     dur = max(40.0, 2.0 * float(data["simulation"]["duration"]))
@@ -250,7 +242,6 @@ def noise_run(seed: int) -> dict[str, Any]:
     data["simulation"]["sensor_noise"] = {k: getattr(noise, k) for k in
                                           ("false_positive_rate", "false_negative_rate", "vertex_sigma",
                                            "origin_sigma", "seed")}
-    data.setdefault("controller", {})["evidence"] = {"threshold": NOISY_EVIDENCE_THRESHOLD}
     sc = scenario_from_mapping(data)
     # a phantom cell lies farther than the vertex noise can carry an edge (3 sigma) and one cell from every target
     tol = 3.0 * noise.vertex_sigma + sc.controller.grid_resolution
@@ -273,11 +264,8 @@ def noise_run(seed: int) -> dict[str, Any]:
 
 
 def run_noise_campaign(*, runs: int, seed: int, json_lines: bool = False, jobs: int | None = None,
-                       out: TextIO | None = None, seeds: list[int] | None = None) -> dict[str, Any]:
+                       out: TextIO | None = None) -> dict[str, Any]:
     """``covctl campaign --noise N --seed S``: N random scenarios with random sensor noise, headless.
-
-    ``seeds`` (``covctl campaign --noise-seed SEED``): run these run seeds (as a campaign line names them)
-    instead of the N of the campaign seed.
 
     A run fails when ``d_min`` breaks (by more than 1 mm), when an agent is parked on a phantom at the end
     (seated on a cluster of phantom cells only throughout the last :data:`PARKED_S` s), or when not every
@@ -294,8 +282,8 @@ def run_noise_campaign(*, runs: int, seed: int, json_lines: bool = False, jobs: 
         ``min_pairwise_distance_m``.
     """
     out = sys.stdout if out is None else out
-    seeds = [scenario_seed(seed, i) for i in range(runs)] if seeds is None else [int(s) for s in seeds]
-    jobs = max(1, min(jobs or os.cpu_count() or 1, max(len(seeds), 1)))
+    seeds = [scenario_seed(seed, i) for i in range(runs)]
+    jobs = max(1, min(jobs or os.cpu_count() or 1, max(runs, 1)))
     totals: dict[str, Any] = {"runs": 0, "failed": [], "all_on_targets": 0, "noise_free_short": 0,
                               "d_min_broken": 0, "parked_on_phantom": 0, "phantom_cells_at_end": 0,
                               "longest_phantom_s": 0.0, "oldest_phantom_at_end_s": 0.0,
