@@ -1,18 +1,11 @@
 """Fresh, stale, dropped and missing agents, and what the controller does with them."""
 
 import numpy as np
+from peer_scene import BASE
 
 from coverage_controller.core import CoverageController
 from coverage_controller.core.config import scenario_from_mapping
 from coverage_controller.core.health import AgentTracker
-
-BASE = {
-    "name": "t",
-    "workspace": [[0, 0], [10, 0], [10, 10], [0, 10]],
-    "targets": [[[1, 1], [3, 1], [3, 3], [1, 3]]],
-    "agents": {"positions": [[4, 5], [5, 5], [6, 5]], "sensor_radius": 1.0, "max_speed": 0.5},
-    "controller": {"d_min": 0.5},
-}
 
 
 def test_tracker_classifies_by_age():

@@ -4,21 +4,13 @@ import math
 
 import numpy as np
 import pytest
+from peer_scene import BASE, DT
 
 from coverage_controller.core.config import scenario_from_mapping
 from coverage_controller.core.detected import SensorReport
 from coverage_controller.core.errors import ConfigError
 from coverage_controller.core.health import UNCONTROLLED_REACTION_S, PeerChecks
 from coverage_controller.core.loop import ControlLoop
-
-BASE = {
-    "name": "t",
-    "workspace": [[0, 0], [10, 0], [10, 10], [0, 10]],
-    "targets": [[[1, 1], [3, 1], [3, 3], [1, 3]]],
-    "agents": {"positions": [[4, 5], [5, 5], [6, 5]], "sensor_radius": 1.0, "max_speed": 0.5},
-    "controller": {"d_min": 0.5},
-}
-DT = 0.05
 
 
 def _loop(**checks) -> ControlLoop:
