@@ -33,8 +33,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
+from .geometry import finite_pairs
 from .grid import Raster
-from .grid_kernels import multi_source_distances, spread_to_anchors, walk_back
+from .grid_kernels import multi_source_distances, spread_to_anchors, spread_to_hanging, update_sources, walk_back
 from .world_map import WorldMap
 
 __all__ = ["GeodesicCells", "GeodesicPartition", "free_and_passable"]
@@ -92,6 +93,19 @@ class GeodesicCells:
     field: np.ndarray
 
 
+class _Labels:
+    """One incremental partition's state: the sources' cells and the labels of a full run (or of its updates)."""
+
+    def __init__(self, src: np.ndarray, dist: np.ndarray, origin: np.ndarray, owner: np.ndarray,
+                 distance: np.ndarray) -> None:
+        self.src, self.dist, self.origin, self.owner, self.distance = src, dist, origin, owner, distance
+        self.cells: GeodesicCells | None = None      # what was returned for these sources
+
+    def copy(self) -> _Labels:
+        return _Labels(self.src.copy(), self.dist.copy(), self.origin.copy(), self.owner.copy(),
+                       self.distance.copy())
+
+
 class GeodesicPartition:
     """The free cells of a raster as a graph, and its multi-source shortest paths.
 
@@ -100,12 +114,17 @@ class GeodesicPartition:
     raster : Raster
     free, passable : (ny, nx) bool
         :func:`free_and_passable`; ``passable`` within ``free``.
+    incremental : bool
+        Keep each keyed partition (:meth:`cells`' ``key``) and update it from the sources that moved, and end
+        a path's Dijkstra from a goal once it reaches the agent.  Both are exact: the same cells, distances
+        and waypoints as the full runs (``False``, the baseline ``covctl bench --map-case`` compares with).
     """
 
-    def __init__(self, *, raster: Raster, free: np.ndarray, passable: np.ndarray) -> None:
+    def __init__(self, *, raster: Raster, free: np.ndarray, passable: np.ndarray, incremental: bool = True) -> None:
         self.raster = raster
         self.free = np.asarray(free, dtype=bool)
         self.passable = np.asarray(passable, dtype=bool) & self.free
+        self.incremental = bool(incremental)
         ny, nx = raster.shape
         if self.free.shape != (ny, nx):
             raise ValueError(f"free must be {(ny, nx)}, got {self.free.shape}")
@@ -116,11 +135,25 @@ class GeodesicPartition:
             iy, ix = ndimage.distance_transform_edt(~self.passable, return_distances=False, return_indices=True)
             self._any = (np.asarray(iy) * nx + np.asarray(ix)).ravel().astype(np.intp)
         self._anchor = np.where(self.free.ravel(), self._any, -1).astype(np.int64)   # the free cells' anchors
-        # the distance field from each recent goal cell (the map does not change, goals are sticky)
-        self._goal_fields: dict[int, np.ndarray] = {}
+        self._free_flat = np.flatnonzero(self.free.ravel()).astype(np.int64)
+        # the free cells hanging on each passable cell (CSR by anchor): what an update of that cell changes
+        anchored = self._anchor[self._free_flat]
+        keep = anchored >= 0
+        order = np.argsort(anchored[keep], kind="stable")
+        self._hang = self._free_flat[keep][order].astype(np.int64)
+        counts = np.bincount(anchored[keep], minlength=ny * nx)
+        self._hang_ptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+        # the labels of each keyed partition, and the distance field from each recent goal cell (with the
+        # distance below which it is exact: goals are sticky)
+        self._labels: dict[str, _Labels] = {}
+        self._goal_fields: dict[int, tuple[np.ndarray, float]] = {}
         # compile the kernels now (or load them from numba's cache), not in the first step
-        field, origin = multi_source_distances(self.passable, np.zeros(0, dtype=np.int64), raster.resolution)
-        spread_to_anchors(field, origin, self._anchor, np.zeros(0, dtype=np.int64))
+        self._full(np.zeros(0, dtype=np.int64))
+        update_sources(self.passable, np.full(ny * nx, np.inf), np.full(ny * nx, -1, dtype=np.int64),
+                       np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), raster.resolution)
+        walk_back(np.zeros(ny * nx), self.passable, np.zeros(0, dtype=np.int64), np.zeros(0))
+        spread_to_hanging(np.zeros(ny * nx), np.zeros(ny * nx, dtype=np.int64), np.zeros(0, dtype=np.int64),
+                          self._hang_ptr, self._hang, np.zeros(ny * nx, dtype=np.int64), np.zeros(ny * nx))
 
     @property
     def n_passable(self) -> int:
@@ -130,32 +163,73 @@ class GeodesicPartition:
         """(N,) int: the cell each site starts from (its own cell, or the nearest passable one)."""
         return self._any[self.raster.index_of(np.asarray(sites, dtype=float).reshape(-1, 2))]
 
-    def cells(self, sites: np.ndarray, *, active: np.ndarray | None = None) -> GeodesicCells:
+    def _full(self, src: np.ndarray, stop: int = -1) -> tuple[np.ndarray, np.ndarray, float]:
+        return multi_source_distances(self.passable, src, self.raster.resolution, stop=stop)
+
+    def _spread(self, dist: np.ndarray, origin: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        total = len(self._anchor)
+        owner = np.full(total, -1, dtype=np.int64)
+        distance = np.full(total, np.inf)
+        spread_to_anchors(dist, origin, self._anchor, owner, distance, self._free_flat)
+        return owner, distance
+
+    def cells(self, sites: np.ndarray, *, active: np.ndarray | None = None, key: str | None = None,
+              start_from: str | None = None) -> GeodesicCells:
         """The geodesic partition of the raster among ``sites``.
 
         Parameters
         ----------
         sites : (N, 2) float
-            Agent positions (finite).
+            Agent positions (finite where active).
         active : (N,) bool, optional
             Agents that own cells (default all).
+        key : str, optional
+            With ``incremental``: the partition is kept under this name, and the next call with the same key and
+            N is an update from the agents whose start cell changed (exact: the same result as a full run).
+        start_from : str, optional
+            With ``incremental``: update from the partition kept under this key instead (e.g. the explorers'
+            cells from every agent's of this step: only the agents that do not explore change).
 
         Returns
         -------
         GeodesicCells
+            Arrays of its own (later calls do not change them; read-only with ``key``).
         """
         s = np.asarray(sites, dtype=float).reshape(-1, 2)
         n = len(s)
-        use = np.ones(n, dtype=bool) if active is None else np.asarray(active, dtype=bool)
-        agents = np.flatnonzero(use)
-        if len(agents) == 0 or len(self._cells) == 0:
-            total = self.raster.shape[0] * self.raster.shape[1]
+        use = np.ones(n, dtype=bool) if active is None else np.asarray(active, dtype=bool).reshape(n)
+        total = self.raster.shape[0] * self.raster.shape[1]
+        if not use.any() or len(self._cells) == 0:
             return GeodesicCells(np.full(total, -1, dtype=np.int64), np.full(total, np.inf), np.full(total, np.inf))
-        src = self.source_cells(s[agents]).astype(np.int64)
-        field, origin = multi_source_distances(self.passable, src, self.raster.resolution)
+        src = np.full(n, -1, dtype=np.int64)
+        src[use] = self.source_cells(s[use])
         # an agent that shares its cell with an earlier one owns nothing
-        owner, distance = spread_to_anchors(field, origin, self._anchor, agents.astype(np.int64))
-        return GeodesicCells(owner, distance, field)
+        state = None
+        if key is not None and self.incremental:
+            state = self._labels.get(start_from if start_from is not None else key)
+            if state is not None and start_from is not None:
+                state = state.copy()
+        if state is None or len(state.src) != n:
+            dist, origin, _ = self._full(src)
+            owner, distance = self._spread(dist, origin)
+            state = _Labels(src, dist, origin, owner, distance)
+        elif not np.array_equal(state.src, src):
+            changed = update_sources(self.passable, state.dist, state.origin, state.src, src, self.raster.resolution)
+            state.src = src
+            state.cells = None
+            if changed is None:
+                state.owner, state.distance = self._spread(state.dist, state.origin)
+            else:
+                spread_to_hanging(state.dist, state.origin, changed, self._hang_ptr, self._hang, state.owner,
+                                  state.distance)
+        if key is not None and self.incremental:
+            self._labels[key] = state
+            if state.cells is None:                    # copies, read-only: kept while no source changes
+                state.cells = GeodesicCells(*(np.array(a) for a in (state.owner, state.distance, state.dist)))
+                for a in (state.cells.owner, state.cells.distance, state.cells.field):
+                    a.setflags(write=False)
+            return state.cells
+        return GeodesicCells(state.owner, state.distance, state.dist)
 
     def waypoints(self, parts: GeodesicCells, sites: np.ndarray, goals: np.ndarray, *,
                   lookahead: float) -> np.ndarray:
@@ -178,9 +252,7 @@ class GeodesicPartition:
         -------
         (N, 2) float, a new array.
         """
-        s = np.asarray(sites, dtype=float).reshape(-1, 2)
-        out = np.array(goals, dtype=float).reshape(-1, 2)
-        ok = np.flatnonzero(np.all(np.isfinite(s), axis=1) & np.all(np.isfinite(out), axis=1))
+        s, out, ok = finite_pairs(sites, goals)
         if len(ok) == 0 or len(self._cells) == 0:
             return out
         gcell = self.raster.index_of(out[ok])
@@ -198,6 +270,22 @@ class GeodesicPartition:
             out[ok] = self.raster.centres(end)
         return out
 
+    def _goal_field(self, gcell: int, start: int) -> np.ndarray:
+        """The distance field from ``gcell``, exact at least up to ``start``'s distance (cached per goal cell).
+
+        With ``incremental`` the Dijkstra ends once ``start`` is settled: every cell nearer the goal is then
+        exact, and every other cell's value is above ``start``'s, so a descent from ``start`` is the same as on
+        the whole field.
+        """
+        hit = self._goal_fields.pop(gcell, None)
+        if hit is None or not hit[0][start] < hit[1]:
+            field, _, bound = self._full(np.array([gcell], dtype=np.int64), stop=start if self.incremental else -1)
+            hit = (field, bound)
+        self._goal_fields[gcell] = hit                    # the most recent last
+        while len(self._goal_fields) > _GOAL_FIELDS:
+            self._goal_fields.pop(next(iter(self._goal_fields)))
+        return hit[0]
+
     def _towards(self, site: np.ndarray, goal: np.ndarray, lookahead: float) -> np.ndarray:
         """The point ``lookahead`` along the shortest free path from ``site`` to ``goal`` (the goal when nearer
         or unreachable)."""
@@ -205,13 +293,7 @@ class GeodesicPartition:
         start = self._any[self.raster.index_of(site[None])]
         if gcell[0] < 0 or start[0] < 0:
             return goal
-        key = int(gcell[0])
-        field = self._goal_fields.pop(key, None)
-        if field is None:
-            field, _ = multi_source_distances(self.passable, gcell.astype(np.int64), self.raster.resolution)
-        self._goal_fields[key] = field                    # the most recent last
-        while len(self._goal_fields) > _GOAL_FIELDS:
-            self._goal_fields.pop(next(iter(self._goal_fields)))
+        field = self._goal_field(int(gcell[0]), int(start[0]))
         d = field[start[0]]
         if not np.isfinite(d) or d <= lookahead:
             return goal

@@ -1,12 +1,30 @@
 """Compiled loops on a raster's cells (numba): the geodesic partition's shortest paths.
 
-Two loops that numpy cannot vectorise and scipy has no kernel fast enough
-for, measured (docs/benchmarks.md, "Maps"): ``scipy.sparse.csgraph.dijkstra``
-with ``min_only`` takes 46 ms on the 250k-cell warehouse with 50 agents, a
-binary-heap Dijkstra compiled with numba 12 ms, the bucket queue below 11 ms
-(and 1.9 ms against 10 ms on the 40k-cell office): the step's budget is 25 ms.
+Loops that numpy cannot vectorise and scipy has no kernel fast enough for,
+measured (docs/maps.md, docs/benchmarks.md): ``scipy.sparse.csgraph.dijkstra``
+with ``min_only`` takes 46 ms on the 250k-cell warehouse with 50 agents, the
+bucket queue below 11 ms (on an idle machine), and its incremental update
+(:func:`update_sources`) a part of that proportional to the cells of the agents
+that moved.
 
-Compiled once per machine (``cache=True``, about 2.5 s) and kept in
+The graph's moves: 8-connected, a diagonal step only where both cells beside
+it are passable (:func:`_neighbour`, which the loops other than the queue's
+call).  The queue's own loop (:func:`_dial`, every full and incremental run)
+spells them out as two nested loops: measured on a 250k-cell map, a call of
+``_neighbour`` there (inlined) made the kernel 1.4 times slower, and a table of
+each cell's neighbours built once per map (8 MB of int32 against the 250 kB
+mask) 1.7 times.
+
+Labels are lexicographic ``(distance, source)``: a cell goes to the nearest
+source, and at an exact tie of the (floating-point) distances to the source of
+the lowest index.  That makes the result a function of the sources alone, not
+of the order the queue happens to visit cells in: the unique solution of
+``label(q) = min(seed(q), min over neighbours c of (dist(c) + w(c, q), source(c)))``
+(every edge is longer than 0, and floating-point addition is monotone), which
+the full run (:func:`multi_source_distances`) and the incremental one
+(:func:`update_sources`) both reach.
+
+Compiled once per machine (``cache=True``, a few seconds) and kept in
 ``__pycache__`` (or numba's user cache where that is read-only).
 """
 
@@ -17,74 +35,94 @@ import math
 import numba
 import numpy as np
 
-__all__ = ["multi_source_distances", "spread_to_anchors", "walk_back"]
+__all__ = ["MOVES", "multi_source_distances", "spread_to_anchors", "spread_to_hanging", "update_sources", "walk_back"]
+
+#: the moves (dy, dx), row-major around the cell
+MOVES = np.array([(dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1) if (dy, dx) != (0, 0)], dtype=np.int64)
+_DY = MOVES[:, 0].copy()
+_DX = MOVES[:, 1].copy()
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _neighbour(flat: np.ndarray, ny: int, nx: int, cy: int, cx: int, j: int) -> int:  # pragma: no cover - compiled
+    """The cell move ``j`` of :data:`MOVES` reaches from passable cell (cy, cx), or -1: off the raster, not
+    passable, or a diagonal past a cell beside it that is not passable (no corner cutting)."""
+    dy = _DY[j]
+    dx = _DX[j]
+    y = cy + dy
+    x = cx + dx
+    if y < 0 or y >= ny or x < 0 or x >= nx:
+        return -1
+    q = y * nx + x
+    if not flat[q]:
+        return -1
+    if dy != 0 and dx != 0 and (not flat[cy * nx + x] or not flat[y * nx + cx]):
+        return -1
+    return q
 
 
 @numba.njit(cache=True, nogil=True)
-def _grow(a: np.ndarray) -> np.ndarray:
-    b = np.empty(2 * len(a), a.dtype)
-    b[: len(a)] = a
-    return b
+def _grow(b: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
+    g = np.empty(2 * len(b), b.dtype)
+    g[: len(b)] = b
+    return g
 
 
-@numba.njit(cache=True, nogil=True)
-def multi_source_distances(passable: np.ndarray, sources: np.ndarray,
-                           h: float) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover - compiled
-    """Multi-source shortest paths on the passable cells: 8-connected, no corner cutting.
+@numba.njit(cache=True, nogil=True, inline="always")
+def _dial(passable: np.ndarray, h: float, dist: np.ndarray, owner: np.ndarray,
+          seeds: np.ndarray, stop: np.int64, touched: np.ndarray, n_touched: int, track: bool
+          ) -> tuple[float, np.ndarray, int]:  # pragma: no cover - compiled
+    """Dijkstra from labelled cells, by a bucket queue of width ``h`` (Dial's algorithm).
 
-    A diagonal step (length ``h sqrt 2``) needs both cells beside it passable;
-    a straight one has length ``h``.  Exact Dijkstra distances, by a bucket
-    queue of width ``h`` (Dial's algorithm): an edge is at least ``h`` long,
-    so no cell of a bucket can improve another of the same bucket and each is
-    settled when its bucket is reached; an edge is shorter than ``2 h``, so
-    three rotating buckets suffice.  Linear in the number of cells.
-
-    Parameters
-    ----------
-    passable : (ny, nx) bool
-    sources : (N,) int64
-        Flat cell of each source (-1: none); a cell already taken keeps the first source.
-    h : float
-        Cell side (m).
+    ``seeds`` are cells whose labels (``dist``, ``owner``) are set, sorted by
+    distance; every other cell's label is an upper bound (inf, -1 when
+    unknown).  An edge is at least ``h`` long, so no cell of a bucket can
+    improve another of the same bucket and each is settled when its bucket is
+    reached; an edge is shorter than ``2 h``, so three rotating buckets
+    suffice, fed from the seeds as their buckets come up.  Linear in the cells
+    visited.  With ``stop >= 0`` it ends once that cell is settled.
 
     Returns
     -------
-    dist : (ny * nx,) float
-        Metres to the nearest source, inf where none reaches.
-    owner : (ny * nx,) int64
-        Index into ``sources`` of that source, -1 where none reaches.
+    bound : float
+        Every cell nearer than this is settled (inf: all are).
+    touched, n_touched
+        With ``track``, the cells whose label changed, appended (with repeats).
     """
     ny, nx = passable.shape
-    total = ny * nx
-    dist = np.full(total, np.inf)
-    owner = np.full(total, -1, np.int64)
     flat = passable.ravel()
+    diag = h * math.sqrt(2.0)
     b0 = np.empty(1024, np.int64)
     b1 = np.empty(1024, np.int64)
     b2 = np.empty(1024, np.int64)
     n0 = 0
     n1 = 0
     n2 = 0
-    for a in range(len(sources)):
-        s = sources[a]
-        if s >= 0 and flat[s] and owner[s] < 0:
-            dist[s] = 0.0
-            owner[s] = a
+    k = 0
+    ns = len(seeds)
+    base = 0.0                     # bucket b0 holds the distances from base, b1 from next1, b2 from next2
+    while True:
+        if n0 + n1 + n2 == 0:
+            if k >= ns:
+                break
+            base = dist[seeds[k]]  # nothing queued: on to the next seed's distance
+        # the next buckets' bases, as the rotation below computes them (a label goes to the bucket it is found in)
+        next1 = base + h
+        next2 = next1 + h
+        while k < ns and dist[seeds[k]] < next1:
             if n0 == len(b0):
                 b0 = _grow(b0)
-            b0[n0] = s
+            b0[n0] = seeds[k]
             n0 += 1
-    diag = h * math.sqrt(2.0)
-    base = 0.0                     # bucket b0 holds the distances in [base, base + h)
-    while n0 + n1 + n2 > 0:
+            k += 1
         for i in range(n0):
             c = b0[i]
             d = dist[c]
-            if d < base or d >= base + h:
-                continue           # stale: improved into an earlier bucket after it was queued here
+            if d < base:
+                continue           # stale: improved into an earlier bucket (and expanded there) after it was queued
+            o = owner[c]
             cy = c // nx
             cx = c - cy * nx
-            o = owner[c]
             for dy in range(-1, 2):
                 y = cy + dy
                 if y < 0 or y >= ny:
@@ -104,10 +142,15 @@ def multi_source_distances(passable: np.ndarray, sources: np.ndarray,
                         nd = d + diag
                     else:
                         nd = d + h
-                    if nd < dist[q]:
+                    if nd < dist[q] or (nd == dist[q] and o < owner[q]):
                         dist[q] = nd
                         owner[q] = o
-                        if nd < base + 2.0 * h:
+                        if track:
+                            if n_touched == len(touched):
+                                touched = _grow(touched)
+                            touched[n_touched] = q
+                            n_touched += 1
+                        if nd < next2:
                             if n1 == len(b1):
                                 b1 = _grow(b1)
                             b1[n1] = q
@@ -117,10 +160,196 @@ def multi_source_distances(passable: np.ndarray, sources: np.ndarray,
                                 b2 = _grow(b2)
                             b2[n2] = q
                             n2 += 1
+        if stop >= 0 and dist[stop] < next1:
+            return next1, touched, n_touched
         b0, b1, b2 = b1, b2, b0
         n0, n1, n2 = n1, n2, 0
-        base += h
-    return dist, owner
+        base = next1
+    return np.inf, touched, n_touched
+
+
+def multi_source_distances(passable: np.ndarray, sources: np.ndarray, h: float, *,
+                           stop: int = -1) -> tuple[np.ndarray, np.ndarray, float]:
+    """Multi-source shortest paths on the passable cells: 8-connected, no corner cutting.
+
+    Parameters
+    ----------
+    passable : (ny, nx) bool
+    sources : (N,) int64
+        Flat cell of each source (-1: none; a cell that is not passable: none).
+    h : float
+        Cell side (m).
+    stop : int
+        A cell: end once it is settled (-1: run to the end).
+
+    Returns
+    -------
+    dist : (C,) float
+        Metres to the nearest source, inf where none reaches (with ``stop``: exact below ``bound``, an upper bound
+        elsewhere).
+    owner : (C,) int64
+        Index into ``sources`` of that source (the lowest at a tie), -1 where none reaches.
+    bound : float
+        Every cell nearer than this is settled (inf without ``stop``).
+    """
+    return _full_run(passable, float(h), _clean(passable, sources), np.int64(stop))
+
+
+def _clean(passable: np.ndarray, sources: np.ndarray) -> np.ndarray:
+    """(N,) int64: the sources, -1 where not a passable cell."""
+    s = np.asarray(sources, dtype=np.int64).reshape(-1).copy()
+    ok = s >= 0
+    s[ok] = np.where(passable.ravel()[s[ok]], s[ok], -1)
+    return s
+
+
+@numba.njit(cache=True, nogil=True)
+def _full_run(passable: np.ndarray, h: float, sources: np.ndarray,
+              stop: np.int64) -> tuple[np.ndarray, np.ndarray, float]:  # pragma: no cover - compiled
+    total = passable.shape[0] * passable.shape[1]
+    dist = np.full(total, np.inf)
+    owner = np.full(total, -1, np.int64)
+    seeds = np.empty(len(sources), np.int64)
+    ns = 0
+    for a in range(len(sources)):
+        s = sources[a]
+        if s >= 0 and owner[s] < 0:
+            dist[s] = 0.0
+            owner[s] = a           # a cell already taken keeps the source of the lower index
+            seeds[ns] = s
+            ns += 1
+    touched = np.empty(1, np.int64)
+    bound, touched, _ = _dial(passable, h, dist, owner, seeds[:ns], stop, touched, 0, False)
+    return dist, owner, bound
+
+
+@numba.njit(cache=True, nogil=True)
+def _update(passable: np.ndarray, h: float, dist: np.ndarray, owner: np.ndarray,
+            old: np.ndarray, new: np.ndarray, limit: int) -> tuple[np.ndarray, bool]:  # pragma: no cover - compiled
+    ny, nx = passable.shape
+    flat = passable.ravel()
+    total = ny * nx
+    n = len(new)
+    touched = np.empty(1024, np.int64)
+    nt = 0
+    moved = np.zeros(n, np.bool_)
+    for a in range(n):
+        moved[a] = old[a] != new[a]
+    # 0. when the sources that moved hold most of the map, a full run is cheaper (the same labels)
+    held = 0
+    for c in range(total):
+        o = owner[c]
+        if o >= 0 and moved[o]:
+            held += 1
+    if held > limit:
+        d2, o2, _ = _full_run(passable, h, new, np.int64(-1))
+        dist[:] = d2
+        owner[:] = o2
+        return touched[:0], True
+    # 1. the cells of every source that moved: a source's cells are connected through cells of its own
+    #    (each cell's label came from a neighbour of the same source), found from its old cell; the labelled
+    #    cells beside them are the seeds (their labels come from sources that did not move: still exact for
+    #    those), once those of other moved sources are left out
+    mark = np.zeros(total, np.bool_)
+    seen = np.zeros(total, np.bool_)
+    inv = np.empty(1024, np.int64)
+    ni = 0
+    cand = np.empty(1024, np.int64)
+    nc = 0
+    for a in range(n):
+        s = old[a]
+        if not moved[a] or s < 0 or owner[s] != a or mark[s]:
+            continue
+        start = ni
+        mark[s] = True
+        if ni == len(inv):
+            inv = _grow(inv)
+        inv[ni] = s
+        ni += 1
+        while start < ni:
+            c = inv[start]
+            start += 1
+            cy = c // nx
+            cx = c - cy * nx
+            for j in range(8):
+                q = _neighbour(flat, ny, nx, cy, cx, j)
+                if q < 0 or mark[q]:
+                    continue
+                if owner[q] == a:
+                    mark[q] = True
+                    if ni == len(inv):
+                        inv = _grow(inv)
+                    inv[ni] = q
+                    ni += 1
+                elif owner[q] >= 0 and not seen[q]:
+                    seen[q] = True
+                    if nc == len(cand):
+                        cand = _grow(cand)
+                    cand[nc] = q
+                    nc += 1
+    for i in range(ni):
+        c = inv[i]
+        dist[c] = np.inf
+        owner[c] = -1
+        if nt == len(touched):
+            touched = _grow(touched)
+        touched[nt] = c
+        nt += 1
+    # 2. the seeds: those cells, and every source at its cell
+    seeds = np.empty(nc + n + 1, np.int64)
+    nsd = 0
+    for i in range(nc):
+        if not mark[cand[i]]:
+            seeds[nsd] = cand[i]
+            nsd += 1
+    for a in range(n):
+        s = new[a]
+        if s < 0:
+            continue
+        if dist[s] > 0.0 or (dist[s] == 0.0 and a < owner[s]):
+            dist[s] = 0.0
+            owner[s] = a
+            if nt == len(touched):
+                touched = _grow(touched)
+            touched[nt] = s
+            nt += 1
+            seeds[nsd] = s                 # (a cell queued twice is expanded twice: harmless)
+            nsd += 1
+    seeds = seeds[:nsd]
+    order = np.argsort(dist[seeds], kind="mergesort")
+    bound, touched, nt = _dial(passable, h, dist, owner, seeds[order], np.int64(-1), touched, nt, True)
+    return touched[:nt], False
+
+
+def update_sources(passable: np.ndarray, dist: np.ndarray, owner: np.ndarray, old: np.ndarray, new: np.ndarray,
+                   h: float, *, limit: int | None = None) -> np.ndarray | None:
+    """Bring :func:`multi_source_distances`' labels from sources ``old`` to ``new`` in place: a full run's exactly.
+
+    Only what the sources that moved can change is visited: their old cells
+    are cleared, and a Dijkstra runs from the labelled cells around them and
+    from the sources, over the cleared cells and wherever a moved source is
+    now nearer.  A source that did not move keeps its labels as bounds.
+
+    Parameters
+    ----------
+    passable : (ny, nx) bool
+    dist, owner : (C,) float, (C,) int64
+        A full run's labels for ``old`` (or this function's), changed in place.
+    old, new : (N,) int64
+        Flat cells of the sources before and now (-1 none; a cell that is not passable is none).
+    h : float
+    limit : int, optional
+        When the moved sources held more cells than this, a full run replaces the update (default: half the
+        passable cells; measured on a 250k-cell map with 50 sources, the update took 0.20, 0.57, 0.85 and
+        1.06 of a full run's time when the moved ones held 8, 29, 43 and 51 % of the passable cells).
+
+    Returns
+    -------
+    (K,) int64: the cells whose label changed (with repeats); None after a full run (any may have).
+    """
+    lim = int(np.count_nonzero(passable)) // 2 if limit is None else int(limit)
+    touched, full = _update(passable, float(h), dist, owner, _clean(passable, old), _clean(passable, new), lim)
+    return None if full else touched
 
 
 @numba.njit(cache=True, nogil=True)
@@ -128,13 +357,13 @@ def walk_back(dist: np.ndarray, passable: np.ndarray, starts: np.ndarray,
               limits: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
     """From each start cell, back along a shortest path until the distance is at most its limit.
 
-    A step goes to the neighbour (the moves of :func:`multi_source_distances`)
-    with the least distance: a descent of the distance field that ends at the
-    source, never through a cell that is not passable.
+    A step goes to the neighbour (a move of :func:`_neighbour`) with the
+    least distance: a descent of the distance field that ends at the source,
+    never through a cell that is not passable.
 
     Parameters
     ----------
-    dist : (ny * nx,) float
+    dist : (C,) float
         :func:`multi_source_distances`' distances.
     passable : (ny, nx) bool
     starts : (K,) int64
@@ -151,29 +380,15 @@ def walk_back(dist: np.ndarray, passable: np.ndarray, starts: np.ndarray,
     for k in range(len(starts)):
         c = starts[k]
         while dist[c] > limits[k] and dist[c] > 0.0:
-            cy = c // nx
-            cx = c - cy * nx
             best = dist[c]
             nxt = c
-            for dy in range(-1, 2):
-                y = cy + dy
-                if y < 0 or y >= ny:
-                    continue
-                for dx in range(-1, 2):
-                    if dy == 0 and dx == 0:
-                        continue
-                    x = cx + dx
-                    if x < 0 or x >= nx:
-                        continue
-                    q = y * nx + x
-                    if not flat[q]:
-                        continue
-                    if dy != 0 and dx != 0:
-                        if not flat[cy * nx + x] or not flat[y * nx + cx]:
-                            continue
-                    if dist[q] < best:
-                        best = dist[q]
-                        nxt = q
+            cy = c // nx
+            cx = c - cy * nx
+            for j in range(8):
+                q = _neighbour(flat, ny, nx, cy, cx, j)
+                if q >= 0 and dist[q] < best:
+                    best = dist[q]
+                    nxt = q
             if nxt == c:
                 break
             c = nxt
@@ -182,30 +397,51 @@ def walk_back(dist: np.ndarray, passable: np.ndarray, starts: np.ndarray,
 
 
 @numba.njit(cache=True, nogil=True)
-def spread_to_anchors(field: np.ndarray, origin: np.ndarray, anchor: np.ndarray,
-                      agents: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover - compiled
-    """Each cell's owner and distance: those of its anchor (a passable cell), -1 and inf without one.
+def spread_to_anchors(field: np.ndarray, origin: np.ndarray, anchor: np.ndarray, owner: np.ndarray,
+                      distance: np.ndarray, cells: np.ndarray) -> None:  # pragma: no cover - compiled
+    """Each of ``cells``' owner and distance: those of its anchor (a passable cell), -1 and inf without one.
 
     Parameters
     ----------
     field, origin : (C,) float, (C,) int64
-        :func:`multi_source_distances`' distances and source indices.
+        :func:`multi_source_distances`' distances and owners.
     anchor : (C,) int64
         The passable cell each cell hangs on, -1 none.
-    agents : (N,) int64
-        The agent of each source index.
-
-    Returns
-    -------
-    owner : (C,) int64
-    distance : (C,) float
+    owner, distance : (C,) int64, (C,) float
+        Written at ``cells``.
+    cells : (K,) int64
     """
-    total = len(anchor)
-    owner = np.full(total, -1, np.int64)
-    distance = np.full(total, np.inf)
-    for c in range(total):
+    for i in range(len(cells)):
+        c = cells[i]
         a = anchor[c]
         if a >= 0 and origin[a] >= 0:
-            owner[c] = agents[origin[a]]
+            owner[c] = origin[a]
             distance[c] = field[a]
-    return owner, distance
+        else:
+            owner[c] = -1
+            distance[c] = np.inf
+
+
+@numba.njit(cache=True, nogil=True)
+def spread_to_hanging(field: np.ndarray, origin: np.ndarray, changed: np.ndarray, ptr: np.ndarray, hang: np.ndarray,
+                      owner: np.ndarray, distance: np.ndarray) -> None:  # pragma: no cover - compiled
+    """:func:`spread_to_anchors` for the cells hanging on ``changed`` passable cells (repeats allowed).
+
+    Parameters
+    ----------
+    field, origin : (C,) float, (C,) int64
+    changed : (K,) int64
+        Passable cells whose label changed.
+    ptr, hang : (C + 1,) int64, (F,) int64
+        The free cells anchored on passable cell ``p`` are ``hang[ptr[p]:ptr[p + 1]]``.
+    owner, distance : (C,) int64, (C,) float
+        Written at those cells.
+    """
+    for i in range(len(changed)):
+        p = changed[i]
+        o = origin[p]
+        d = field[p] if o >= 0 else np.inf
+        for j in range(ptr[p], ptr[p + 1]):
+            c = hang[j]
+            owner[c] = o
+            distance[c] = d

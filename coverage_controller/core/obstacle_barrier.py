@@ -32,6 +32,7 @@ import math
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .geometry import Segments
 from .world_map import WorldMap
 
 __all__ = ["ObstacleBarrier"]
@@ -55,13 +56,12 @@ class ObstacleBarrier:
         a, b = world.boundary_segments()
         self.seg_a = a
         self.seg_b = b
-        ab = b - a
-        self._ab = ab
-        self._ab2 = np.maximum(np.einsum("sd,sd->s", ab, ab), 1e-300)
+        self._segments = Segments(a, b)
+        ab = self._segments.ab
         # the segments cut into pieces of at most `piece` metres, their midpoints in a k-d tree: a segment is
         # within r of a point only if one of its pieces' midpoints is within r + piece / 2
         self.piece = 4.0 * world.resolution
-        length = np.sqrt(self._ab2)
+        length = np.sqrt(self._segments.ab2)
         count = np.maximum(np.ceil(length / self.piece).astype(int), 1)
         seg = np.repeat(np.arange(len(a)), count)
         first = np.repeat(np.cumsum(count) - count, count)
@@ -98,10 +98,7 @@ class ObstacleBarrier:
             return np.zeros(0, dtype=np.intp), np.zeros(0), np.zeros((0, 2))
         agent = np.concatenate(agent_l)
         seg = np.concatenate(seg_l)
-        ap = p[agent] - self.seg_a[seg]
-        t = np.minimum(np.maximum(np.einsum("kd,kd->k", ap, self._ab[seg]) / self._ab2[seg], 0.0), 1.0)
-        nearest = self.seg_a[seg] + t[:, None] * self._ab[seg]
-        dist = np.linalg.norm(p[agent] - nearest, axis=1)
+        dist, nearest = self._segments.nearest(p[agent], seg)
         keep = dist <= radius
         return agent[keep], dist[keep], nearest[keep]
 

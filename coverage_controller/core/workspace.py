@@ -17,6 +17,8 @@ from collections.abc import Sequence
 import numpy as np
 import shapely
 
+from .geometry import Segments, finite_pairs
+
 __all__ = ["Workspace", "is_convex"]
 
 
@@ -43,10 +45,9 @@ class Workspace:
         self.convex = is_convex(self.polygon)
         self.seg_a = v
         self.seg_b = np.roll(v, -1, axis=0)
-        ab = self.seg_b - self.seg_a
-        self._ab = ab
-        self._ab2 = np.maximum(np.einsum("vd,vd->v", ab, ab), 1e-300)
-        length = np.sqrt(self._ab2)
+        self._segments = Segments(self.seg_a, self.seg_b)
+        ab = self._segments.ab
+        length = np.sqrt(self._segments.ab2)
         #: unit inward normal of each segment (the interior is on the left of a counter-clockwise edge)
         self.inward = np.column_stack([-ab[:, 1], ab[:, 0]]) / length[:, None]
         self._shrunk: dict[float, shapely.Geometry] = {}
@@ -76,13 +77,7 @@ class Workspace:
         dist : (N, V) float
         nearest : (N, V, 2) float
         """
-        p = np.asarray(points, dtype=float).reshape(-1, 2)
-        ap = p[:, None, :] - self.seg_a[None, :, :]
-        t = np.einsum("nvd,vd->nv", ap, self._ab) / self._ab2
-        t = np.minimum(np.maximum(t, 0.0), 1.0)
-        nearest = self.seg_a[None, :, :] + t[..., None] * self._ab[None, :, :]
-        diff = p[:, None, :] - nearest
-        return np.sqrt(np.einsum("nvd,nvd->nv", diff, diff)), nearest
+        return self._segments.nearest(points)
 
     def shrunk(self, clearance: float) -> shapely.Geometry:
         """The workspace shrunk by ``clearance`` (the points at least that far inside); the workspace itself
@@ -178,9 +173,7 @@ class Workspace:
         -------
         (N, 2) float, a new array.
         """
-        p = np.asarray(points, dtype=float).reshape(-1, 2)
-        out = np.array(goals, dtype=float).reshape(-1, 2)
-        ok = np.flatnonzero(np.all(np.isfinite(p), axis=1) & np.all(np.isfinite(out), axis=1))
+        p, out, ok = finite_pairs(points, goals)
         if len(ok) == 0 or len(self.reflex) == 0:
             return out
         blocked = ok[~self._visible(p[ok], out[ok])]

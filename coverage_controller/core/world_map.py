@@ -31,6 +31,7 @@ import numpy as np
 import shapely
 from scipy import ndimage
 
+from .deadlock import DeadlockConfig
 from .errors import ConfigError, CoverageError
 
 __all__ = ["MapError", "MapSettings", "WorldMap", "rasterise_obstacles"]
@@ -102,6 +103,14 @@ class WorldMap:
             raise MapError(f"map: width and height must be positive integers, got {width} x {height}")
         res = float(resolution)
         if not math.isfinite(res) or res <= 0.0:
+            raise MapError(f"map: resolution must be a positive finite number of metres, got {resolution!r}")
+        # nav_msgs/MapMetaData's resolution is a float32: a map read from a file is the map its message carries,
+        # so the controller, the simulator and a re-run from the bag's map see the same cells.  The resolution is
+        # the shortest decimal that float32 holds (0.05 from a file and 0.0500000007 from a message are both
+        # 0.05): a map's cells are where a float64 decimal puts them (a point at 0.1 is on a cell edge, not
+        # 3e-8 m short of it), the same from a file, a scenario's polygons and a message
+        res = float(np.format_float_positional(np.float32(res), unique=True, trim="-"))
+        if res <= 0.0:
             raise MapError(f"map: resolution must be a positive finite number of metres, got {resolution!r}")
         org = np.asarray(origin, dtype=float).reshape(-1)
         if org.shape != (2,) or not np.all(np.isfinite(org)):
@@ -325,6 +334,8 @@ class MapSettings:
         Unknown cells (-1) are traversable (default not).
     resolution : float
         Cell side (m) of the map rasterised from a scenario's obstacle polygons.
+    deadlock : DeadlockConfig
+        The narrow-passage rule: a standstill short of the goal resolved by a sidestep (:mod:`.deadlock`).
     """
 
     obstacle_margin: float = 0.15
@@ -332,6 +343,7 @@ class MapSettings:
     free_max: int = 0
     unknown_free: bool = False
     resolution: float = 0.05
+    deadlock: DeadlockConfig = field(default_factory=DeadlockConfig)
 
     def __post_init__(self) -> None:
         for key in ("obstacle_margin", "lookahead", "resolution"):
@@ -342,6 +354,8 @@ class MapSettings:
             raise ConfigError("free_max", f"must be an integer in 0..100, got {self.free_max!r}")
         if not isinstance(self.unknown_free, bool):
             raise ConfigError("unknown_free", f"must be true or false, got {self.unknown_free!r}")
+        if not isinstance(self.deadlock, DeadlockConfig):
+            raise ConfigError("deadlock", f"must be a mapping of the deadlock rule's settings, got {self.deadlock!r}")
 
 
 def rasterise_obstacles(*, workspace: Sequence[Sequence[float]], obstacles: Sequence[Sequence[Sequence[float]]],
