@@ -48,3 +48,30 @@ def test_the_noise_campaign_of_two_runs_is_clean() -> None:
     lines = out.getvalue().splitlines()
     assert len(lines) == 3 and all(line.endswith(" ok") for line in lines[:2]), lines
     assert lines[2].startswith("total: 2 noisy runs, 0 failed, 2 with every agent on a target"), lines
+
+
+def _trace(label: str, cells: list[int], sensing: list[bool]) -> dict:
+    ws = [[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [0.0, 10.0]]
+    return {"label": label, "scenario": "s", "agent": 0, "start": 1.0, "duration": 2.0, "workspace": ws,
+            "targets": [[[1.0, 1.0], [2.0, 1.0], [2.0, 2.0], [1.0, 2.0]]], "sensor_radius": 1.0,
+            "t": [0.0, 1.0, 2.0, 3.0], "phantom_cells": cells, "last_claim_s": 2.0, "phantom_cells_after": cells[-1],
+            "final_positions": [[1.5, 1.5], [6.0, 6.0]][: len(sensing)], "sensing_at_end": sensing,
+            "phantom_at_end": [[5.0, 5.0]] if cells[-1] else [], "on_targets": sum(sensing), "agents": len(sensing),
+            "agents_per_target": [sum(sensing)], "agents_sent_to_phantoms": [1]}
+
+
+def test_the_before_and_after_figure_is_drawn_from_two_traces_and_a_bad_trace_is_one_line(tmp_path, capsys) -> None:
+    import json
+
+    from coverage_controller.tools.phantom_figure import main
+
+    before, after = tmp_path / "before.json", tmp_path / "after.json"
+    before.write_text(json.dumps(_trace("before", [0, 30, 30, 5], [True, False])))
+    after.write_text(json.dumps(_trace("after", [0, 30, 30, 0], [True, True])))
+    out = tmp_path / "fig.png"
+    assert main(["plot", str(before), str(after), "--out", str(out)]) == 0
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    (tmp_path / "bad.json").write_text("{}")
+    assert main(["plot", str(tmp_path / "bad.json"), str(after), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "not a trace" in err[0], err

@@ -19,6 +19,7 @@ import shapely
 
 from .checks import finite_positive as _finite_positive
 from .checks import require as _check
+from .deadlock import DeadlockConfig
 from .dynamics import DYNAMICS_KEYS, Dynamics
 from .errors import ConfigError, ScenarioError
 from .robot_model import RobotModel
@@ -159,6 +160,17 @@ class EvidenceConfig:
     reexamine_after : float
         Seconds an agent covering a cluster may sit near its goal sensing nothing before it heads for the
         cluster's nearest cell to look at it again (0: never).
+    false_positive_rate : float
+        The detector's declared false-positive rate: the chance that a report claims a target where there is
+        none (0, the default: a detector that never does; the paper's).  A place is believed only once the
+        chance that every claim of it was false is at most ``false_alarm``: see :attr:`detect_at`.
+    false_alarm : float
+        The chance (0..1) that a place believed is only false claims, given ``false_positive_rate``.
+    position_sigma : float
+        The detector's declared position noise (m, one standard deviation of where a claimed edge lies; 0: exact).
+        Where a place needs more than one claim, a claim of a cell within ``2 position_sigma`` of cells already
+        claimed counts as a claim of that place: the cell starts from their evidence (a target's edge claimed
+        on slightly different cells at each report is still confirmed).
     """
 
     hit: int = 1
@@ -168,6 +180,24 @@ class EvidenceConfig:
     threshold: int = 1
     rim_guard: int = 1
     reexamine_after: float = 2.0
+    false_positive_rate: float = 0.0
+    false_alarm: float = 0.05
+    position_sigma: float = 0.0
+
+    @property
+    def claims_needed(self) -> int:
+        """Claims of a place needed before it is believed: the least ``n >= 1`` with
+        ``false_positive_rate ** n <= false_alarm`` (1 for a detector that declares no false positives)."""
+        fp, fa = float(self.false_positive_rate), float(self.false_alarm)
+        if fp <= fa:
+            return 1
+        return max(1, math.ceil(math.log(fa) / math.log(fp) - 1e-9))
+
+    @property
+    def detect_at(self) -> int:
+        """Evidence at which a cell is detected: ``threshold``, or more when :attr:`claims_needed` claims (each
+        adding ``hit``) are needed: ``(claims_needed - 1) * hit + 1``."""
+        return max(int(self.threshold), (self.claims_needed - 1) * int(self.hit) + 1)
 
 
 @dataclass(frozen=True)
@@ -561,7 +591,16 @@ def validate_controller(cfg: ControllerConfig) -> None:
         _check(isinstance(value, int) and not isinstance(value, bool) and abs(value) <= 30000, f"evidence.{name}",
                f"must be an integer from -30000 to 30000, got {value!r}")
     _check(ev.floor <= 0, "evidence.floor", f"must be <= 0, got {ev.floor!r}")
+    for name in ("false_positive_rate", "false_alarm"):
+        value = getattr(ev, name)
+        _check(isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+               and 0.0 <= value < 1.0, f"evidence.{name}", f"must be a number from 0 to below 1, got {value!r}")
+    _check(ev.false_alarm > 0.0, "evidence.false_alarm", f"must be > 0, got {ev.false_alarm!r}")
+    _finite_positive(ev.position_sigma, "evidence.position_sigma", allow_zero=True)
     _check(ev.cap >= ev.threshold, "evidence.cap", f"must be >= evidence.threshold {ev.threshold}, got {ev.cap!r}")
+    _check(ev.cap >= ev.detect_at, "evidence.cap",
+           f"must be >= the evidence a claim needs ({ev.detect_at}, from evidence.false_positive_rate "
+           f"{ev.false_positive_rate!r}), got {ev.cap!r}")
     _check(ev.rim_guard <= 8, "evidence.rim_guard", f"must be at most 8 cells, got {ev.rim_guard!r}")
     _finite_positive(ev.reexamine_after, "evidence.reexamine_after", allow_zero=True)
     c = cfg.cbf
@@ -852,7 +891,8 @@ def _map_section(raw: Any) -> tuple[str, MapSettings]:
     section = dict(_section(raw, "map"))
     file = section.pop("file", "")
     _check(isinstance(file, str), "map.file", f"must be a file name, got {file!r}", ScenarioError)
-    return file, _build(MapSettings, section, "map")
+    deadlock = _build(DeadlockConfig, _section(section.pop("deadlock", None), "map.deadlock"), "map.deadlock")
+    return file, _build(MapSettings, section, "map", deadlock=deadlock)
 
 
 def _finite_positive_s(value: float, key: str, *, allow_zero: bool = False) -> None:

@@ -19,6 +19,10 @@ the defaults a noise-free run gives the map the old latch gave (a hit
 detects at once; misses reach detected cells only where a report
 contradicts an earlier one).
 
+With a map's walls (``sight``, :class:`.visibility.LineOfSight`) a
+footprint is only what lies in line of sight of its origin: a cell behind
+a wall is neither explored nor a miss, and a cell beside a shadow is rim.
+
 Folding a report touches only the cells of its footprint window, and what
 is derived from the map (the sorted detected cells, their bounds, the
 boundary, the per-block counts, the unexplored count and the clusters,
@@ -32,7 +36,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import shapely
@@ -40,6 +44,9 @@ import shapely
 from .clusters import ClusterState, label_full
 from .config import EvidenceConfig
 from .grid import Raster
+
+if TYPE_CHECKING:
+    from .visibility import LineOfSight
 
 __all__ = ["DetectedMap", "SensorReport", "clean_polygons"]
 
@@ -124,12 +131,15 @@ class DetectedMap:
         (a blob that came and went, a claim its own look contradicts, is folded).
     evidence : EvidenceConfig, optional
         The evidence rule (default :class:`~.config.EvidenceConfig`).
+    sight : LineOfSight, optional
+        A map's walls: a footprint is the part of the disk in line of sight (None: the whole disk).
     """
 
     def __init__(self, fine: Raster, coarse: Raster, *, min_shift: float = 0.0,
-                 evidence: EvidenceConfig | None = None) -> None:
+                 evidence: EvidenceConfig | None = None, sight: LineOfSight | None = None) -> None:
         self.fine = fine
         self.coarse = coarse
+        self.sight = sight
         self.min_shift = float(min_shift)
         self.evidence_rule = evidence if evidence is not None else EvidenceConfig()
         self._version = 0
@@ -140,7 +150,8 @@ class DetectedMap:
         self.explored = np.zeros(coarse.shape, dtype=bool)
 
     def copy(self) -> DetectedMap:
-        other = DetectedMap(self.fine, self.coarse, min_shift=self.min_shift, evidence=self.evidence_rule)
+        other = DetectedMap(self.fine, self.coarse, min_shift=self.min_shift, evidence=self.evidence_rule,
+                            sight=self.sight)
         other.set_evidence(self.evidence)
         other.explored = self.explored.copy()
         other.version = self.version
@@ -165,7 +176,7 @@ class DetectedMap:
             raise ValueError(f"evidence must be integers of shape {self.fine.shape}, got {arr.dtype} {arr.shape}")
         rule = self.evidence_rule
         ev = np.clip(arr, rule.floor, rule.cap).astype(np.int16)
-        self.detected = ev >= rule.threshold
+        self.detected = ev >= rule.detect_at
         self._ev = ev
 
     @property
@@ -181,7 +192,7 @@ class DetectedMap:
         self._det = det
         # a map given whole: each detected cell as if hit once (at least the threshold), the others at 0
         rule = self.evidence_rule
-        self._ev = np.where(det, max(rule.hit, rule.threshold), 0).astype(np.int16)
+        self._ev = np.where(det, max(rule.hit, rule.detect_at), 0).astype(np.int16)
         self._unsettled.clear()
         self.version = self._version + 1
 
@@ -273,9 +284,11 @@ class DetectedMap:
         self._explore(origins, radii)
         # on the fine raster, a report that claims nothing can only clear detected cells: skip those whose window
         # holds none (tested on the map before this batch, which is exact: a batch clears before it sets)
-        # (with a negative floor a miss changes undetected cells too: every report goes to the fine raster)
+        # (with a negative floor, or a threshold above one hit, a miss changes undetected cells too: every report
+        # goes to the fine raster)
         claims = np.array([bool(rep.detected and rep.polygons) for _, _, rep in todo])
-        fine = claims | self._any_detected_near(origins, radii) | (self.evidence_rule.floor < 0)
+        rule = self.evidence_rule
+        fine = claims | self._any_detected_near(origins, radii) | (rule.floor < 0 or rule.detect_at > rule.hit)
         for k in np.flatnonzero(~fine):
             self._unsettled.discard(todo[k][2].agent)            # no detected cell near: nothing left to clear
         if fine.any():
@@ -343,6 +356,8 @@ class DetectedMap:
         ny, nx = raster.shape
         ok = ((rows >= 0) & (rows < ny))[:, :, None] & ((cols >= 0) & (cols < nx))[:, None, :]
         hit = ok & (d2 <= (radii ** 2)[:, None, None])
+        if self.sight is not None:
+            hit &= self.sight.window_mask(raster, rows, cols, origins, radii)
         k, i, j = np.nonzero(hit)
         flat = rows[k, i] * nx + cols[k, j]
         ex = self._expl.ravel()
@@ -362,6 +377,10 @@ class DetectedMap:
         d2 = (ys - origins[:, 1:2])[:, :, None] ** 2 + (xs - origins[:, 0:1])[:, None, :] ** 2
         foot = d2 <= (radii ** 2)[:, None, None]
         core = d2 <= (np.maximum(radii - h, 0.0) ** 2)[:, None, None]
+        if self.sight is not None:
+            visible = self.sight.window_mask(raster, rows, cols, origins, radii)
+            core &= ~_dilate_windows(foot & ~visible, self.evidence_rule.rim_guard)   # a shadow's edge is rim too
+            foot &= visible
         # polygons: every ring edge with its report, crossings of every window row (even-odd rule)
         rings, ring_owner = [], []
         for k, rep in enumerate(reports):
@@ -414,7 +433,8 @@ class DetectedMap:
             unseen &= core | ~_dilate_windows(seen, rule.rim_guard)
         miss_k, miss_i, miss_j = np.nonzero(unseen)
         miss = flat_rc[miss_k, miss_i, miss_j]
-        hit = flat_rc[seen & inside]
+        hit_k, hit_i, hit_j = np.nonzero(seen & inside)
+        hit = flat_rc[hit_k, hit_i, hit_j]
         cells, inverse = np.unique(np.concatenate([miss, hit]), return_inverse=True)
         if len(cells) == 0:
             return
@@ -422,13 +442,23 @@ class DetectedMap:
         n_hit = np.bincount(inverse[len(miss):], minlength=len(cells))
         ev = self._ev.ravel()
         old = ev[cells].astype(np.int64)
-        new = np.minimum(np.maximum(old - rule.miss * n_miss, rule.floor) + rule.hit * n_hit, rule.cap)
+        base = old
+        reach = int(np.ceil(2.0 * rule.position_sigma / h - 1e-9))
+        if reach > 0 and rule.detect_at > rule.hit and len(hit):
+            # a claimed cell within the declared position noise of cells already claimed is a claim of that place
+            evw = np.where(inside, ev[flat_rc], rule.floor).astype(np.int64)
+            near = _max_windows(evw, reach)[hit_k, hit_i, hit_j]
+            base = old.copy()
+            np.maximum.at(base, inverse[len(miss):], near)
+        new = np.minimum(np.maximum(base - rule.miss * n_miss, rule.floor) + rule.hit * n_hit, rule.cap)
         new = np.maximum(new, rule.floor)
         ev[cells] = new
-        now = new >= rule.threshold
-        flipped = now != (old >= rule.threshold)
-        # an agent whose report left a cell it saw empty still detected looks again even when it stands still
-        left = np.bincount(miss_k[now[inverse[: len(miss)]]], minlength=kk) > 0
+        now = new >= rule.detect_at
+        flipped = now != (old >= rule.detect_at)
+        # an agent whose report left a cell it saw empty still detected, or a cell it claims not yet detected (a
+        # threshold above one hit), looks again even when it stands still
+        left = ((np.bincount(miss_k[now[inverse[: len(miss)]]], minlength=kk) > 0)
+                | (np.bincount(hit_k[~now[inverse[len(miss):]]], minlength=kk) > 0))
         for k, rep in enumerate(reports):
             if left[k]:
                 self._unsettled.add(rep.agent)
@@ -587,6 +617,19 @@ def _dilate_windows(mask: np.ndarray, grow: int) -> np.ndarray:
         prev = out.copy()
         out[:, :, 1:] |= prev[:, :, :-1]
         out[:, :, :-1] |= prev[:, :, 1:]
+    return out
+
+
+def _max_windows(values: np.ndarray, grow: int) -> np.ndarray:
+    """Each window of ``values`` (K, W, W) with every entry the largest within the ``(2 grow + 1)``-square."""
+    out = values.copy()
+    for _ in range(grow):
+        prev = out.copy()
+        np.maximum(out[:, 1:, :], prev[:, :-1, :], out=out[:, 1:, :])
+        np.maximum(out[:, :-1, :], prev[:, 1:, :], out=out[:, :-1, :])
+        prev = out.copy()
+        np.maximum(out[:, :, 1:], prev[:, :, :-1], out=out[:, :, 1:])
+        np.maximum(out[:, :, :-1], prev[:, :, 1:], out=out[:, :, :-1])
     return out
 
 

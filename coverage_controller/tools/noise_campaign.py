@@ -163,7 +163,8 @@ def _ending(scenario: ScenarioConfig, run: Any, watch: MapWatch) -> dict[str, An
 
 
 def run_phantom(scenario: ScenarioConfig, *, agent: int = 3, start: float = 5.0, duration: float = 40.0,
-                stamp_ahead: float = 0.0, fixed: bool = False, after: float = 10.0) -> dict[str, Any]:
+                stamp_ahead: float = 0.0, fixed: bool = False, after: float = 10.0,
+                series: bool = False) -> dict[str, Any]:
     """A whole-footprint false claim for ``agent`` from ``start`` for ``duration`` s; how the map and the run fare.
 
     Parameters
@@ -179,6 +180,8 @@ def run_phantom(scenario: ScenarioConfig, *, agent: int = 3, start: float = 5.0,
         where it is.
     after : float
         Seconds after the last claim at which the map is judged.
+    series : bool
+        Also return the run over time (for a figure: :mod:`.phantom_figure`).
 
     Returns
     -------
@@ -186,7 +189,9 @@ def run_phantom(scenario: ScenarioConfig, *, agent: int = 3, start: float = 5.0,
         ``last_claim_s``; ``phantom_cells_max``; ``phantom_cells_after`` (at ``last_claim_s + after``);
         ``clean_after_s`` (seconds from the last claim until the map held only real targets for good; None:
         never); ``agents_sent_to_phantoms`` (agents seated on a phantom-only cluster at some step); and
-        :func:`_ending`'s keys.
+        :func:`_ending`'s keys.  With ``series``, also ``t`` and ``phantom_cells`` (per step),
+        ``final_positions`` ((N, 2) list), ``sensing_at_end`` ((N,) list) and ``phantom_at_end`` (the
+        centres of the phantom cells at the end, (P, 2) list).
     """
     origin = None
     if fixed:
@@ -201,10 +206,17 @@ def run_phantom(scenario: ScenarioConfig, *, agent: int = 3, start: float = 5.0,
     k_after = int(np.searchsorted(ts, last + after - 1e-9))
     clean = watch.clean_from(last)
     sent = sorted({i for s in watch.phantom_seated for i in s})
-    return {"last_claim_s": round(last, 3), "phantom_cells_max": int(max(watch.phantom_cells, default=0)),
-            "phantom_cells_after": watch.phantom_cells[min(k_after, len(ts) - 1)],
-            "clean_after_s": None if clean is None else round(clean - last, 3),
-            "agents_sent_to_phantoms": sent, **_ending(scenario, run, watch)}
+    out = {"last_claim_s": round(last, 3), "phantom_cells_max": int(max(watch.phantom_cells, default=0)),
+           "phantom_cells_after": watch.phantom_cells[min(k_after, len(ts) - 1)],
+           "clean_after_s": None if clean is None else round(clean - last, 3),
+           "agents_sent_to_phantoms": sent, **_ending(scenario, run, watch)}
+    if series:
+        phantom = np.flatnonzero((watch.map.detected & ~watch.real).ravel())
+        out.update(t=[round(float(v), 3) for v in ts], phantom_cells=list(watch.phantom_cells),
+                   final_positions=np.asarray(run.positions[-1], dtype=float).round(4).tolist(),
+                   sensing_at_end=[bool(v) for v in run.sensing[-1]],
+                   phantom_at_end=watch.map.fine.centres(phantom).round(4).tolist())
+    return out
 
 
 def _position_at(scenario: ScenarioConfig, agent: int, t: float) -> np.ndarray:
@@ -232,7 +244,12 @@ def random_noise(rng: np.random.Generator, seed: int) -> SensorNoiseConfig:
 
 def noise_run(seed: int) -> dict[str, Any]:
     """One campaign run: the random scenario of ``seed`` (twice its drawn duration, at least 40 s) with random
-    sensor noise, headless, judged; the noise-free twin tells whether the scenario alone ends on the targets."""
+    sensor noise, headless, judged; the noise-free twin (the same controller and duration) tells whether the
+    scenario alone ends on the targets.
+
+    The controller is told the detector's false-positive rate and position noise (``evidence.false_positive_rate``
+    and ``evidence.position_sigma``: the vertex and origin noise together), as a user declares their detector's
+    (docs/design.md, "Evidence"), and nothing else of the noise."""
     rng = np.random.default_rng(seed + 17)
     data, info = random_scenario(seed)
     dur = max(40.0, 2.0 * float(data["simulation"]["duration"]))
@@ -242,6 +259,9 @@ def noise_run(seed: int) -> dict[str, Any]:
     data["simulation"]["sensor_noise"] = {k: getattr(noise, k) for k in
                                           ("false_positive_rate", "false_negative_rate", "vertex_sigma",
                                            "origin_sigma", "seed")}
+    data.setdefault("controller", {})["evidence"] = {
+        "false_positive_rate": noise.false_positive_rate,
+        "position_sigma": round(math.hypot(noise.vertex_sigma, noise.origin_sigma), 4)}
     sc = scenario_from_mapping(data)
     # a phantom cell lies farther than the vertex noise can carry an edge (3 sigma) and one cell from every target
     tol = 3.0 * noise.vertex_sigma + sc.controller.grid_resolution
@@ -264,8 +284,11 @@ def noise_run(seed: int) -> dict[str, Any]:
 
 
 def run_noise_campaign(*, runs: int, seed: int, json_lines: bool = False, jobs: int | None = None,
-                       out: TextIO | None = None) -> dict[str, Any]:
+                       out: TextIO | None = None, seeds: list[int] | None = None) -> dict[str, Any]:
     """``covctl campaign --noise N --seed S``: N random scenarios with random sensor noise, headless.
+
+    ``seeds`` (``covctl campaign --noise-seed SEED``): run these run seeds (as a campaign line names them)
+    instead of the N of the campaign seed.
 
     A run fails when ``d_min`` breaks (by more than 1 mm), when an agent is parked on a phantom at the end
     (seated on a cluster of phantom cells only throughout the last :data:`PARKED_S` s), or when not every
@@ -282,8 +305,8 @@ def run_noise_campaign(*, runs: int, seed: int, json_lines: bool = False, jobs: 
         ``min_pairwise_distance_m``.
     """
     out = sys.stdout if out is None else out
-    seeds = [scenario_seed(seed, i) for i in range(runs)]
-    jobs = max(1, min(jobs or os.cpu_count() or 1, max(runs, 1)))
+    seeds = [scenario_seed(seed, i) for i in range(runs)] if seeds is None else [int(s) for s in seeds]
+    jobs = max(1, min(jobs or os.cpu_count() or 1, max(len(seeds), 1)))
     totals: dict[str, Any] = {"runs": 0, "failed": [], "all_on_targets": 0, "noise_free_short": 0,
                               "d_min_broken": 0, "parked_on_phantom": 0, "phantom_cells_at_end": 0,
                               "longest_phantom_s": 0.0, "oldest_phantom_at_end_s": 0.0,

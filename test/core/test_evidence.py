@@ -199,3 +199,162 @@ def test_an_agent_that_senses_nothing_at_its_goal_looks_again_and_the_cluster_go
     assert left == 1 and np.hypot(*(stuck - 5.0)) < 0.05
     _, left, gone = _annulus_run(2.0, 40.0)
     assert left == 0 and gone < 30.0, gone
+
+
+def _seated_controller():
+    """A controller with one detected square (3..5 m) and one agent 1.5 m from it, seated on it after a step."""
+    from coverage_controller.core.config import ControllerConfig
+    from coverage_controller.core.controller import CoverageController
+
+    cfg = ControllerConfig(workspace=((0.0, 0.0), (10.0, 0.0), (10.0, 10.0), (0.0, 10.0)), n_agents=1, d_min=0.5)
+    ctl = CoverageController(cfg)
+    centres = ctl.fine.centres(np.arange(ctl.fine.shape[0] * ctl.fine.shape[1]))
+    square = ((centres[:, 0] > 3.0) & (centres[:, 0] < 5.0) & (centres[:, 1] > 3.0) & (centres[:, 1] < 5.0))
+    ctl.map.detected = square.reshape(ctl.fine.shape)
+    ctl.map.explored = np.ones(ctl.coarse.shape, dtype=bool)
+    pos = np.array([[6.5, 4.0]])
+    _, diag = ctl.step(pos, [empty(tuple(pos[0]), agent=0, r=0.5)], 0.0)
+    assert diag.assignment[0] == 0
+    return ctl
+
+
+def _previous(ctl, at: tuple[float, float] = (6.5, 4.0)) -> int:
+    labels, k = ctl.map.clusters(ctl.config.allocation.merge_distance)
+    flat = labels.ravel()
+    d_flat, d_pts, d_lab, _ = ctl._detected_cells(k, flat, ctl.fine.cell_area)
+    return int(ctl._previous_seats(ctl._prev_cell.copy(), flat, d_pts, d_lab, np.array([at]))[0])
+
+
+def test_a_seat_outlives_its_remembered_edge_cell_but_not_its_cluster() -> None:
+    """The seat is remembered by the agent's nearest cell of its cluster, an edge cell that a noisy report can
+    clear for a step: the seat then maps to the cluster of a detected cell next to it (issue 26's noise
+    campaign: an agent on its way flipped between clusters and exploring every step and never arrived); when
+    the cluster is gone, so is the seat."""
+    ctl = _seated_controller()
+    cell = int(ctl._prev_cell[0])
+    assert cell >= 0 and ctl.map.detected.ravel()[cell]
+    ev = ctl.map.evidence.copy()
+    ev.ravel()[cell] = 0
+    ctl.map.set_evidence(ev)
+    assert not ctl.map.detected.ravel()[cell]
+    assert _previous(ctl) == 0
+    centres = ctl.fine.centres(np.arange(ev.size))
+    elsewhere = (centres[:, 0] > 8.0) & (centres[:, 0] < 9.0) & (centres[:, 1] > 8.0) & (centres[:, 1] < 9.0)
+    ctl.map.set_evidence(np.where(elsewhere, 8, 0).reshape(ev.shape))       # the square gone, another cluster
+    assert ctl.map.clusters(0.25)[1] == 1
+    assert _previous(ctl) == -1
+
+
+def test_with_a_threshold_of_two_a_one_off_blob_is_never_a_target_and_a_still_agent_confirms_a_real_one() -> None:
+    """``threshold`` 2 (a detector with false positives): a claim made once does not detect; a target the agent
+    keeps claiming is detected at its second report, even when it stands still (its reports are not skipped as
+    unchanged while a cell it claims is below the threshold), and an empty report after a one-off claim leaves
+    nothing (the cell below the threshold is cleared as well)."""
+    m = fresh(threshold=2)
+    blob = SensorReport(agent=0, origin=(5.0, 5.0), radius=1.0, detected=True,
+                        polygons=(disk_ring((5.3, 5.0), 0.2),))
+    m.update_many([blob])
+    assert not m.detected.any() and m.evidence.max() == 1
+    m.update_many([empty((5.0, 5.0), agent=0)])
+    assert m.evidence.max() == 0
+    m.update_many([blob])
+    m.update_many([blob])                                   # the same place, not moved: folded all the same
+    assert m.detected.any()
+
+
+def test_a_seat_does_not_outlive_a_remembered_cell_the_agent_sees_empty_itself() -> None:
+    """Within the agent's own reach its remembered cell's absence is its own finding, not another's noise: the
+    seat goes (issue 26's whole-footprint false claim: carried over, the seat of the agent that had cleared the
+    claim under it moved onto the real target beside it, and the claim's remnant recruited an agent from the
+    far side of the workspace, leaving 33 phantom cells 10 s after the claims stopped)."""
+    ctl = _seated_controller()
+    cell = int(ctl._prev_cell[0])
+    ev = ctl.map.evidence.copy()
+    ev.ravel()[cell] = 0
+    ctl.map.set_evidence(ev)
+    x, y = ctl.fine.centres(np.array([cell]))[0]
+    r = ctl.config.sensor_radius
+    assert _previous(ctl, (x + r + 0.05, y)) == 0                # on its way, out of reach: the seat stays
+    assert _previous(ctl, (x + r - 0.05, y)) == -1               # it sees the place itself: the seat goes
+
+
+def test_a_detector_that_declares_false_positives_needs_claims_enough_that_all_false_is_unlikely() -> None:
+    """``evidence.false_positive_rate`` (the detector's declared rate): a place is believed after the least n
+    claims with fp^n <= ``false_alarm`` (0.05); 0, the default, is the paper's one-claim latch."""
+    assert EvidenceConfig().claims_needed == 1 and EvidenceConfig().detect_at == 1
+    assert EvidenceConfig(false_positive_rate=0.05).claims_needed == 1
+    assert EvidenceConfig(false_positive_rate=0.08).claims_needed == 2
+    assert EvidenceConfig(false_positive_rate=0.3).claims_needed == 3
+    assert EvidenceConfig(false_positive_rate=0.3, hit=2).detect_at == 5          # three claims of 2 each
+    assert EvidenceConfig(false_positive_rate=0.08, threshold=4).detect_at == 4   # an explicit threshold above
+    blob = SensorReport(agent=0, origin=(5.0, 5.0), radius=1.0, detected=True,
+                        polygons=(disk_ring((5.3, 5.0), 0.2),))
+    latch, noisy = fresh(), fresh(false_positive_rate=0.08)
+    latch.update_many([blob])
+    noisy.update_many([blob])
+    assert latch.detected.any() and not noisy.detected.any()
+    noisy.update_many([blob])
+    assert noisy.detected.sum() == latch.detected.sum()
+
+
+@pytest.mark.parametrize("bad", [1.0, -0.1, float("nan"), "0.1"])
+def test_a_declared_false_positive_rate_outside_0_to_1_is_refused_in_one_line(bad) -> None:
+    data = {"name": "x", "workspace": WS, "targets": [[[1, 1], [2, 1], [2, 2], [1, 2]]],
+            "agents": {"positions": [[5.0, 5.0]], "sensor_radius": 1.0, "max_speed": 0.5},
+            "controller": {"evidence": {"false_positive_rate": bad}}}
+    with pytest.raises((ConfigError, ScenarioError), match="false_positive_rate") as err:
+        scenario_from_mapping(data)
+    assert "\n" not in str(err.value)
+
+
+def test_with_a_declared_position_noise_a_sliver_claimed_on_shifting_cells_is_confirmed() -> None:
+    """A target only grazed by a footprint's edge, its edge claimed a cell or two off at each report (vertex
+    noise): at two claims needed no cell is claimed twice, and it is never detected (issue 26's noise campaign,
+    seed 1 of campaign 0: 29/30 agents on a target); with the detector's declared ``position_sigma`` a claim
+    within 2 sigma of cells already claimed counts as a claim of that place.  A blob far from any claim still
+    needs its second claim."""
+    rng = np.random.default_rng(26)
+
+    def sliver(dx: float) -> SensorReport:
+        x0, x1 = 5.505 + dx, 5.545 + dx                      # one column of cells, shifted whole
+        ring = np.array([[x0, 4.8], [x1, 4.8], [x1, 5.2], [x0, 5.2]])
+        return SensorReport(agent=0, origin=(5.0, 5.0), radius=1.0, detected=True, polygons=(ring,))
+
+    shifts = [0.0, 0.1, 0.0, 0.1, 0.05]                     # never the same cells twice in a row
+    for sigma, confirmed in ((0.0, False), (0.04, True)):
+        m = fresh(false_positive_rate=0.1, position_sigma=sigma)
+        m.min_shift = 0.0
+        for dx in shifts:
+            m.update_many([sliver(dx)])
+        assert m.detected.any() == confirmed, (sigma, int(m.evidence.max()))
+        far = SensorReport(agent=1, origin=(2.0, 2.0), radius=1.0, detected=True,
+                           polygons=(disk_ring((2.0 + rng.uniform(-0.3, 0.3), 2.0), 0.2),))
+        m.update_many([far])
+        assert not m.detected[:, : m.fine.shape[1] // 3].any()
+
+
+def test_a_seat_is_remembered_by_its_clusters_most_seen_cells_not_a_blob_on_its_near_side() -> None:
+    """A one-off blob merged on the agent's side of its cluster is the agent's nearest cell of it; remembered by
+    that cell alone, the seat went when the blob did (noise campaign seed 7000027: an agent's seat to the disc
+    lost every 1 to 3 s as blobs came and went; it ended 0.03 m beyond sensing reach).  It is remembered by the
+    nearest of the cluster's most-evidenced cells too, so the blob's going leaves it."""
+    from coverage_controller.core.config import ControllerConfig
+    from coverage_controller.core.controller import CoverageController
+
+    cfg = ControllerConfig(workspace=((0.0, 0.0), (10.0, 0.0), (10.0, 10.0), (0.0, 10.0)), n_agents=1, d_min=0.5)
+    ctl = CoverageController(cfg)
+    centres = ctl.fine.centres(np.arange(ctl.fine.shape[0] * ctl.fine.shape[1]))
+    x, y = centres.T
+    square = (x > 3.0) & (x < 5.0) & (y > 3.0) & (y < 5.0)
+    blob = (x > 5.0) & (x < 5.5) & (y > 3.9) & (y < 4.1)             # one claim, merged: 0.5 m toward the agent
+    ctl.map.set_evidence(np.where(square, 8, np.where(blob, 1, 0)).reshape(ctl.fine.shape))
+    ctl.map.explored = np.ones(ctl.coarse.shape, dtype=bool)
+    at = (7.0, 4.0)
+    _, diag = ctl.step(np.array([at]), [empty(at, agent=0, r=0.5)], 0.0)
+    assert diag.assignment[0] == 0 and diag.n_clusters == 1
+    ctl.map.set_evidence(np.where(square, 8, 0).reshape(ctl.fine.shape))   # the blob cleared by another's look
+    labels, k = ctl.map.clusters(ctl.config.allocation.merge_distance)
+    flat = labels.ravel()
+    d_flat, d_pts, d_lab, _ = ctl._detected_cells(k, flat, ctl.fine.cell_area)
+    prev = ctl._previous_seats(ctl._prev_cell.copy(), flat, d_pts, d_lab, np.array([at]), core_cell=ctl._prev_core)
+    assert int(prev[0]) == 0
