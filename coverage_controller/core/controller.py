@@ -33,6 +33,7 @@ from .allocation import EXPLORE, allocate
 from .cbf import CBFFilter
 from .centroids import CellMoments, cell_moments
 from .config import ControllerConfig
+from .deadlock import DeadlockResolver
 from .density import mixture_at_cells, mixture_on_raster
 from .detected import DetectedMap, SensorReport, clean_polygons
 from .errors import ConfigError, StateError
@@ -162,36 +163,80 @@ class CoverageController:
         self.n = config.n_agents
         self.workspace = Workspace(config.workspace)
         self.walls = walls
-        self.fine = Raster.over(config.workspace, config.grid_resolution)
-        self.coarse = Raster.over(config.workspace, config.exploration.resolution)
-        if walls is not None:
-            self.fine = walls.free_raster(self.fine)
-            self.coarse = walls.free_raster(self.coarse)
-            self._geo_fine = walls.partition(self.fine)
-            # the explorers' cells are the fine raster's, read at the coarse cells' centres: a coarse raster of
-            # its own would close passages narrower than a few of its cells
-            self._coarse_on_fine = self.fine.index_of(self.coarse.centres(np.flatnonzero(self.coarse.inside.ravel())))
-        self.map = DetectedMap(self.fine, self.coarse, min_shift=config.report_min_shift, evidence=config.evidence)
+        self._set_rasters(walls)
+        self.map = DetectedMap(self.fine, self.coarse, min_shift=config.report_min_shift, evidence=config.evidence,
+                               sight=walls.sight if walls is not None else None)
+        self.deadlock = self._make_deadlock(walls)
         self.cbf = self._make_cbf(config)
         self.rho = np.zeros(self.n, dtype=bool)
         self._det_centre = np.full((self.n, 2), np.nan)
         self._prev_cell = np.full(self.n, -1, dtype=np.intp)   # a cell of last step's assigned cluster
-        self._coarse_idx = np.flatnonzero(self.coarse.inside.ravel())
-        self._coarse_pts = self.coarse.centres(self._coarse_idx)
+        self._prev_core = np.full(self.n, -1, dtype=np.intp)   # and its nearest most-evidenced cell (not checkpointed)
         self._frontier = np.full(self.n, -1, dtype=np.intp)    # sticky frontier goal per explorer
         self._blind_since = np.full(self.n, np.nan)           # since when a covering agent senses nothing at its goal
         self._reexamining = np.zeros(self.n, dtype=bool)       # heading for its cluster's nearest cell to look again
         self._parts: GeodesicCells | None = None               # a map's geodesic cells of this step
         self.n_present = 0                                     # agents taking part in this step
-        self._coarse_pos = np.full(self.coarse.shape[0] * self.coarse.shape[1], -1, dtype=np.intp)
-        self._coarse_pos[self._coarse_idx] = np.arange(len(self._coarse_idx))   # flat cell -> row of _coarse_pts
         self._boundary_trees: dict[bytes, cKDTree] = {}      # k-d tree of each cluster's boundary cells, by cells
         self._cells_key: tuple | None = None                 # what _detected_cells last computed for
         self._cells: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
         self.steps = 0
         #: wall time (s) of each stage of the last step: observe, clusters, density, partition,
-        #: centroids, allocation, exploration, cbf
+        #: centroids, allocation, exploration, paths (on a map: the waypoints along free paths), cbf
         self.timings: dict[str, float] = {}
+
+    def _set_rasters(self, walls: Walls | None) -> None:
+        """The rasters of the workspace (only its free space on a map) and what is derived from them."""
+        config = self.config
+        self.fine = Raster.over(config.workspace, config.grid_resolution)
+        self.coarse = Raster.over(config.workspace, config.exploration.resolution)
+        if walls is not None:
+            self.fine = walls.free_raster(self.fine)
+            self._geo_fine = walls.partition(self.fine)
+            # the space to explore: the free cells a sensor sees from where the robots can go
+            self.coarse = walls.seeable_raster(walls.free_raster(self.coarse), radius=config.sensor_radius,
+                                               viewpoints=self._geo_fine)
+            # the explorers' cells are the fine raster's, read at the coarse cells' centres: a coarse raster of
+            # its own would close passages narrower than a few of its cells
+            self._coarse_on_fine = self.fine.index_of(self.coarse.centres(np.flatnonzero(self.coarse.inside.ravel())))
+        self._coarse_idx = np.flatnonzero(self.coarse.inside.ravel())
+        self._coarse_pts = self.coarse.centres(self._coarse_idx)
+        self._coarse_pos = np.full(self.coarse.shape[0] * self.coarse.shape[1], -1, dtype=np.intp)
+        self._coarse_pos[self._coarse_idx] = np.arange(len(self._coarse_idx))   # flat cell -> row of _coarse_pts
+
+    def set_walls(self, walls: Walls | None) -> None:
+        """Take another map while the team runs (a newer ``map``), keeping what has been sensed.
+
+        The rasters keep their shape (the workspace's bounding box), so the
+        detected map keeps its evidence where the new map is free and its
+        explored cells where the new map is free; what lies in a wall now is
+        dropped.  Seats stay (cells of the same raster); sticky frontiers,
+        cached cluster trees and the step's geodesic cells are recomputed.
+        The CBF gets the new map's obstacle rows.  None: no map, the
+        workspace polygon alone.
+        """
+        old = self.map
+        self.walls = walls
+        self._set_rasters(walls)
+        self.map = DetectedMap(self.fine, self.coarse, min_shift=old.min_shift, evidence=old.evidence_rule,
+                               sight=walls.sight if walls is not None else None)
+        if old.explored.any() or np.any(old.evidence):   # sensed already (before: as if built with the map)
+            self.map.set_evidence(np.where(self.fine.inside, old.evidence, 0).astype(old.evidence.dtype))
+            self.map.explored = old.explored & self.coarse.inside
+            self.map.version = old.version + 1
+        self.cbf = self._make_cbf(self.config)
+        self.deadlock = self._make_deadlock(walls)
+        self._frontier[:] = -1
+        self._parts = None
+        self._boundary_trees = {}
+        self._cells_key = None
+        self._cells = None
+
+    def _make_deadlock(self, walls: Walls | None) -> DeadlockResolver | None:
+        """A map's narrow passages: a standstill short of the goal resolved by a sidestep (docs/maps.md)."""
+        rule = walls.settings.deadlock if walls is not None else None
+        return (DeadlockResolver(self.n, rule, reach=2.0 * self.config.d_min) if rule is not None and rule.enabled
+                else None)
 
     def _make_cbf(self, config: ControllerConfig) -> CBFFilter:
         return CBFFilter(n_agents=self.n, d_min=config.d_min, gamma=config.gamma, max_speed=config.max_speed,
@@ -218,6 +263,7 @@ class CoverageController:
                 or np.any((cells < -1) | (cells >= self.fine.shape[0] * self.fine.shape[1]))):
             raise StateError(f"seats must be {self.n} fine-raster cells or -1, got {cells!r}")
         self._prev_cell[:] = cells
+        self._prev_core[:] = -1                                # a checkpoint holds the nearest cells only
 
     def reconfigure(self, config: ControllerConfig) -> None:
         """Take new settings at run time, keeping the detected map and the agents' state.
@@ -376,7 +422,7 @@ class CoverageController:
                 owner = labels_at(self.fine, d_flat, pos, block=cfg.partition_block)
             else:
                 # geodesic cells; a detected cell no agent can reach weighs nothing
-                self._parts = self._geo_fine.cells(pos)
+                self._parts = self._geo_fine.cells(pos, key="all")
                 owner = self._parts.owner[d_flat]
                 phi = np.where(owner >= 0, phi, 0.0)
                 owner = np.maximum(owner, 0)
@@ -397,7 +443,7 @@ class CoverageController:
         prev_cell = self._prev_cell[idx]
         prev = None
         if k and np.any(prev_cell >= 0):
-            prev = np.where(prev_cell >= 0, flat_labels[np.maximum(prev_cell, 0)] - 1, EXPLORE)
+            prev = self._previous_seats(prev_cell, flat_labels, d_pts, d_lab, pos, core_cell=self._prev_core[idx])
         alloc = allocate(
             distances=dist, members=members, areas=areas, unexplored_area=self.map.unexplored_area(),
             active=np.ones(n, dtype=bool), previous=prev, explore_weight=cfg.allocation.explore_weight,
@@ -429,12 +475,17 @@ class CoverageController:
         self.timings = dict(zip(("observe", "clusters", "density", "partition", "centroids", "allocation",
                                  "exploration"), np.diff(marks)))
         self._prev_cell[:] = -1
+        self._prev_core[:] = -1
         if k:
             has = assign >= 0
             nearest_cells = self.fine.index_of(near[np.arange(n), np.maximum(assign, 0)])
             self._prev_cell[idx[has]] = nearest_cells[has]
+            seated = np.flatnonzero(has)
+            self._prev_core[idx[seated]] = self._seat_cells(pos[seated], assign[seated], d_flat, d_pts, d_lab, k)
         if self.walls is not None:
+            tp = time.perf_counter()
             goal = self._along_free_paths(pos, goal)
+            self.timings["paths"] = time.perf_counter() - tp
         elif cfg.route_goals and not self.workspace.convex:
             goal = self.workspace.route(pos, goal, cfg.goal_clearance)
         goal_all[idx] = goal
@@ -447,6 +498,110 @@ class CoverageController:
         return self._finish(t0, t, pos_all, present, act, goal_all, mode_all, assign_all, extra_radius,
                             agent_rows, cost=float(cover.cost.sum()), mass=mass_all, centroid=centroid_all, k=k,
                             quotas=alloc.quotas, explorers=int(len(explorers)), nominal=nominal)
+
+    def _seat_cells(self, pos: np.ndarray, clusters: np.ndarray, d_flat: np.ndarray, d_pts: np.ndarray,
+                    d_lab: np.ndarray, k: int) -> np.ndarray:
+        """The second cell by which each seated agent's seat is remembered: its nearest cell among its
+        cluster's cells holding the cluster's most evidence (:meth:`_previous_seats` falls back on it).
+
+        The most-evidenced cells are the ones seen most often as target: a target's cells climb to the
+        cap at every report, a one-off false claim or a vertex's noise adds one hit to cells that the next
+        look clears.  Remembered by its nearest cell alone, a seat went with a false blob merged on the
+        near side of its cluster: noise campaign seed 7000027 (13 agents, false
+        positives 4.2 %, false negatives 25.6 %) lost an agent's seat to the disc every 1 to 3 s as the
+        blobs between it and the disc came and went, and it went back and forth between the disc, the
+        sliver and exploring for the last 10 s (ending 0.03 m beyond sensing reach).  With exact reports
+        no detected cell is ever cleared, so any cell of the cluster gives the same label: the paper runs
+        are unchanged.
+
+        Parameters
+        ----------
+        pos : (m, 2) float
+            The seated agents' positions.
+        clusters : (m,) int
+            Their clusters, 0..K-1.
+        d_flat : (D,) int
+            The detected cells (flat fine-raster indices).
+        d_pts : (D, 2) float
+            Their centres.
+        d_lab : (D,) int
+            Their clusters, 0..K-1.
+        k : int
+            The number of clusters.
+
+        Returns
+        -------
+        (m,) int
+            A flat fine-raster cell per agent.
+        """
+        if len(pos) == 0:
+            return np.zeros(0, dtype=np.intp)
+        ev = self.map.evidence.ravel()[d_flat]
+        top = np.full(k, np.iinfo(ev.dtype).min, dtype=ev.dtype)
+        np.maximum.at(top, d_lab, ev)
+        best = np.flatnonzero(ev == top[d_lab])
+        # one tree for every cluster: a cluster's cells lie on their own plane, far from every other's
+        span = 1.0 + float(np.ptp(d_pts)) + float(np.max(np.abs(pos))) if len(d_pts) else 1.0
+        tree = cKDTree(np.column_stack([d_pts[best], d_lab[best] * 4.0 * span]))
+        _, row = tree.query(np.column_stack([pos, clusters * 4.0 * span]))
+        return np.asarray(d_flat[best[np.atleast_1d(row)]], dtype=np.intp)
+
+    def _previous_seats(self, prev_cell: np.ndarray, flat_labels: np.ndarray, d_pts: np.ndarray,
+                        d_lab: np.ndarray, pos: np.ndarray, *, core_cell: np.ndarray | None = None) -> np.ndarray:
+        """Last step's seats in today's cluster labels, through each agent's remembered cell.
+
+        The remembered cell is the agent's nearest cell of its cluster: for an agent still on its way, a
+        cell of the cluster's edge, which another agent's noisy report can take out of the map for a step
+        (a vertex a little off, a missed detection, a false blob merged on its side).  Such a seat is not
+        lost: it maps to the cluster of the nearest detected cell within ``allocation.merge_distance`` of
+        the remembered one (the distance within which cells are one cluster), else to the cluster of its
+        second remembered cell (``core_cell``, :meth:`_seat_cells`) if that is still detected, and is
+        lost only when neither is (the cluster is gone).
+
+        A remembered cell within the agent's own sensing reach is not carried over: the agent sees that
+        place itself, and its absence is the agent's own finding (its footprint saw it empty), not someone
+        else's noise.  Carried over, such a seat moves the agent that has just cleared a false claim under
+        it onto the real cluster next to the claim's remnant, and the remnant recruits an agent from afar
+        (``test_phantom``: 33 phantom cells 10 s after the claims stopped).  With exact reports a detected
+        cell never clears, so none of this applies (the paper runs are unchanged).
+
+        Parameters
+        ----------
+        prev_cell : (n,) int
+            Each active agent's remembered fine cell (-1: it explored).
+        flat_labels : (ny * nx,) int
+            Today's cluster label of every fine cell (0: not detected; 1..K).
+        d_pts : (D, 2) float
+            Today's detected cells' centres.
+        d_lab : (D,) int
+            Their clusters, 0..K-1.
+        pos : (n, 2) float
+            The active agents' positions.
+        core_cell : (n,) int, optional
+            Each agent's nearest most-evidenced cell of its cluster last step (-1: none).
+
+        Returns
+        -------
+        (n,) int
+            The cluster (0..K-1) of each agent's last seat, or ``EXPLORE``.
+        """
+        prev = np.where(prev_cell >= 0, flat_labels[np.maximum(prev_cell, 0)] - 1, EXPLORE)
+        lost = np.flatnonzero((prev_cell >= 0) & (prev < 0))
+        if len(lost):
+            r = float(self.config.sensor_radius)
+            seen = np.hypot(*(self.fine.centres(prev_cell[lost]) - pos[lost]).T) <= r
+            lost = lost[~seen]                             # the agent saw its remembered place empty: the seat goes
+        if len(lost) and len(d_pts):
+            reach = float(self.config.allocation.merge_distance) + 0.5 * self.fine.resolution
+            dist, row = cKDTree(d_pts).query(self.fine.centres(prev_cell[lost]), distance_upper_bound=reach)
+            dist, row = np.atleast_1d(dist), np.atleast_1d(np.asarray(row, dtype=np.intp))
+            found = np.isfinite(dist)
+            prev[lost[found]] = d_lab[row[found]]
+            lost = lost[~found]
+        if len(lost) and core_cell is not None:
+            core = np.asarray(core_cell)[lost]
+            prev[lost] = np.where(core >= 0, flat_labels[np.maximum(core, 0)] - 1, EXPLORE)
+        return prev
 
     def _reexamine(self, t: float, idx: np.ndarray, pos: np.ndarray, assign: np.ndarray, near: np.ndarray,
                    goal: np.ndarray, mode: np.ndarray) -> None:
@@ -512,6 +667,8 @@ class CoverageController:
         if nominal is not None:
             given = act & np.all(np.isfinite(nominal), axis=1)
             u_nom[given] = nominal[given]
+        if self.deadlock is not None:                 # the nominal command only: the QP's rows are untouched
+            u_nom = self.deadlock.adjust(t, pos_all, u_nom, act, eligible=mode != _COVER, keep=self.rho)
         extra = np.zeros(self.n) if extra_radius is None else np.nan_to_num(
             np.asarray(extra_radius, dtype=float).reshape(self.n), nan=0.0, posinf=0.0)
         tq = time.perf_counter()
@@ -548,19 +705,31 @@ class CoverageController:
         the point ``lookahead`` metres along its shortest free path to it."""
         assert self.walls is not None
         geo = self._geo_fine
-        parts = self._parts if self._parts is not None else geo.cells(pos)
+        parts = self._parts if self._parts is not None else geo.cells(pos, key="all")
         return geo.waypoints(parts, pos, goals, lookahead=self.walls.settings.lookahead)
 
-    def _explorer_owner(self, epos: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
-        """(C,) int: the explorer owning each coarse workspace cell (geodesic on a map, -1: none reaches it),
-        and on a map (C,) float, the length of its free path to the cell (None without a map)."""
+    def _explorer_owner(self, pos: np.ndarray, explorers: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """(C,) int: the explorer (a position in ``explorers``) owning each coarse workspace cell (geodesic on a
+        map, -1: none reaches it), and on a map (C,) float, the length of its free path to the cell (None
+        without a map)."""
+        epos = pos[explorers]
         if self.walls is None:
             return raster_labels(self.coarse, epos).ravel()[self._coarse_idx], None
         every = len(epos) == self.n_present                   # every agent explores: the step's own cells
-        parts = self._parts if every and self._parts is not None else self._geo_fine.cells(epos)
+        if self._parts is None:
+            self._parts = self._geo_fine.cells(pos, key="all")
         if every:
-            self._parts = parts
-        return parts.owner[self._coarse_on_fine], parts.distance[self._coarse_on_fine]
+            parts = self._parts
+            owner = parts.owner[self._coarse_on_fine]
+        else:
+            # from every agent's cells of this step: only the cells of the agents that do not explore change
+            use = np.zeros(len(pos), dtype=bool)
+            use[explorers] = True
+            parts = self._geo_fine.cells(pos, active=use, key="explorers", start_from="all")
+            rank = np.full(len(pos) + 1, -1, dtype=np.intp)   # an agent's position in explorers (-1: none)
+            rank[explorers] = np.arange(len(explorers))
+            owner = rank[parts.owner[self._coarse_on_fine]]
+        return owner, parts.distance[self._coarse_on_fine]
 
     def _inside(self, goals: np.ndarray) -> np.ndarray:
         """Goals brought into a non-convex workspace (``goal_clearance`` inside); as they are in a convex one.
@@ -664,7 +833,7 @@ class CoverageController:
         r = self.config.sensor_radius
         unexplored = ~self.map.explored.ravel()[self._coarse_idx]
         epos = pos[explorers]
-        owner, path_length = self._explorer_owner(epos)
+        owner, path_length = self._explorer_owner(pos, explorers)
         reach = owner >= 0                           # all of them without a map
         unexplored &= reach
         if not unexplored.any():
