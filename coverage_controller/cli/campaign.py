@@ -37,12 +37,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="instead: N random scenarios, headless, each with a random noisy sensor (false positives, "
                         "false negatives, noise on the polygons' vertices and on the origins); every agent must end "
                         "on a real target, d_min hold, and no agent be parked on a phantom at the end")
+    p.add_argument("--noise-seed", type=nonneg_int, default=None, metavar="SEED",
+                   help="instead: the noisy run of this seed alone (as a --noise campaign line names it)")
     s = p.add_argument_group("scenario fuzzing (--scenarios N)")
     s.add_argument("--scenarios", type=nonneg_int, default=0, metavar="N",
                    help="instead: N random scenarios (workspaces convex or not, odd targets, grids, lines, circles, "
                         "clusters) each through 'simulate', 'bag validate' and 'check'")
     s.add_argument("--scenario-seed", type=nonneg_int, default=None, metavar="SEED",
                    help="run the scenario of this seed alone (as a campaign line names it) and keep its directory")
+    s.add_argument("--maps", type=nonneg_int, default=0, metavar="M",
+                   help="M random map scenarios (besides the N of --scenarios, if given): rooms, doors >= 2 d_min, "
+                        "scattered obstacles; agents start in one room, targets in others; they must also end with "
+                        "every agent sensing, keep map.obstacle_margin from every wall and touch none")
+    s.add_argument("--map-seed", type=nonneg_int, default=None, metavar="SEED",
+                   help="run the map scenario of this seed alone (as a campaign line names it) and keep its directory")
     s.add_argument("--keep", action="store_true", help="keep every run's directory, not only the failed ones")
     s.add_argument("--isolated", action="store_true",
                    help="run every command in its own interpreter (slower; by default the commands run through the "
@@ -60,10 +68,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    scenario_mode = bool(args.scenarios) or args.scenario_seed is not None
+    scenario_mode = (bool(args.scenarios) or args.scenario_seed is not None or bool(args.maps)
+                     or args.map_seed is not None)
     modes = [name for name, on in (("--fuzz", bool(args.fuzz)), ("--scenarios", scenario_mode),
                                    ("--peer-faults", bool(args.peer_faults)),
-                                   ("--dynamics", bool(args.dynamics)), ("--noise", bool(args.noise))) if on]
+                                   ("--dynamics", bool(args.dynamics)),
+                                   ("--noise", bool(args.noise) or args.noise_seed is not None)) if on]
     if len(modes) > 1:
         raise UsageError(f"{' and '.join(modes)} are different campaigns: give one")
     if args.peer_faults:
@@ -84,21 +94,26 @@ def run(args: argparse.Namespace) -> int:
         totals = run_dynamics_campaign(runs=args.dynamics, seed=args.seed, duration=args.duration,
                                        json_lines=args.json)
         return 1 if totals["d_min_violations"] else 0
-    if args.noise:
+    if args.noise or args.noise_seed is not None:
         for flag in ("duration", "out"):
             if getattr(args, flag) is not None:
                 raise UsageError(f"--{flag} belongs to --scenarios or --peer-faults")
-        noisy = run_noise_campaign(runs=args.noise, seed=args.seed, json_lines=args.json, jobs=args.jobs)
+        if args.noise and args.noise_seed is not None:
+            raise UsageError("--noise N runs a campaign, --noise-seed SEED one run: give one")
+        one = None if args.noise_seed is None else [args.noise_seed]
+        noisy = run_noise_campaign(runs=args.noise, seed=args.seed, json_lines=args.json, jobs=args.jobs,
+                                   seeds=one)
         return 1 if noisy["failed"] else 0
     if args.fuzz:
         fuzzed = run_fuzz_campaign(inputs=args.fuzz, seed=args.seed, json_lines=args.json, jobs=args.jobs)
         return 1 if fuzzed["failures"] else 0
     if scenario_mode:
-        name = f"seed{args.scenario_seed}" if args.scenario_seed is not None else str(args.seed)
+        name = (f"seed{args.scenario_seed}" if args.scenario_seed is not None
+                else f"map{args.map_seed}" if args.map_seed is not None else str(args.seed))
         out = Path(args.out) if args.out else default_out("scenarios", name)
         totals = run_scenario_campaign(scenarios=args.scenarios, seed=args.seed, jobs=args.jobs, json_lines=args.json,
                                        out=out, keep=args.keep, duration=args.duration, isolated=args.isolated,
-                                       only_seed=args.scenario_seed)
+                                       only_seed=args.scenario_seed, maps=args.maps, only_map_seed=args.map_seed)
         return 1 if totals["failed_seeds"] else 0
     for flag in ("duration", "out"):
         if getattr(args, flag) is not None:

@@ -19,6 +19,11 @@ The totals are the campaign's verdict: exits other than 0, tracebacks, ``d_min``
 outside the workspace, runs without their figures, invalid bags, checks that did not reproduce exactly;
 and, reported with their seeds but not a failure, the runs where not every agent ends sensing (short
 runs on layouts nobody tuned for).  A failed run's directory is kept, with the command that replays it.
+
+``maps=M`` adds M random map scenarios (:func:`~coverage_controller.tools.map_fuzz.random_map_scenario`:
+rooms, doors, scattered obstacles), run through the same commands; a map run must besides end with every
+agent sensing a target, keep every agent ``map.obstacle_margin`` from every obstacle and touch none
+(:func:`~coverage_controller.tools.map_fuzz.judge_map_run`), or it fails.
 """
 
 from __future__ import annotations
@@ -44,6 +49,7 @@ from typing import Any, TextIO
 import numpy as np
 import yaml
 
+from ..tools.map_fuzz import judge_map_run, random_map_scenario
 from ..tools.scenario_fuzz import FIGURES, judge_run, random_scenario, scenario_seed
 from .common import PROG
 from .main import main
@@ -147,13 +153,19 @@ def run_cli(argv: list[str], *, isolated: bool = False, timeout: float = COMMAND
     return (_isolated if isolated else _in_process)(list(argv), timeout)
 
 
-def replay_command(seed: int, duration: float | None) -> str:
-    """The command that runs the scenario of ``seed`` again, alone, and keeps its directory."""
-    return f"./covctl campaign --scenario-seed {seed}" + (f" --duration {duration:g}" if duration else "")
+#: the kinds of run: a random scenario (:mod:`~coverage_controller.tools.scenario_fuzz`), a random map
+#: (:mod:`~coverage_controller.tools.map_fuzz`)
+PLAIN, MAP = "plain", "map"
+
+
+def replay_command(seed: int, duration: float | None, kind: str = PLAIN) -> str:
+    """The command that runs the scenario of ``seed`` (of ``kind``) again, alone, and keeps its directory."""
+    flag = "--map-seed" if kind == MAP else "--scenario-seed"
+    return f"./covctl campaign {flag} {seed}" + (f" --duration {duration:g}" if duration else "")
 
 
 def run_scenario(seed: int, *, out_root: str, duration: float | None = None, keep: bool = False,
-                 isolated: bool = False) -> dict[str, Any]:
+                 isolated: bool = False, kind: str = PLAIN) -> dict[str, Any]:
     """Draw the scenario of ``seed`` and run it through ``simulate``, ``bag validate`` and ``check``.
 
     Parameters
@@ -168,6 +180,9 @@ def run_scenario(seed: int, *, out_root: str, duration: float | None = None, kee
     keep : bool
     isolated : bool
         Every command in its own interpreter.
+    kind : {"plain", "map"}
+        A random scenario, or a random map scenario (judged besides by its walls, and failed when not every
+        agent ends sensing a target).
 
     Returns
     -------
@@ -175,11 +190,12 @@ def run_scenario(seed: int, *, out_root: str, duration: float | None = None, kee
         The seed, the scenario's description, each command's exit status (``exit``), ``traceback``,
         the judgement of :func:`~coverage_controller.tools.scenario_fuzz.judge_run`, ``bag_valid``,
         ``check_exact`` (check exited 0 with every difference 0.0, no step skipped, positions and map the
-        controller's), ``failed`` (the reasons), ``replay``, ``dir`` (kept) and ``wall_s``.
+        controller's), ``failed`` (the reasons), ``replay``, ``dir`` (kept) and ``wall_s``; for a map run
+        also :func:`~coverage_controller.tools.map_fuzz.judge_map_run`'s entries.
     """
     t0 = time.perf_counter()
-    data, info = random_scenario(seed, duration=duration)
-    run_dir = Path(out_root) / f"run_{seed}"
+    data, info = (random_map_scenario if kind == MAP else random_scenario)(seed, duration=duration)
+    run_dir = Path(out_root) / (f"map_{seed}" if kind == MAP else f"run_{seed}")
     if run_dir.exists():
         shutil.rmtree(run_dir)
     run_dir.mkdir(parents=True)
@@ -217,6 +233,14 @@ def run_scenario(seed: int, *, out_root: str, duration: float | None = None, kee
         failed.append(f"{judged['d_min_violations']} steps below d_min")
     if judged["outside_workspace"]:
         failed.append(f"{judged['outside_workspace']} samples outside the workspace")
+    if kind == MAP:
+        judged.update(judge_map_run(sim, yaml_file))
+        if judged["sensing_at_end"] is not None and judged["sensing_at_end"] < judged["agents"]:
+            failed.append(f"{judged['agents'] - judged['sensing_at_end']} agents not sensing at the end")
+        if judged["wall_collisions"]:
+            failed.append(f"{judged['wall_collisions']} wall collisions")
+        if judged["wall_clearance_violations"]:
+            failed.append(f"{judged['wall_clearance_violations']} samples nearer a wall than map.obstacle_margin")
     with (run_dir / "commands.log").open("w", encoding="utf-8") as log:
         for c in commands:
             log.write(f"$ {PROG} {' '.join(c.argv)}\nexit {c.returncode} after {c.seconds:.1f} s\n"
@@ -226,26 +250,26 @@ def run_scenario(seed: int, *, out_root: str, duration: float | None = None, kee
         shutil.rmtree(run_dir)
     warnings = sum(line.count("Warning:") for c in commands for line in c.stderr.splitlines())
     return {
-        "seed": seed, **info, "exit": {c.argv[0] if c.argv[0] != "bag" else "validate": c.returncode
+        "seed": seed, "kind": kind, **info, "exit": {c.argv[0] if c.argv[0] != "bag" else "validate": c.returncode
                                        for c in commands},
         "traceback": any(c.traceback for c in commands), "python_warnings": warnings,
         **judged, "bag_valid": bag_valid, "check_exact": check_exact, "max_difference": max_difference,
-        "failed": failed, "replay": replay_command(seed, duration), "dir": str(run_dir) if kept else None,
+        "failed": failed, "replay": replay_command(seed, duration, kind), "dir": str(run_dir) if kept else None,
         "stderr": [c.stderr[-2000:] for c in commands if c.returncode != 0 or c.traceback],
         "wall_s": round(time.perf_counter() - t0, 2),
     }
 
 
-def _harness_failure(seed: int, duration: float | None, exc: BaseException) -> dict[str, Any]:
+def _harness_failure(seed: int, duration: float | None, exc: BaseException, kind: str = PLAIN) -> dict[str, Any]:
     """The result of a run whose drawing or judging raised (not one of the user's commands): counted as a
     traceback and a failure."""
-    return {"seed": seed, "workspace": "?", "convex": True, "layout": "?", "agents": 0, "targets": [],
+    return {"seed": seed, "kind": kind, "workspace": "?", "convex": True, "layout": "?", "agents": 0, "targets": [],
             "d_min_m": None, "duration_s": duration or 0.0, "exit": {"campaign": 1}, "traceback": True,
             "python_warnings": 0, "figures": 0, "metrics": False, "d_min_violations": None, "min_margin_m": None,
             "outside_workspace": None, "min_boundary_m": None, "sensing_at_end": None, "bag_valid": False,
             "check_exact": False, "max_difference": None,
             "failed": [f"the campaign itself failed on this run: {type(exc).__name__}: {exc}"],
-            "replay": replay_command(seed, duration), "dir": None, "stderr": [repr(exc)], "wall_s": 0.0}
+            "replay": replay_command(seed, duration, kind), "dir": None, "stderr": [repr(exc)], "wall_s": 0.0}
 
 
 def _worker_init() -> None:
@@ -270,9 +294,13 @@ def _line(i: int, r: dict[str, Any]) -> str:
     boundary = f"{r['min_boundary_m']:.4f}" if r["min_boundary_m"] is not None else "-"
     exits = "/".join(str(v) for v in r["exit"].values())
     verdict = "FAILED: " + "; ".join(r["failed"]) if r["failed"] else "ok"
+    walls = ""
+    if r.get("kind") == MAP:
+        clear = r.get("min_wall_clearance_m")
+        walls = (f"  walls {clear:.4f} m, {r.get('wall_collisions')} collisions" if clear is not None else "  walls -")
     return (f"run {i:4d} seed {r['seed']}: {r['workspace']:9s}{' ' if r['convex'] else '*'} {r['layout']:7s} "
             f"{r['agents']:2d} agents {len(r['targets'])} targets  {r['duration_s']:4.1f} s  exits {exits}  "
-            f"figures {r['figures']}  margin {margin} m  boundary {boundary} m  sensing {sensing}  "
+            f"figures {r['figures']}  margin {margin} m  boundary {boundary} m{walls}  sensing {sensing}  "
             f"{r['wall_s']:5.1f} s  {verdict}")
 
 
@@ -291,11 +319,21 @@ def _totals(results: list[dict[str, Any]], wall: float, jobs: int) -> dict[str, 
         t["without_figures"] += r["figures"] < len(FIGURES)
         t["invalid_bags"] += not r["bag_valid"]
         t["check_not_exact"] += not r["check_exact"]
-    short = [r for r in results if r["sensing_at_end"] is not None and r["sensing_at_end"] < r["agents"]]
+    # a map run not all sensing at the end is a failure (listed with them); a plain one only said
+    short = [r for r in results if r["sensing_at_end"] is not None and r["sensing_at_end"] < r["agents"]
+             and r.get("kind", PLAIN) != MAP]
     t["not_all_sensing"] = len(short)
     t["not_all_sensing_seeds"] = [r["seed"] for r in short]
     t["failed_seeds"] = [r["seed"] for r in results if r["failed"]]
     t["non_convex_runs"] = sum(not r["convex"] for r in results)
+    maps = [r for r in results if r.get("kind") == MAP]
+    t["map_runs"] = len(maps)
+    t["map_not_all_sensing"] = sum(r["sensing_at_end"] is None or r["sensing_at_end"] < r["agents"] for r in maps)
+    t["wall_collisions"] = sum(bool(r.get("wall_collisions")) for r in maps)
+    t["wall_clearance_violations"] = sum(bool(r.get("wall_clearance_violations")) for r in maps)
+    clears = [r["min_wall_clearance_m"] for r in maps if r.get("min_wall_clearance_m") is not None]
+    t["min_wall_clearance_m"] = round(min(clears), 6) if clears else None
+    t["map_check_not_exact"] = sum(not r["check_exact"] for r in maps)
     t["python_warnings"] = sum(r["python_warnings"] for r in results)
     margins = [r["min_margin_m"] for r in results if r["min_margin_m"] is not None]
     t["min_margin_m"] = round(min(margins), 6) if margins else None
@@ -308,7 +346,8 @@ def _totals(results: list[dict[str, Any]], wall: float, jobs: int) -> dict[str, 
 
 def run_scenario_campaign(*, scenarios: int, seed: int, jobs: int | None = None, json_lines: bool = False,
                           out: Path, keep: bool = False, duration: float | None = None, isolated: bool = False,
-                          only_seed: int | None = None, stream: TextIO | None = None) -> dict[str, Any]:
+                          only_seed: int | None = None, stream: TextIO | None = None, maps: int = 0,
+                          only_map_seed: int | None = None) -> dict[str, Any]:
     """Run ``scenarios`` random scenarios (or the one of ``only_seed``) and print a line per run and the totals.
 
     Parameters
@@ -329,6 +368,11 @@ def run_scenario_campaign(*, scenarios: int, seed: int, jobs: int | None = None,
         Run the scenario of this seed alone (and keep it).
     stream : text file, optional
         Where to print (default stdout).
+    maps : int
+        Random map scenarios run after the ``scenarios`` (run ``i`` of them has the seed
+        ``scenario_seed(seed, i)``, drawn by :func:`~coverage_controller.tools.map_fuzz.random_map_scenario`).
+    only_map_seed : int, optional
+        Run the map scenario of this seed alone (and keep it).
 
     Returns
     -------
@@ -337,8 +381,14 @@ def run_scenario_campaign(*, scenarios: int, seed: int, jobs: int | None = None,
         smallest distance margin and boundary distance, wall time.
     """
     stream = stream or sys.stdout
-    seeds = [only_seed] if only_seed is not None else [scenario_seed(seed, i) for i in range(scenarios)]
-    keep = keep or only_seed is not None
+    if only_seed is not None or only_map_seed is not None:
+        runs = ([(only_seed, PLAIN)] if only_seed is not None else []) + \
+               ([(only_map_seed, MAP)] if only_map_seed is not None else [])
+    else:
+        runs = [(scenario_seed(seed, i), PLAIN) for i in range(scenarios)]
+        runs += [(scenario_seed(seed, i), MAP) for i in range(maps)]
+    seeds = [s for s, _ in runs]
+    keep = keep or only_seed is not None or only_map_seed is not None
     jobs = max(1, min(jobs or os.cpu_count() or 1, len(seeds)))
     out.mkdir(parents=True, exist_ok=True)
     kw: dict[str, Any] = {"out_root": str(out), "duration": duration, "keep": keep}
@@ -346,19 +396,21 @@ def run_scenario_campaign(*, scenarios: int, seed: int, jobs: int | None = None,
     results: list[dict[str, Any]] = []
     pool = _new_pool(jobs)
     try:
-        futures: list[Future[dict[str, Any]]] = [pool.submit(run_scenario, s, isolated=isolated, **kw) for s in seeds]
-        for i, (s, fut) in enumerate(zip(seeds, futures)):
+        futures: list[Future[dict[str, Any]]] = [pool.submit(run_scenario, s, isolated=isolated, kind=kd, **kw)
+                                                 for s, kd in runs]
+        for i, ((s, kd), fut) in enumerate(zip(runs, futures)):
             try:
                 r = fut.result()
             except BrokenProcessPool:
                 # a worker died (a crash in C code): this run, and those it took down, again with every command
                 # in its own interpreter, where a crash is an exit status; the rest on a fresh pool
                 pool.shutdown(wait=True, cancel_futures=True)
-                r = run_scenario(s, isolated=True, **kw)
+                r = run_scenario(s, isolated=True, kind=kd, **kw)
                 pool = _new_pool(jobs)
-                futures[i + 1:] = [pool.submit(run_scenario, t, isolated=isolated, **kw) for t in seeds[i + 1:]]
+                futures[i + 1:] = [pool.submit(run_scenario, t, isolated=isolated, kind=tk, **kw)
+                                   for t, tk in runs[i + 1:]]
             except Exception as exc:   # noqa: BLE001 - the campaign's own machinery failed on this run: a failure too
-                r = _harness_failure(s, duration, exc)
+                r = _harness_failure(s, duration, exc, kd)
             results.append(r)
             print(json.dumps({"run": i, **r}) if json_lines else _line(i, r), file=stream, flush=True)
             if r["failed"] and not json_lines:
@@ -382,13 +434,20 @@ def run_scenario_campaign(*, scenarios: int, seed: int, jobs: int | None = None,
               f"{totals['without_figures']} without their figures, {totals['invalid_bags']} invalid bags, "
               f"{totals['check_not_exact']} not reproduced exactly by check; smallest margin to d_min "
               f"{totals['min_margin_m']} m, to the boundary {totals['min_boundary_m']} m", file=stream, flush=True)
+        if totals["map_runs"]:
+            print(f"maps: {totals['map_runs']} runs: {totals['map_not_all_sensing']} with an agent not sensing at the "
+                  f"end, {totals['wall_collisions']} with a wall collision, {totals['wall_clearance_violations']} "
+                  f"nearer a wall than map.obstacle_margin; smallest wall clearance "
+                  f"{totals['min_wall_clearance_m']} m; "
+                  f"{totals['map_check_not_exact']} not reproduced exactly by check", file=stream, flush=True)
         print(f"not every agent sensing at the end: {totals['not_all_sensing']} runs"
               + (f" (seeds {' '.join(map(str, totals['not_all_sensing_seeds']))}; look at one with "
                  f"{replay_command(totals['not_all_sensing_seeds'][0], duration)})"
                  if totals["not_all_sensing"] else ""), file=stream, flush=True)
         if totals["failed_seeds"]:
+            first = next(r for r in results if r["failed"])
             print(f"failed: seeds {' '.join(map(str, totals['failed_seeds']))} (kept in {out}/; replay one with "
-                  f"{replay_command(totals['failed_seeds'][0], duration)})", file=stream, flush=True)
+                  f"{replay_command(first['seed'], duration, first.get('kind', PLAIN))})", file=stream, flush=True)
         elif keep:
             print(f"kept in {out}/", file=stream, flush=True)
     return totals

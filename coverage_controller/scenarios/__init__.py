@@ -11,7 +11,7 @@ import yaml
 from ..core.config import ScenarioConfig, scenario_from_mapping
 from ..core.errors import ScenarioError
 
-__all__ = ["builtin_names", "load_scenario", "scenario_text"]
+__all__ = ["builtin_names", "load_scenario", "resolve_map_file", "scenario_text"]
 
 
 def builtin_names() -> list[str]:
@@ -63,7 +63,11 @@ def load_scenario(name_or_path: str | Path) -> ScenarioConfig:
     """
     text, source = scenario_text(name_or_path)
     stem = Path(str(name_or_path)).stem
-    scenario = parse_scenario(text, source=source, default_name=stem)
+    return resolve_map_file(parse_scenario(text, source=source, default_name=stem), source)
+
+
+def resolve_map_file(scenario: ScenarioConfig, source: str) -> ScenarioConfig:
+    """``scenario`` with a relative ``map`` file taken from the folder of its ``source`` (:func:`scenario_text`'s)."""
     if scenario.map_file and not Path(scenario.map_file).is_absolute():
         base = Path(str(resources.files(__name__))) if source.startswith("builtin:") else Path(source).parent
         scenario = replace(scenario, map_file=str(base / scenario.map_file))

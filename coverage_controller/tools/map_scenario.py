@@ -15,19 +15,10 @@ from ..core.config import ScenarioConfig
 from ..core.errors import ScenarioError
 from ..core.grid import Raster
 from ..core.walls import Walls
-from ..core.world_map import MapError, WorldMap, rasterise_obstacles
-from ..interface.map_io import load_map_file
+from ..core.world_map import MapError
+from ..interface.map_io import scenario_world
 
 __all__ = ["scenario_walls"]
-
-
-def _world(scenario: ScenarioConfig) -> WorldMap:
-    s = scenario.map_settings
-    if scenario.map_file and scenario.obstacles:
-        raise ScenarioError("obstacles", "give a map or obstacles, not both")
-    if scenario.map_file:
-        return load_map_file(scenario.map_file).world_map(free_max=s.free_max, unknown_free=s.unknown_free)
-    return rasterise_obstacles(workspace=scenario.workspace, obstacles=scenario.obstacles, resolution=s.resolution)
 
 
 def scenario_walls(scenario: ScenarioConfig) -> Walls | None:
@@ -43,7 +34,9 @@ def scenario_walls(scenario: ScenarioConfig) -> Walls | None:
     if not scenario.has_walls:
         return None
     try:
-        walls = Walls(_world(scenario), scenario.map_settings)
+        world = scenario_world(scenario)
+        assert world is not None
+        walls = Walls(world, scenario.map_settings)
     except MapError as exc:
         raise ScenarioError("", str(exc)) from None
     world = walls.world
