@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["RunData", "Snapshot", "compute_metrics", "load_run", "save_run"]
+__all__ = ["RunData", "Snapshot", "WallImage", "compute_metrics", "load_run", "save_run"]
 
 
 @dataclass
@@ -38,6 +38,30 @@ class Snapshot:
     density: np.ndarray
     origin: np.ndarray
     resolution: float
+
+
+@dataclass
+class WallImage:
+    """A map's walls, for the figures: its solid cells.
+
+    Attributes
+    ----------
+    solid : (ny, nx) bool
+        Cells a robot may not enter (row 0 at the bottom).
+    origin : (2,) float
+        The lower-left corner of cell (0, 0).
+    resolution : float
+    """
+
+    solid: np.ndarray
+    origin: np.ndarray
+    resolution: float
+
+    @classmethod
+    def of(cls, world: Any) -> WallImage:
+        """The walls of a :class:`~coverage_controller.core.world_map.WorldMap`."""
+        return cls(solid=~np.asarray(world.free), origin=np.asarray(world.origin, dtype=float),
+                   resolution=float(world.resolution))
 
 
 @dataclass
@@ -64,6 +88,8 @@ class RunData:
     step_ms : (T,) float
     snapshots : list of Snapshot
     extra : dict
+    walls : WallImage or None
+        The map's walls (None: no map).
     """
 
     scenario: str
@@ -83,17 +109,34 @@ class RunData:
     step_ms: np.ndarray
     snapshots: list[Snapshot] = field(default_factory=list)
     extra: dict[str, Any] = field(default_factory=dict)
+    walls: WallImage | None = None
 
 
-def agents_per_target(positions: np.ndarray, targets: Sequence[np.ndarray], sensor_radius: float) -> list[int]:
-    """Agents whose disk meets each target; an agent meeting two counts once, for the nearer."""
+def agents_per_target(positions: np.ndarray, targets: Sequence[Any], sensor_radius: float, *,
+                      seen: np.ndarray | None = None) -> list[int]:
+    """Agents whose disk meets each target; an agent meeting two counts once, for the nearer.
+
+    Parameters
+    ----------
+    positions : (N, 2) float
+    targets : sequence of (K, 2) float or shapely polygons
+    sensor_radius : float
+    seen : (N,) shapely geometries, optional
+        What each agent's sensor covers when it is not the whole disk (with walls, the part in line of
+        sight: :meth:`~coverage_controller.core.visibility.LineOfSight.footprints`): an agent counts for a
+        target only when this meets it.
+    """
     import shapely
 
     counts = [0] * len(targets)
     if not len(targets):
         return counts
     pts = shapely.points(np.asarray(positions, dtype=float))
-    dist = np.stack([shapely.distance(pts, shapely.Polygon(t)) for t in targets], axis=1)
+    polys = [shapely.Polygon(t) for t in targets]
+    dist = np.stack([shapely.distance(pts, p) for p in polys], axis=1)
+    if seen is not None:
+        meets = np.stack([shapely.intersects(seen, p) for p in polys], axis=1)
+        dist = np.where(meets, dist, np.inf)
     nearest = np.argmin(dist, axis=1)
     for i, j in enumerate(nearest):
         if dist[i, j] <= sensor_radius:
@@ -117,14 +160,17 @@ def compute_metrics(run: RunData, **extra: Any) -> dict[str, Any]:
         "min_pairwise_distance_m": float(finite_md.min()) if len(finite_md) else None,
         "d_min_m": float(run.d_min),
         "d_min_violations": int(np.count_nonzero(finite_md < run.d_min)),
-        "agents_per_target": agents_per_target(run.positions[-1], run.targets, run.sensor_radius)
-        if len(run.t) else [],
+        # a run with walls carries the simulator's own count (line of sight: the map is not in the RunData)
+        "agents_per_target": run.extra["agents_per_target"] if "agents_per_target" in run.extra else
+        agents_per_target(run.positions[-1], run.targets, run.sensor_radius) if len(run.t) else [],
         "final_cost": float(run.cost[-1]) if len(run.cost) else None,
         "controller_step_ms_median": float(np.median(run.step_ms)) if len(run.step_ms) else None,
         "controller_step_ms_p99": float(np.percentile(run.step_ms, 99)) if len(run.step_ms) else None,
         "qp_fallbacks": int(np.count_nonzero(~run.qp_ok)),
         "max_speed_commanded_mps": float(np.linalg.norm(run.commands, axis=2).max()) if run.commands.size else 0.0,
     }
+    # a run with walls: the simulator's wall collisions and least clearance (sim_agents.walls.WallMonitor)
+    metrics.update({k: run.extra[k] for k in ("wall_collisions", "min_wall_clearance") if k in run.extra})
     metrics.update(extra)
     return metrics
 
@@ -163,6 +209,8 @@ def save_run(run: RunData, out_dir: Path, metrics: Mapping[str, Any]) -> None:
         snap_density=np.array([s.density for s in snaps], dtype=np.float32) if snaps else np.zeros((0, 0, 0)),
         snap_origin=np.array([s.origin for s in snaps]) if snaps else np.zeros((0, 2)),
         snap_resolution=np.array([s.resolution for s in snaps]),
+        **({"walls_solid": run.walls.solid, "walls_origin": run.walls.origin,
+            "walls_resolution": run.walls.resolution} if run.walls is not None else {}),
     )
     tmp = out_dir / "metrics.json.tmp"
     tmp.write_text(json.dumps(_clean(dict(metrics)), indent=2, default=_json_default) + "\n", encoding="utf-8")
@@ -184,4 +232,6 @@ def load_run(path: Path) -> RunData:
             sensor_radius=float(z["sensor_radius"]), dt=float(z["dt"]), t=z["t"], positions=z["positions"],
             commands=z["commands"], sensing=z["sensing"], min_distance=z["min_distance"], cost=z["cost"],
             qp_ok=z["qp_ok"], step_ms=z["step_ms"], snapshots=snaps,
+            walls=WallImage(solid=z["walls_solid"], origin=z["walls_origin"],
+                            resolution=float(z["walls_resolution"])) if "walls_solid" in z else None,
         )

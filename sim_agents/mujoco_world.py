@@ -32,6 +32,7 @@ import numpy as np
 from coverage_controller.core.config import SensorNoiseConfig
 from coverage_controller.core.errors import ConfigError
 from coverage_controller.core.robot_model import RobotModel, saturate
+from coverage_controller.core.world_map import WorldMap
 
 from .plants import MujocoBodies
 from .world import World
@@ -300,9 +301,11 @@ class MujocoWorld(World):
     def __init__(self, *, targets: Sequence[Sequence[Sequence[float]]], positions: np.ndarray,
                  sensor_radius: float, max_speed: float, seed: int = 0, position_noise: float = 0.0,
                  robot: RobotModel | None = None, bodies: MujocoBodies | None = None,
-                 yaws: np.ndarray | None = None, sensor_noise: SensorNoiseConfig | None = None) -> None:
+                 yaws: np.ndarray | None = None, sensor_noise: SensorNoiseConfig | None = None,
+                 walls: WorldMap | None = None) -> None:
         super().__init__(targets=targets, positions=positions, sensor_radius=sensor_radius, max_speed=max_speed,
-                         seed=seed, position_noise=position_noise, robot=robot, sensor_noise=sensor_noise)
+                         seed=seed, position_noise=position_noise, robot=robot, sensor_noise=sensor_noise,
+                         walls=walls)
         start_yaws = np.zeros(self.n) if yaws is None else np.asarray(yaws, dtype=float).reshape(-1)
         self.physics = MujocoPlant(positions=self.positions, yaws=start_yaws, robot=self.robot,
                                  max_speed=self.max_speed, bodies=bodies)

@@ -24,6 +24,7 @@ from coverage_controller.core.config import SensorNoiseConfig
 from coverage_controller.core.dynamics import Dynamics
 from coverage_controller.core.errors import ConfigError
 from coverage_controller.core.robot_model import RobotModel
+from coverage_controller.core.world_map import WorldMap
 
 from .world import World
 
@@ -155,7 +156,8 @@ def mujoco_missing() -> str | None:
 def make_world(plant: str, *, targets: Sequence[Sequence[Sequence[float]]], positions: np.ndarray,
                sensor_radius: float, max_speed: float, seed: int = 0, position_noise: float = 0.0,
                robot: RobotModel | None = None, bodies: Mapping[str, Any] | None = None,
-               dynamics: Dynamics | None = None, sensor_noise: SensorNoiseConfig | None = None) -> World:
+               dynamics: Dynamics | None = None, sensor_noise: SensorNoiseConfig | None = None,
+               walls: WorldMap | None = None) -> World:
     """The world of plant ``plant`` (:data:`PLANTS`), with World's parameters.
 
     Parameters
@@ -171,6 +173,8 @@ def make_world(plant: str, *, targets: Sequence[Sequence[Sequence[float]]], posi
         A MuJoCo body's response comes from its mass and wheel torques, so it is ignored there.
     sensor_noise : SensorNoiseConfig, optional
         The sensor's errors (both plants sense with World's code).
+    walls : WorldMap, optional
+        The world's walls: both plants' sensors see only what lies in line of sight (World's code).
 
     Raises
     ------
@@ -179,7 +183,7 @@ def make_world(plant: str, *, targets: Sequence[Sequence[Sequence[float]]], posi
     """
     common: dict[str, Any] = {"targets": targets, "positions": positions, "sensor_radius": sensor_radius,
                               "max_speed": max_speed, "seed": seed, "position_noise": position_noise, "robot": robot,
-                              "sensor_noise": sensor_noise}
+                              "sensor_noise": sensor_noise, "walls": walls}
     if plant == KINEMATIC:
         return World(**common, dynamics=dynamics)
     if plant != MUJOCO:

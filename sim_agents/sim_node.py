@@ -37,6 +37,7 @@ from typing import Any
 
 import numpy as np
 from coverage_interfaces.msg import Detection
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray, Twist, TwistStamped
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import SetParametersResult
@@ -51,8 +52,10 @@ from coverage_controller.core.errors import ConfigError
 from coverage_controller.core.robot_model import HOLONOMIC, RobotModel
 from coverage_controller.interface.detection import detection_cdr
 from coverage_controller.interface.frames import base_link, clock_message, time_message
+from coverage_controller.interface.map_source import MAP_PARAMETERS, MapSource, walls_status_name
 from coverage_controller.interface.names import (
     CLOCK_TOPIC,
+    DIAGNOSTICS_TOPIC,
     GROUND_TRUTH,
     ROBOT_QOS,
     STATUS_QOS_DEPTH,
@@ -70,12 +73,14 @@ from coverage_controller.interface.params import (
 )
 from coverage_controller.interface.pose import odometry_cdr, pose_array_cdr
 from coverage_controller.interface.runtime import spin_node, stream_events
+from coverage_controller.interface.status import diagnostics_message
 from coverage_controller.interface.tf import TF_CONVENTIONS, TF_QOS, TF_STATIC_QOS, TfNaming, tf_cdr
 from coverage_controller.interface.twist import velocity_from_cdr
 from coverage_controller.scenarios import load_scenario
 
 from .localisation import Localisation, LocalisationSettings
 from .plants import BODY_DESCRIPTIONS, KINEMATIC, PLANTS, MujocoBodies, bodies_of, make_world
+from .walls import WallMonitor
 
 __all__ = ["NODE_PARAMETERS", "SimAgentsNode", "main", "parameter_names", "parameter_specs"]
 
@@ -156,7 +161,7 @@ NODE_PARAMETERS: tuple[ParamSpec, ...] = (
 
 def parameter_specs() -> dict[str, ParamSpec]:
     """Every parameter the node declares (besides rclpy's own ``use_sim_time``), by name."""
-    return {s.name: s for s in (SCENARIO_PARAMETER, *NODE_PARAMETERS)}
+    return {s.name: s for s in (SCENARIO_PARAMETER, *NODE_PARAMETERS, *MAP_PARAMETERS)}
 
 
 def parameter_names() -> set[str]:
@@ -222,6 +227,13 @@ class SimAgentsNode(Node):
                                 bodies=bodies_of(v),
                                 dynamics=dynamics_from_values(v, speed_factor=v["speed_factor"]),
                                 sensor_noise=noise)
+        # the map is the world's walls (docs/maps.md): the simulator does not stop a robot at one, it counts the
+        # collisions and the least clearance, and reports them on /diagnostics ("<node>: walls")
+        self.walls: WallMonitor | None = None
+        self._walls_said: tuple[int, float, float] | None = None   # (collisions, min clearance, t) last observed
+        self._walls_reported = -math.inf                             # simulated time of the last report
+        self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, STATUS_QOS_DEPTH)
+        self.maps = MapSource(self, scenario, world_frame=self.world_frame, apply=self._take_walls)
         self._cmd = np.zeros((self.n, 3))
         self._cmd_at = np.full(self.n, -np.inf)
         self._heard = np.zeros(self.n, dtype=bool)            # a command since the last state was published
@@ -419,11 +431,35 @@ class SimAgentsNode(Node):
                                                                  velocity.tolist()))]
         for pub, data in zip(self.odom_pubs, self._odom):
             pub.publish(data)
+        if self.walls is not None:       # before the ground truth: an observer that stops at it has the report
+            self._report_walls(t, stamp)
         self.truth_pub.publish(pose_array_cdr(positions=self.world.positions, yaws=self.world.yaws,
                                               stamp=time_message(t) if self.stamp_offset else stamp,
                                                  frame_id=self.world_frame))
         self._heard[:] = False
         self._silent = self.n
+
+    def _take_walls(self, walls: Any) -> None:
+        """The map is the world's walls: the sensors see in line of sight of them, and touching one is counted."""
+        self.world.set_walls(walls.world)
+        self.walls = WallMonitor.of(walls.world, obstacle_margin=walls.settings.obstacle_margin, previous=self.walls)
+
+    def _report_walls(self, t: float, stamp: Any) -> None:
+        """Count this step's wall collisions; report the totals when they change, and once a simulated second."""
+        assert self.walls is not None
+        said = self._walls_said
+        if said is None or t != said[2]:      # a state published again while holding is the same step
+            self.walls.observe(self.world.positions)
+        now = (self.walls.collisions, self.walls.min_clearance)
+        if said is not None and now == said[:2] and 0.0 <= t - self._walls_reported < 1.0:
+            self._walls_said = (*now, t)
+            return
+        self._walls_said = (*now, t)
+        self._walls_reported = t
+        self.diag_pub.publish(diagnostics_message(
+            name=walls_status_name(self.get_fully_qualified_name()), stamp=stamp, ok=now[0] == 0,
+            message=f"{now[0]} wall collisions" if now[0] else "no wall collision",
+            values={"wall_collisions": now[0], "min_wall_clearance": float(now[1])}))
 
 
     # ------------------------------------------------------------------ TF (publish_tf)

@@ -13,7 +13,11 @@ import numpy as np
 
 from coverage_controller.core.world_map import WorldMap
 
-__all__ = ["WallMonitor"]
+__all__ = ["BODY_GUARD", "WallMonitor"]
+
+#: metres of ``obstacle_margin`` that are guard, not body: a robot collides when its centre comes nearer a wall
+#: than ``obstacle_margin - BODY_GUARD``
+BODY_GUARD = 0.05
 
 
 class WallMonitor:
@@ -40,6 +44,15 @@ class WallMonitor:
         self.body_radius = float(body_radius)
         self.collisions = 0
         self.min_clearance = math.inf
+
+    @classmethod
+    def of(cls, world: WorldMap, *, obstacle_margin: float, previous: WallMonitor | None = None) -> WallMonitor:
+        """The monitor of a map whose robots keep ``obstacle_margin``: bodies ``obstacle_margin - BODY_GUARD``
+        in radius; with ``previous`` (the monitor of the map it replaces), its counts go on."""
+        monitor = cls(world, body_radius=max(obstacle_margin - BODY_GUARD, 0.0))
+        if previous is not None:
+            monitor.collisions, monitor.min_clearance = previous.collisions, previous.min_clearance
+        return monitor
 
     def observe(self, positions: np.ndarray) -> np.ndarray:
         """Look at the robots' true positions (N, 2): their clearance (N,), 0 for one inside an obstacle."""

@@ -16,6 +16,9 @@ from coverage_controller.core.detected import SensorReport
 from coverage_controller.core.dynamics import Dynamics, Plant
 from coverage_controller.core.geometry import footprints, sensing
 from coverage_controller.core.robot_model import RobotModel, saturate, single_integrator_step
+from coverage_controller.core.visibility import LineOfSight
+from coverage_controller.core.world_map import WorldMap
+from coverage_controller.results import agents_per_target
 
 from .sensor_noise import NoisySensor
 
@@ -44,6 +47,10 @@ class World:
         default the single integrator (the command is the velocity).
     sensor_noise : SensorNoiseConfig, optional
         The sensor's errors (:mod:`sim_agents.sensor_noise`); default none.
+    walls : WorldMap, optional
+        The world's walls: a sensor sees only what lies in line of sight
+        (:class:`~coverage_controller.core.visibility.LineOfSight`), for its reports and for the ground truth
+        alike.  None: no walls, the whole disk.
 
     Attributes
     ----------
@@ -55,7 +62,7 @@ class World:
     def __init__(self, *, targets: Sequence[Sequence[Sequence[float]]], positions: np.ndarray,
                  sensor_radius: float, max_speed: float, seed: int = 0, position_noise: float = 0.0,
                  robot: RobotModel | None = None, dynamics: Dynamics | None = None,
-                 sensor_noise: SensorNoiseConfig | None = None) -> None:
+                 sensor_noise: SensorNoiseConfig | None = None, walls: WorldMap | None = None) -> None:
         self.targets = [shapely.Polygon(t) for t in targets]
         for t in self.targets:
             shapely.prepare(t)
@@ -71,12 +78,19 @@ class World:
         self.dynamics = dynamics if dynamics is not None else Dynamics()
         self.plant = (None if self.dynamics.single_integrator
                       else Plant(self.dynamics, len(self.positions), unicycle=self.robot.unicycle))
+        self.sight = LineOfSight(walls) if walls is not None else None
+        self._seen_at: tuple[np.ndarray, np.ndarray] | None = None
         self.sensor = (NoisySensor(sensor_noise, targets=self._target_union)
                        if sensor_noise is not None and sensor_noise.active else None)
 
     @property
     def n(self) -> int:
         return len(self.positions)
+
+    def set_walls(self, walls: WorldMap | None) -> None:
+        """Take another map's walls (a newer ``map`` on the graph): the sensors see in line of sight of these."""
+        self.sight = LineOfSight(walls) if walls is not None else None
+        self._seen_at = None
 
     def step(self, u: np.ndarray, dt: float) -> None:
         """Advance by ``dt`` under world-frame point velocities ``u`` (N, 2), saturated at the speed limit."""
@@ -110,8 +124,19 @@ class World:
         exact = self._sense_exact()
         return exact if self.sensor is None else self.sensor.apply(exact)
 
+    def footprints(self) -> np.ndarray:
+        """(N,) shapely: what each agent's sensor covers now, its disk (the part in line of sight, with walls)."""
+        if self.sight is None:
+            return footprints(self.positions, self.sensor_radius)
+        last = self._seen_at
+        if last is None or not np.array_equal(last[0], self.positions):
+            # kept for the positions it was made at: a step's report and its ground truth share one sweep
+            last = (self.positions.copy(), self.sight.footprints(self.positions, self.sensor_radius))
+            self._seen_at = last
+        return last[1]
+
     def _sense_exact(self) -> list[SensorReport]:
-        disks = footprints(self.positions, self.sensor_radius)
+        disks = self.footprints()
         hit = np.flatnonzero(shapely.intersects(disks, self._target_union))
         polygons: list[list[np.ndarray]] = [[] for _ in range(self.n)]
         if len(hit):
@@ -131,18 +156,14 @@ class World:
                              detected=bool(polygons[i]), polygons=tuple(polygons[i])) for i in range(self.n)]
 
     def sensing(self) -> np.ndarray:
-        """(N,) bool: which agents' disks meet a target."""
-        return sensing(self.positions, self.sensor_radius, self._target_union)
+        """(N,) bool: which agents' disks (the parts in line of sight, with walls) meet a target."""
+        return sensing(self.positions, self.sensor_radius, self._target_union, sight=self.sight)
 
     def agents_per_target(self) -> list[int]:
-        """Agents whose disk meets each target; an agent meeting two counts once, for the nearer."""
-        counts = [0] * len(self.targets)
-        if not self.targets:
-            return counts
-        pts = shapely.points(self.positions)
-        dist = np.stack([shapely.distance(pts, t) for t in self.targets], axis=1)
-        nearest = np.argmin(dist, axis=1)
-        for i, j in enumerate(nearest):
-            if dist[i, j] <= self.sensor_radius:
-                counts[j] += 1
-        return counts
+        """Agents whose disk meets each target; an agent meeting two counts once, for the nearer.
+
+        With walls, an agent counts for a target only when the part of its disk in line of sight meets it.
+        """
+        if self.sight is None:
+            return agents_per_target(self.positions, self.targets, self.sensor_radius)
+        return agents_per_target(self.positions, self.targets, self.sensor_radius, seen=self.footprints())

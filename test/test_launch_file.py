@@ -47,6 +47,7 @@ GRAPHS = {
     "team": {"namespace": "team1", "record": "true", "bag_dir": "/tmp/never_written"},
     "robots": {"sim": "false", "record": "true", "bag_dir": "/tmp/never_written"},
     "wall_clock_sim": {"use_sim_time": "false"},
+    "map": {"scenario": "lab_map", "map": str(ROOT / "coverage_controller" / "scenarios" / "maps" / "lab.yaml")},
 }
 
 
@@ -143,7 +144,8 @@ def test_sim_does_not_use_the_clock_it_publishes() -> None:
 
 def test_launch_arguments() -> None:
     assert [a.name for a in LAUNCH_ARGUMENTS] == ["scenario", "params_file", "namespace", "sim", "use_sim_time",
-                                                  "record", "bag_dir", "team_clock", "pose_source", "tf_convention"]
+                                                  "record", "bag_dir", "team_clock", "pose_source", "tf_convention",
+                                                  "map"]
     graph = describe_from_launch({})
     assert [n.name for n in graph.nodes] == ["sim_agents", "controller"] and graph.bag_dir is None
     assert graph.use_sim_time and not graph.team_clock and graph.namespace == ""
@@ -160,6 +162,7 @@ def test_launch_arguments() -> None:
     ({"params_file": "/nonexistent/p.yaml"}, "params_file: no file /nonexistent/p.yaml"),
     ({"scenario": "no_such_scenario"}, "no_such_scenario"),
     ({"speed": "1"}, "speed: not an argument of coverage.launch.py"),
+    ({"map": "/nonexistent/map.yaml"}, "map: no file /nonexistent/map.yaml"),
 ])
 def test_bad_arguments_give_one_line_errors(args: dict[str, str], words: str) -> None:
     with pytest.raises(ValueError) as info:
@@ -333,3 +336,17 @@ def test_pose_source_tf_sets_both_nodes_in_either_convention() -> None:
     assert "pose_source" not in describe_from_launch({}).node("controller").parameters
     with pytest.raises(DescriptionError, match="tf_convention"):
         describe_from_launch({"pose_source": "tf", "tf_convention": "global"})
+
+
+def test_map_gives_both_nodes_the_same_map_file(tmp_path: Path) -> None:
+    """``map:=FILE`` (nav2_bringup's way to give map_server its yaml_filename): the controller and the simulator
+    both get it as their ``map`` parameter, made absolute; without it neither gets one (the scenario's walls)."""
+    lab = ROOT / "coverage_controller" / "scenarios" / "maps" / "lab.yaml"
+    rel = os.path.relpath(lab, Path.cwd())
+    graph = describe_from_launch({"scenario": "lab_map", "map": rel, "record": "true", "bag_dir": str(tmp_path / "b")})
+    assert graph.node("controller").parameters["map"] == str(lab)
+    assert graph.node("sim_agents").parameters["map"] == str(lab)
+    assert "map" not in graph.node("recorder").parameters
+    plain = describe_from_launch({"scenario": "lab_map"})
+    assert all("map" not in n.parameters for n in plain.nodes)
+    assert describe_graph("lab_map", map_file=lab).node("controller").parameters["map"] == str(lab)

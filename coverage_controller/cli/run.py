@@ -9,11 +9,13 @@ from pathlib import Path
 from sim_agents.plants import PLANTS
 
 from ..interface.dds import server_locator
+from ..interface.map_io import with_map_file
 from ..interface.tf import TF_CONVENTIONS
 from ..results import compute_metrics
 from ..scenarios import load_scenario, scenario_text
 from ..tools.description import DescriptionError, check_namespace, tf_parameters
 from ..tools.graph import GraphError, foreign_lines, run_graph
+from ..tools.map_scenario import scenario_walls
 from .common import Staging, UsageError, default_out, domain_id, positive_float, print_summary, progress_printer
 from .outputs import report_figures, write_results
 
@@ -60,6 +62,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--tf-convention", choices=TF_CONVENTIONS, default="namespaced",
                    help="with --pose-source tf: namespaced (<ns>/tf, frames map/odom/base_link) or prefixed "
                         "(/tf, frames <ns>/odom, <ns>/base_link)")
+    p.add_argument("--map", metavar="FILE",
+                   help="a map_server YAML (+ its PGM/PNG): the walls, instead of the scenario's map or obstacles "
+                        "(the map parameter of the controller and the simulator, as launch's map:=FILE)")
     p.add_argument("--quiet", action="store_true", help="no progress line")
 
 
@@ -74,7 +79,8 @@ def _server(text: str) -> str:
 def run(args: argparse.Namespace) -> int:
     if args.start_discovery_server and args.discovery_server is None:
         raise UsageError("--start-discovery-server needs --discovery-server ADDR[:PORT] (where it listens)")
-    scenario = load_scenario(args.scenario).with_overrides(duration=args.duration)
+    scenario = with_map_file(load_scenario(args.scenario).with_overrides(duration=args.duration), args.map or "")
+    scenario_walls(scenario)           # a map that cannot be run: one line, exit 2, before anything starts
     _, source = scenario_text(args.scenario)
     out = Path(args.out) if args.out else default_out("run", scenario.name)
     staging = Staging(out)
@@ -86,7 +92,8 @@ def run(args: argparse.Namespace) -> int:
                                robot_model=args.robot_model, lockstep=not args.free_running, progress=show,
                                bag_dir=None if args.no_bag else staging.tmp / "bag", namespace=args.namespace,
                                params_file=args.params_file, discovery_server=args.discovery_server,
-                               start_discovery_server=args.start_discovery_server, plant=args.sim)
+                               start_discovery_server=args.start_discovery_server, plant=args.sim,
+                               map_file=args.map)
         if show is not None:
             print(file=sys.stderr)
         metrics = compute_metrics(data, seed=scenario.simulation.seed, scenario_source=source, mode="graph", **info)

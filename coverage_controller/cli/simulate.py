@@ -5,15 +5,16 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from dataclasses import replace
 from pathlib import Path
 
 from sim_agents.plants import KINEMATIC, MUJOCO, PLANTS
 
+from ..interface.map_io import with_map_file
 from ..recording import HeadlessBagWriter
 from ..results import compute_metrics
 from ..scenarios import load_scenario, scenario_text
 from ..tools.headless import run_headless
+from ..tools.map_scenario import scenario_walls
 from .common import Staging, UsageError, default_out, nonneg_int, positive_float, print_summary, progress_printer
 from .outputs import report_figures, write_results
 
@@ -41,8 +42,8 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--max-accel is a body value of --sim mujoco")
     plant = {"plant": args.sim, "bodies": {"max_accel": args.max_accel} if args.max_accel is not None else None}
     scenario = load_scenario(args.scenario).with_overrides(duration=args.duration, seed=args.seed)
-    if args.map:
-        scenario = replace(scenario, map_file=str(Path(args.map).resolve()), obstacles=())
+    scenario = with_map_file(scenario, args.map or "")
+    scenario_walls(scenario)           # a map that cannot be run: one line, exit 2, before anything is written
     text, source = scenario_text(args.scenario)
     out = Path(args.out) if args.out else default_out("simulate", scenario.name)
     staging = Staging(out)
@@ -61,7 +62,9 @@ def run(args: argparse.Namespace) -> int:
         wall = time.perf_counter() - wall
         metrics = compute_metrics(data, seed=scenario.simulation.seed, scenario_source=source,
                                   wall_time_s=round(wall, 3), mode="headless",
-                                  **({"plant": args.sim} if args.sim != KINEMATIC else {}))
+                                  **({"plant": args.sim} if args.sim != KINEMATIC else {}),
+                                  **{k: data.extra[k] for k in ("wall_collisions", "min_wall_clearance")
+                                     if k in data.extra})
         failed = write_results(staging, data, metrics)
     except BaseException:
         kept = staging.keep()

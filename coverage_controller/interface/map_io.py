@@ -34,7 +34,7 @@ from __future__ import annotations
 import math
 import os
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -45,11 +45,13 @@ from geometry_msgs.msg import Point
 from nav_msgs.msg import OccupancyGrid
 from PIL import Image, UnidentifiedImageError
 
-from ..core.world_map import MapError, WorldMap
+from ..core.config import ScenarioConfig
+from ..core.errors import ScenarioError
+from ..core.world_map import MapError, MapSettings, WorldMap, rasterise_obstacles
 from .frames import header, yaw_of, yaw_to_quaternion
 
 __all__ = ["MAP_MODES", "MapFile", "load_map_file", "map_to_occupancy_grid", "occupancy_grid_to_map",
-           "read_map_yaml", "save_map_file"]
+           "read_map_yaml", "save_map_file", "scenario_world", "with_map_file"]
 
 MAP_MODES = ("trinary", "scale", "raw")
 
@@ -231,7 +233,8 @@ def save_map_file(world: WorldMap, yaml_path: str | os.PathLike[str], *, image_n
     pix[world.free & (occ >= 0)] = 254
     pix[~world.free & (occ >= 0)] = 0
     Image.fromarray(pix[::-1].copy(), mode="L").save(yp.parent / name)
-    doc = {"image": name, "mode": "trinary", "resolution": float(world.resolution),
+    # the shortest decimal of the float32 resolution (0.05, not 0.05000000074505806), as map_saver writes it
+    doc = {"image": name, "mode": "trinary", "resolution": float(str(np.float32(world.resolution))),
            "origin": [float(world.origin[0]), float(world.origin[1]), 0.0], "negate": 0,
            "occupied_thresh": 0.65, "free_thresh": 0.196}
     yp.write_text(yaml.safe_dump(doc, sort_keys=False), encoding="utf-8")
@@ -270,3 +273,33 @@ def map_to_occupancy_grid(world: WorldMap, *, stamp: Time, frame_id: str) -> Occ
     msg.info.origin.orientation = yaw_to_quaternion(0.0)
     msg.data = world.occupancy.ravel()
     return msg
+
+
+def with_map_file(scenario: ScenarioConfig, map_file: str | Path, settings: MapSettings | None = None
+                  ) -> ScenarioConfig:
+    """``scenario`` with the walls of a map_server YAML instead of its own map or obstacles ('' = unchanged)."""
+    if not str(map_file):
+        return scenario if settings is None else replace(scenario, map_settings=settings)
+    return replace(scenario, map_file=str(Path(map_file).expanduser().resolve()), obstacles=(),
+                   map_settings=settings if settings is not None else scenario.map_settings)
+
+
+def scenario_world(scenario: ScenarioConfig) -> WorldMap | None:
+    """The scenario's walls as a map: its map_server map, or its obstacle polygons rasterised; None: neither.
+
+    Raises
+    ------
+    MapError
+        The map does not load (one line).
+    ScenarioError
+        Both a map and obstacles.
+    """
+    s = scenario.map_settings
+    if scenario.map_file and scenario.obstacles:
+        raise ScenarioError("obstacles", "give a map or obstacles, not both")
+    if scenario.map_file:
+        return load_map_file(scenario.map_file).world_map(free_max=s.free_max, unknown_free=s.unknown_free)
+    if scenario.obstacles:
+        return rasterise_obstacles(workspace=scenario.workspace, obstacles=scenario.obstacles,
+                                   resolution=s.resolution)
+    return None

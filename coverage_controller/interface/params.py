@@ -54,7 +54,7 @@ from ..core.config import (
 from ..core.dynamics import Dynamics
 from ..core.errors import ConfigError, ScenarioError
 from ..core.geometry import closest_pair
-from ..scenarios import scenario_text
+from ..scenarios import resolve_map_file, scenario_text
 
 __all__ = [
     "CONTROLLER_TABLE", "DYNAMICS_PARAMETERS", "EXECUTORS", "EXECUTOR_PARAMETER", "Guard", "ParamSpec",
@@ -565,7 +565,7 @@ def load_controller_view(name_or_path: str | Path) -> ScenarioConfig:
     if isinstance(data, dict):
         data = dict(data)
         data["targets"] = []
-    return scenario_from_mapping(data, default_name=Path(str(name_or_path)).stem)
+    return resolve_map_file(scenario_from_mapping(data, default_name=Path(str(name_or_path)).stem), source)
 
 
 def parameter_names_of(response: Any) -> list[str]:

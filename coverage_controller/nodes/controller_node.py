@@ -45,6 +45,7 @@ from ..core.loop import ControlLoop, PoseVerdict
 from ..core.robot_model import AUTOMATIC, HOLONOMIC, RobotModel
 from ..interface.detection import detection_origin, detection_problem, report_from_cdr
 from ..interface.frames import base_link
+from ..interface.map_source import MAP_PARAMETERS, MapSource
 from ..interface.names import (
     COMMAND_QOS,
     DENSITY,
@@ -199,7 +200,7 @@ GRAPH_TOPICS_PER_CHECK = 60
 def parameter_specs() -> dict[str, ParamSpec]:
     """Every parameter the node declares (besides rclpy's own ``use_sim_time``), by name."""
     return {s.name: s for s in (SCENARIO_PARAMETER, *NODE_PARAMETERS, *PEER_PARAMETERS, *TF_PARAMETERS,
-                                *CONTROLLER_TABLE)}
+                                *MAP_PARAMETERS, *CONTROLLER_TABLE)}
 
 
 def parameter_names() -> set[str]:
@@ -285,8 +286,7 @@ class ControllerNode(Node):
             "agents": list(view.agents.names), "robot_model": robot.kind, "lookahead": robot.lookahead,
             "max_angular_speed": robot.max_angular_speed, **robot.overridable()})
         _check_node_values(v)
-        peer = declare(self, PEER_PARAMETERS)
-        checks = _peer_checks(peer)
+        checks = _peer_checks(peer := declare(self, PEER_PARAMETERS))
         tf_values = declare(self, TF_PARAMETERS)
         naming = naming_of(tf_values, world_frame=v["world_frame"]) if v["pose_source"] == "tf" else None
         self.agents: list[str] = [a.strip("/") for a in v["agents"]]
@@ -296,9 +296,8 @@ class ControllerNode(Node):
         self.robot = RobotModel(kind=v["robot_model"], lookahead=v["lookahead"],
                                 max_angular_speed=v["max_angular_speed"], max_reverse_speed=v["max_reverse_speed"],
                                 goal_deadband=v["goal_deadband"])
-        declared = view.declared_dynamics
         dynamics = dynamics_from_values(declare(self, DYNAMICS_PARAMETERS, defaults={
-            spec.name: getattr(declared, spec.name) for spec in DYNAMICS_PARAMETERS}))
+            spec.name: getattr(view.declared_dynamics, spec.name) for spec in DYNAMICS_PARAMETERS}))
         self.publish_markers: bool = v["publish_markers"]
         self.publish_density: bool = v["publish_density"]
         self.viz_period: float = 1.0 / v["viz_rate_hz"]
@@ -321,6 +320,7 @@ class ControllerNode(Node):
         # move the look-ahead point off the filtered command and break its barrier)
         self.loop = ControlLoop(config, robot=self.robot, sim_time=self.sim_time,
                                 future_stamp_tolerance=v["future_stamp_tolerance"], checks=checks, dynamics=dynamics)
+        self.maps = MapSource(self, view, world_frame=self.world_frame, apply=self.core.set_walls, publish=True)
         self._workspace = shapely.Polygon(config.workspace)
         shapely.prepare(self._workspace)
         self.state_file: str = peer["state_file"]

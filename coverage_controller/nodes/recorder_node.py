@@ -36,6 +36,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from ..bag import BagWriter, qos_profile
 from ..bag.errors import BagError
 from ..core.errors import ConfigError
+from ..interface.map_source import MAP_TOPIC
 from ..interface.names import (
     CLOCK_TOPIC,
     CONTROLLER_NODE_NAME,
@@ -398,6 +399,7 @@ class RecorderNode(Node):
         self._capturing: dict[str, _Capture] = {}
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._tf_topics = {self.resolve_topic_name(kind) for kind in TF_KINDS}
+        self._map_topic = self.resolve_topic_name(MAP_TOPIC)   # the map in use, transient local as published
 
         cmd_type = {"twist_stamped": "geometry_msgs/msg/TwistStamped"}.get(v["cmd_vel_type"], MSGTYPES["cmd_vel"])
         for ns in self.agents:
@@ -431,6 +433,8 @@ class RecorderNode(Node):
         if topic in (names["status"], names["clock"], names["diagnostics"]) or topic in self._extra:
             return True
         if topic in self._tf_topics:                 # the team's TF (pose_source tf, frame prefixes on its tf)
+            return True
+        if topic == self._map_topic:                 # the walls (docs/maps.md): a map run's bag is self-contained
             return True
         if topic == names["ground_truth"]:
             return bool(v["record_ground_truth"])

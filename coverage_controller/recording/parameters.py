@@ -22,6 +22,8 @@ from ..core.dynamics import Dynamics
 from ..core.errors import ConfigError
 from ..core.health import PeerChecks, follow_envelope
 from ..core.robot_model import HOLONOMIC, RobotModel
+from ..core.world_map import MapSettings
+from ..interface.map_source import MAP_PARAMETERS, map_defaults, map_settings_of
 from ..interface.params import (
     CONTROLLER_TABLE,
     DYNAMICS_PARAMETERS,
@@ -69,7 +71,8 @@ def headless_controller_parameters(scenario: ScenarioConfig) -> dict[str, Any]:
             "actuation_delay": 0.0, "future_stamp_tolerance": 0.1,
             **{k: getattr(checks, k) for k in PEER_CHECK_NAMES},
             "follow_assumed_accel": checks.assumed_accel, "follow_assumed_latency": checks.assumed_latency,
-            **{spec.name: getattr(dynamics, spec.name) for spec in DYNAMICS_PARAMETERS}, **controller_values(ctl)}
+            **{spec.name: getattr(dynamics, spec.name) for spec in DYNAMICS_PARAMETERS}, **controller_values(ctl),
+            "map": scenario.map_file, **map_defaults(scenario)}
 
 
 @dataclass(frozen=True)
@@ -100,6 +103,8 @@ class ControllerSetup:
         ``pose_source: tf``: the TF convention and frames the node looked its poses up with.
     dynamics : Dynamics
         The robots' declared dynamics (the braking margin, the rate limit, the follow check's window).
+    map_settings : MapSettings
+        How the node read a map and built its walls (its ``map_*`` parameters; the scenario's without them).
     """
 
     config: ControllerConfig
@@ -114,6 +119,7 @@ class ControllerSetup:
     checks: PeerChecks = PeerChecks()
     tf_naming: TfNaming | None = None
     dynamics: Dynamics = Dynamics()
+    map_settings: MapSettings = MapSettings()
 
 
 def controller_parameters(scenario: ScenarioConfig, values: Mapping[str, Any] | None, *, n_agents: int
@@ -159,6 +165,9 @@ def controller_parameters(scenario: ScenarioConfig, values: Mapping[str, Any] | 
                               base_frame=str(v.get("robot_base_frame", "base_link")))
         except ValueError as exc:
             raise ConfigError("tf_convention", str(exc)) from None
+    maps = scenario.map_settings
+    if all(spec.name in v for spec in MAP_PARAMETERS[1:]):
+        maps = map_settings_of(v, maps)
     return ControllerSetup(config=config, robot=robot, world_frame=str(v.get("world_frame", "world")),
                            pose_source=str(v.get("pose_source", "odom")),
                            cmd_vel_stamped=bool(v.get("cmd_vel_stamped", False)),
@@ -166,4 +175,4 @@ def controller_parameters(scenario: ScenarioConfig, values: Mapping[str, Any] | 
                            future_stamp_tolerance=float(v.get("future_stamp_tolerance", 0.1)),
                            actuation_delay=float(v.get("actuation_delay", 0.0 if not values else -1.0)),
                            source="bag" if values else "scenario defaults",
-                           checks=checks, tf_naming=naming, dynamics=dynamics)
+                           checks=checks, tf_naming=naming, dynamics=dynamics, map_settings=maps)

@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
+from nav_msgs.msg import OccupancyGrid
 from rclpy.serialization import deserialize_message
 
 from ..bag import BagReader
@@ -42,9 +43,11 @@ from ..core.config import ScenarioConfig
 from ..core.detected import SensorReport
 from ..core.errors import CoverageError
 from ..core.loop import StampPolicy
+from ..core.walls import Walls
 from ..interface.detection import detection_to_report
 from ..interface.errors import UnknownTypeError
 from ..interface.frames import clock_ns, header_stamp_ns, message_stamp
+from ..interface.map_source import MAP_TOPIC, MapTracker
 from ..interface.names import (
     CLOCK_TOPIC,
     CONTROLLER_NODE_NAME,
@@ -170,6 +173,9 @@ class RecordedRun:
     foreign : dict
         ``{topic: count}`` of the status and diagnostics messages left out as not the controller's own
         (:class:`~.streams.OwnSteps`, in bags whose recorder kept the publication sequence numbers).
+    maps : list of (int, bytes)
+        The ``map`` messages (nav_msgs/OccupancyGrid CDR) in publish order, each with the step number of the
+        first step published after it (the step from which the controller had it); empty: no map.
     """
 
     path: Path
@@ -183,6 +189,30 @@ class RecordedRun:
     topics: dict[str, tuple[str, int]] = field(default_factory=dict)
     namespace: str = "/"
     foreign: dict[str, int] = field(default_factory=dict)
+    maps: list[tuple[int, bytes]] = field(default_factory=list)
+
+
+class RecordedMaps:
+    """The walls of a recorded run, step by step: its ``map`` messages read by the node's rule (:class:`MapTracker`).
+
+    Parameters
+    ----------
+    rec : RecordedRun
+    """
+
+    def __init__(self, rec: RecordedRun) -> None:
+        self._pending = list(rec.maps)
+        self.settings = rec.setup.map_settings
+        self.tracker = MapTracker(settings=self.settings, world_frame=rec.setup.world_frame)
+
+    def take(self, step: int) -> Walls | None:
+        """The walls of the map the controller took by ``step`` (None: no new map)."""
+        walls = None
+        while self._pending and self._pending[0][0] <= step:
+            world, _line = self.tracker.offer(deserialize_message(self._pending.pop(0)[1], OccupancyGrid))
+            if world is not None:
+                walls = Walls(world, self.settings)
+        return walls
 
 
 @dataclass
@@ -295,6 +325,9 @@ def read_recorded(path: str | Path, *, on_progress: Callable[[int], None] | None
         tf_source = ({} if tf_poses is None else
                      {qualify(topic, namespace): k for k, (topic, _static) in enumerate(tf_poses.sources)})
         wanted |= set(tf_source)
+        map_topic = qualify(MAP_TOPIC, namespace)
+        wanted.add(map_topic)
+        maps: list[tuple[int, bytes]] = []      # (publish time, CDR) of each map message
         classes: dict[str, type] = {}
         events: list[_Event] = []
         dropped: dict[str, int] = {}
@@ -318,6 +351,9 @@ def read_recorded(path: str | Path, *, on_progress: Callable[[int], None] | None
                 for i, got in update.poses:
                     events.append(_Event((ts, KIND_ORDER["pose"], i, n), "pose", i,
                                          (np.array(got.pose, dtype=float), got.stamp, got.frame)))
+                continue
+            if topic == map_topic:
+                maps.append((ts, bytes(raw)))
                 continue
             cls = classes.get(msgtype)
             if cls is None:
@@ -378,9 +414,15 @@ def read_recorded(path: str | Path, *, on_progress: Callable[[int], None] | None
                             has_clock=topics.get(clock_topic, ("", 0))[1] > 0,
                             policy=StampPolicy(sim_time=setup.use_sim_time,
                                                future_tolerance=setup.future_stamp_tolerance))
+    status_ts = [e.key[0] for e in events if e.kind == "status"]
+    in_force = []
+    for ts, raw_map in maps:      # a map holds from the first step published at or after it
+        k = bisect.bisect_left(status_ts, ts)
+        if k < len(steps):
+            in_force.append((steps[k].step, raw_map))
     return RecordedRun(path=path, scenario=scenario, scenario_text=text, agents=agents, setup=setup,
                        mode=run_meta.get("mode", "unknown"), steps=steps, dropped=dropped, topics=topics,
-                       namespace=namespace, foreign=foreign)
+                       namespace=namespace, foreign=foreign, maps=in_force)
 
 
 def _int(text: str | None) -> int:

@@ -12,8 +12,8 @@ from ..bag.errors import BagFormatError
 from ..core.controller import CoverageController
 from ..core.detected import SensorReport
 from ..core.geometry import min_pairwise_distance, sensing
-from ..results import RunData, Snapshot
-from .reader import RecordedRun, read_recorded
+from ..results import RunData, Snapshot, WallImage
+from .reader import RecordedMaps, RecordedRun, read_recorded
 
 __all__ = ["run_from_bag"]
 
@@ -51,6 +51,7 @@ def run_from_bag(path: str | Path, *, frame_times: Sequence[float] | None = None
     if not steps:
         raise BagFormatError(f"{rec.path}: no controller step with every agent's pose in the bag")
     ctl = CoverageController(setup.config)
+    maps = RecordedMaps(rec)
     truth = shapely.union_all([shapely.Polygon(tg) for tg in sc.targets]) if sc.targets else shapely.Polygon()
     t = np.array([s.t for s in steps])
     t_end = float(t[-1])
@@ -74,12 +75,15 @@ def run_from_bag(path: str | Path, *, frame_times: Sequence[float] | None = None
         if id(s) not in by_step:
             continue
         k += 1
+        if (walls := maps.take(s.step)) is not None:
+            ctl.set_walls(walls)
         ctl.observe(pending)
         pending = []
         pos = s.poses[:, :2].copy()
         pos_log.append(pos)
         cmd_log.append(setup.robot.to_world(s.velocities, s.poses[:, 2]))
-        sense_log.append(sensing(pos, sc.agents.sensor_radius, truth))
+        sense_log.append(sensing(pos, sc.agents.sensor_radius, truth,
+                                 sight=ctl.walls.sight if ctl.walls is not None else None))
         md_log.append(min_pairwise_distance(pos))
         for when, out in ((snap_at, snapshots), (frame_at, frames)):
             if k in when:
@@ -98,4 +102,5 @@ def run_from_bag(path: str | Path, *, frame_times: Sequence[float] | None = None
         step_ms=np.array([s.step_time_ms for s in steps], dtype=float), snapshots=snapshots,
         extra={"source": "bag", "bag": str(rec.path), "mode": rec.mode, "frames": frames,
                "dropped_messages": dict(rec.dropped)},
+        walls=WallImage.of(maps.tracker.world) if maps.tracker.world is not None else None,
     )

@@ -23,12 +23,14 @@ from typing import Any
 import numpy as np
 from rclpy.serialization import serialize_message
 
-from ..bag import BagWriter
+from ..bag import BagWriter, qos_profile
 from ..core.config import ScenarioConfig
 from ..core.loop import LoopStep
 from ..core.robot_model import RobotModel, saturate
 from ..interface.detection import report_to_detection
 from ..interface.frames import base_link, clock_message, time_message
+from ..interface.map_io import map_to_occupancy_grid, scenario_world
+from ..interface.map_source import MAP_TOPIC
 from ..interface.names import (
     CLOCK_TOPIC,
     CONTROLLER_NODE,
@@ -105,6 +107,10 @@ class HeadlessBagWriter:
                     self.bag.add_topic(agent_topic(ns, kind), MSGTYPES[kind])
             self.bag.add_topic(STATUS_TOPIC, MSGTYPES["status"])
             self.bag.add_topic(DIAGNOSTICS_TOPIC, MSGTYPES["diagnostics"])
+            world = scenario_world(scenario)
+            if world is not None:      # the walls, as the live controller re-publishes them (docs/maps.md)
+                self.bag.add_topic("/" + MAP_TOPIC, "nav_msgs/msg/OccupancyGrid",
+                                   qos=qos_profile(reliability="reliable", durability="transient_local"))
             self.bag.attach(SCENARIO_ATTACHMENT, scenario_text.encode("utf-8"), "application/yaml")
             self.bag.write_metadata(RUN_METADATA, {"mode": "headless", "scenario": scenario.name,
                                                    "agents": json.dumps(self.agents),
@@ -114,6 +120,9 @@ class HeadlessBagWriter:
                                                    **dict(metadata or {})})
             self.bag.write_metadata(PARAMETERS_PREFIX + CONTROLLER_NODE,
                                     json_values(headless_controller_parameters(scenario)))
+            if world is not None:
+                self._write("/" + MAP_TOPIC, self.start_ns, map_to_occupancy_grid(
+                    world, stamp=time_message(0.0), frame_id=self.frame))
         except BaseException:
             self.bag.close()
             raise

@@ -23,6 +23,7 @@ import numpy as np
 from ..core.detected import SensorReport
 from ..core.loop import ControlLoop
 from ..recording import RecordedRun, read_recorded
+from ..recording.reader import RecordedMaps
 
 __all__ = ["CheckReport", "check_bag", "check_recorded"]
 
@@ -176,6 +177,7 @@ def check_recorded(rec: RecordedRun, *, tolerance: float = 1e-9,
                        future_stamp_tolerance=setup.future_stamp_tolerance, checks=setup.checks,
                        dynamics=setup.dynamics)
     tracker = loop.tracker
+    maps = RecordedMaps(rec)      # the walls: each recorded map from the step the controller had it
     report = CheckReport(path=rec.path, mode=rec.mode, agents=len(rec.agents), tolerance=tolerance,
                          parameters=setup.source, dropped=dict(rec.dropped), foreign=dict(rec.foreign))
     diffs: list[float] = []
@@ -190,6 +192,8 @@ def check_recorded(rec: RecordedRun, *, tolerance: float = 1e-9,
         pending.extend(zip(s.reports, s.report_stamps_ns or [0] * len(s.reports)))
         if s.waiting:
             continue
+        if (walls := maps.take(s.step)) is not None:
+            loop.controller.set_walls(walls)
         report.unresolved.extend((s.step, why) for why in s.unresolved)
         if last_step is not None and s.step > last_step + 1:
             report.step_gaps += s.step - last_step - 1

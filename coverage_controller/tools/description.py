@@ -82,6 +82,9 @@ LAUNCH_ARGUMENTS: tuple[LaunchArgument, ...] = (
                    "params file's"),
     LaunchArgument("tf_convention", "namespaced", "with pose_source:=tf: namespaced (<ns>/tf, <ns>/tf_static) or "
                    "prefixed (the team's tf and tf_static, frames <ns>/odom, <ns>/base_link)"),
+    LaunchArgument("map", "", "a map_server YAML (+ its PGM/PNG): the walls, for the controller and the simulator "
+                   "(their map parameter, as nav2_bringup's map:= gives map_server's yaml_filename); empty: the "
+                   "scenario's map or obstacles, if any"),
 )
 
 
@@ -246,7 +249,8 @@ def describe_graph(scenario: str = "paper_two_areas", *, params_file: str | Path
                    record: bool = False, bag_dir: str | Path | None = None, team_clock: bool | None = None,
                    robot_model: str | None = None, real_time_factor: float | None = None,
                    lockstep: bool | None = None, observers: int = 0, plant: str | None = None,
-                   pose_source: str | None = None, tf_convention: str = "namespaced") -> GraphDescription:
+                   pose_source: str | None = None, tf_convention: str = "namespaced",
+                   map_file: str | Path | None = None) -> GraphDescription:
     """The nodes of a coverage graph.
 
     Parameters
@@ -281,6 +285,8 @@ def describe_graph(scenario: str = "paper_two_areas", *, params_file: str | Path
         The simulator's plant (its ``plant`` parameter), given when set; with ``sim`` only.
     pose_source, tf_convention : str, optional
         The controller's pose source (:func:`tf_parameters`; None: the params file's).
+    map_file : str or Path, optional
+        A map_server YAML: the ``map`` parameter of the controller and the simulator (made absolute).
 
     Raises
     ------
@@ -297,6 +303,11 @@ def describe_graph(scenario: str = "paper_two_areas", *, params_file: str | Path
     if plant is not None and not sim:
         raise DescriptionError("sim", "a plant is only for simulated agents")
     sc = load_scenario(scenario)
+    maps: dict[str, Any] = {}
+    if map_file:
+        if not Path(map_file).is_file():
+            raise DescriptionError("map", f"no file {map_file}")
+        maps["map"] = str(Path(map_file).resolve())
     scenario_arg = str(Path(scenario).resolve()) if Path(scenario).is_file() else str(scenario)
     params = str(Path(params_file).resolve()) if params_file else str(package_file(DEFAULT_PARAMS))
     if not Path(params).is_file():
@@ -323,7 +334,7 @@ def describe_graph(scenario: str = "paper_two_areas", *, params_file: str | Path
         nodes.append(NodeDescription(RECORDER_NODE, "recorder", "coverage_controller.nodes.recorder_node", rec,
                                      params, remaps))
     if sim:
-        sim_params: dict[str, Any] = {"scenario": scenario_arg, "publish_clock": use_sim_time}
+        sim_params: dict[str, Any] = {"scenario": scenario_arg, "publish_clock": use_sim_time, **maps}
         if robot_model is not None:
             sim_params["robot_model"] = robot_model
         if plant is not None:
@@ -337,7 +348,7 @@ def describe_graph(scenario: str = "paper_two_areas", *, params_file: str | Path
             sim_params["wait_for_observers"] = int(observers) + int(record)
         sim_params.update(poses.get(SIM_NODE, {}))
         nodes.append(NodeDescription(SIM_NODE, "sim_agents", "sim_agents.sim_node", sim_params, params, remaps))
-    ctl: dict[str, Any] = {"scenario": scenario_arg, "use_sim_time": use_sim_time}
+    ctl: dict[str, Any] = {"scenario": scenario_arg, "use_sim_time": use_sim_time, **maps}
     if robot_model is not None:
         ctl["robot_model"] = robot_model
     if lockstep is not None:
@@ -406,5 +417,6 @@ def describe_from_launch(values: Mapping[str, str], *, enclosing_namespace: str 
         plant=plant,
         use_sim_time=_bool("use_sim_time", v["use_sim_time"], auto=True), record=record,
         bag_dir=v["bag_dir"] or None, team_clock=_bool("team_clock", v["team_clock"], auto=True),
-        pose_source=v["pose_source"].strip() or None, tf_convention=v["tf_convention"].strip())
+        pose_source=v["pose_source"].strip() or None, tf_convention=v["tf_convention"].strip(),
+        map_file=v["map"].strip() or None)
 

@@ -45,8 +45,12 @@ from ..core.errors import CoverageError
 from ..core.geometry import min_distances, min_pairwise_distance, sensing
 from ..core.grid import Raster
 from ..core.robot_model import RobotModel
+from ..core.visibility import LineOfSight
+from ..core.world_map import WorldMap
 from ..interface.dds import discovery_server_command, graph_env
 from ..interface.frames import stamp_to_seconds
+from ..interface.map_io import scenario_world, with_map_file
+from ..interface.map_source import walls_status_name
 from ..interface.names import (
     COMMAND_QOS,
     CONTROLLER_NODE_NAME,
@@ -67,9 +71,9 @@ from ..interface.status import diagnostics_values
 from ..interface.twist import twist_to_velocity
 from ..interface.viz import grid_to_density
 from ..recording.streams import OwnSteps
-from ..results import RunData, Snapshot
+from ..results import RunData, Snapshot, WallImage
 from ..scenarios import load_scenario, scenario_text
-from .description import NodeDescription, describe_graph, params_file_values
+from .description import SIM_NODE, NodeDescription, describe_graph, params_file_values
 
 __all__ = ["CommandSpec", "GraphControl", "GraphError", "Observer", "OwnSteps", "ProcessSpec", "foreign_lines",
            "pick_domain_id", "run_graph"]
@@ -248,6 +252,9 @@ class Observer:
         self.node = Node("coverage_run_observer", namespace=normalize_namespace(namespace), context=context,
                          start_parameter_services=False)
         self._diagnostic_names = {diagnostic_name(qualify(CONTROLLER_NODE_NAME, normalize_namespace(namespace)))}
+        self._walls_name = walls_status_name(qualify(SIM_NODE, normalize_namespace(namespace)))
+        #: the simulator's latest wall report (``wall_collisions``, ``min_wall_clearance``); empty without a map
+        self.walls: dict[str, float] = {}
         self.t0: float | None = 0.0     # stamp of time 0 (None: the next sample's, see restart_clock)
         self.agents = list(agents)
         self.robot = RobotModel(kind=robot_model)
@@ -308,6 +315,14 @@ class Observer:
         self.status_count += 1
 
     def _on_diagnostics(self, msg: Any, info: Mapping[str, Any]) -> None:
+        walls = diagnostics_values(msg, names={self._walls_name})
+        if "wall_collisions" in walls:
+            try:
+                self.walls = {"wall_collisions": int(walls["wall_collisions"]),
+                              "min_wall_clearance": float(walls["min_wall_clearance"])}
+            except (KeyError, ValueError):
+                pass                              # not the simulator's report
+            return
         values = diagnostics_values(msg, names=self._diagnostic_names)
         if "step_time_ms" not in values:
             return                                # another node's diagnostics: not the controller's name
@@ -381,7 +396,8 @@ def run_graph(scenario_name: str, *, log_dir: Path, duration: float | None = Non
               stop_timeout_s: float = 10.0, node_parameters: Mapping[str, Mapping[str, Any]] | None = None,
               during: Callable[[float, GraphControl], None] | None = None, discovery_server: str | None = None,
               start_discovery_server: bool = False, prefixes: Mapping[str, Sequence[str]] | None = None,
-              use_sim_time: bool = True, plant: str | None = None) -> tuple[RunData, dict[str, Any]]:
+              use_sim_time: bool = True, plant: str | None = None,
+              map_file: str | Path | None = None) -> tuple[RunData, dict[str, Any]]:
     """Run a scenario on the live graph and measure it.
 
     Parameters
@@ -436,6 +452,9 @@ def run_graph(scenario_name: str, *, log_dir: Path, duration: float | None = Non
         ground truth after the graph is matched.
     plant : {"kinematic", "mujoco"}, optional
         The simulator's plant (:mod:`sim_agents.plants`; default: the params file's, else kinematic).
+    map_file : str or Path, optional
+        A map_server YAML: the walls of the controller and the simulator (their ``map`` parameter), instead of
+        the scenario's map or obstacles.
 
     Returns
     -------
@@ -450,8 +469,10 @@ def run_graph(scenario_name: str, *, log_dir: Path, duration: float | None = Non
         The graph did not come up, a child exited, or the run stalled; what was measured until then is
         its ``partial``.
     """
-    scenario = load_scenario(scenario_name).with_overrides(duration=duration)
+    scenario = with_map_file(load_scenario(scenario_name).with_overrides(duration=duration), map_file or "")
     text, _ = scenario_text(scenario_name)
+    world = scenario_world(scenario)          # the walls, read once: the ground truth senses in line of sight
+    sight = LineOfSight(world) if world is not None else None
     sim_cfg = scenario.simulation
     end_t = sim_cfg.duration
     domain = pick_domain_id() if domain_id is None else int(domain_id)
@@ -470,7 +491,7 @@ def run_graph(scenario_name: str, *, log_dir: Path, duration: float | None = Non
     graph = describe_graph(scenario_name, params_file=params_file, namespace=namespace, sim=True,
                            use_sim_time=use_sim_time, record=bag_dir is not None, bag_dir=bag_dir,
                            robot_model=robot_model, real_time_factor=real_time_factor, lockstep=lockstep, observers=1,
-                           plant=plant)
+                           plant=plant, map_file=map_file)
     stepped = bool(graph.node("sim_agents").parameters["lockstep"])
     sim_node = graph.node("sim_agents")
     from_file = (params_file_values(sim_node.params_file, qualify(sim_node.name, normalize_namespace(namespace)))
@@ -545,8 +566,8 @@ def run_graph(scenario_name: str, *, log_dir: Path, duration: float | None = Non
             if progress is not None and observer.t and int(observer.t[-1]) != last_progress:
                 last_progress = int(observer.t[-1])
                 now = observer.poses[-1][:, :2]
-                progress(observer.t[-1], end_t, int(sensing(now, scenario.agents.sensor_radius, truth).sum()),
-                         len(agents), min_pairwise_distance(now))
+                seen = sensing(now, scenario.agents.sensor_radius, truth, sight=sight)
+                progress(observer.t[-1], end_t, int(seen.sum()), len(agents), min_pairwise_distance(now))
     except GraphError as exc:
         failure = exc
     finally:
@@ -567,11 +588,11 @@ def run_graph(scenario_name: str, *, log_dir: Path, duration: float | None = Non
         # what was measured until the failure is the run's evidence too: the caller writes it beside the logs
         partial = None
         if observer is not None and observer.t:
-            partial = (_measured(observer, scenario, text, end_t=observer.t[-1]),
+            partial = (_measured(observer, scenario, text, end_t=observer.t[-1], world=world, sight=sight),
                        {**info, **_rates(observer), "failed": str(failure)})
         raise GraphError(str(failure), partial) from None
     assert observer is not None
-    return _measured(observer, scenario, text, end_t=end_t), {**info, **_rates(observer)}
+    return _measured(observer, scenario, text, end_t=end_t, world=world, sight=sight), {**info, **_rates(observer)}
 
 
 def foreign_lines(metrics: Mapping[str, Any]) -> list[str]:
@@ -599,11 +620,14 @@ def _rates(observer: Observer) -> dict[str, Any]:
         "odom_to_cmd_latency_ms_p50": float(np.percentile(lat, 50)) if len(lat) else None,
         "odom_to_cmd_latency_ms_p99": float(np.percentile(lat, 99)) if len(lat) else None,
         "foreign_publishers": observer.foreign_report(),
+        **observer.walls,
     }
 
 
-def _measured(observer: Observer, scenario: Any, text: str, *, end_t: float) -> RunData:
-    """The observer's samples up to ``end_t`` as a :class:`RunData` (sensing from the true positions)."""
+def _measured(observer: Observer, scenario: Any, text: str, *, end_t: float, world: WorldMap | None,
+              sight: LineOfSight | None) -> RunData:
+    """The observer's samples up to ``end_t`` as a :class:`RunData` (sensing from the true positions, in line
+    of sight of the scenario's walls ``world``)."""
     sim_cfg = scenario.simulation
     agents = list(scenario.agents.names)
     truth = shapely.union_all([shapely.Polygon(tg) for tg in scenario.targets])
@@ -612,7 +636,7 @@ def _measured(observer: Observer, scenario: Any, text: str, *, end_t: float) -> 
     t = t[keep]
     poses = np.asarray(observer.poses)[keep]
     positions = poses[:, :, :2]
-    sensed = np.array([sensing(p, scenario.agents.sensor_radius, truth) for p in positions], dtype=bool)
+    sensed = np.array([sensing(p, scenario.agents.sensor_radius, truth, sight=sight) for p in positions], dtype=bool)
     raster = Raster.over(scenario.workspace, scenario.controller.grid_resolution)
     snapshots = []
     for ts in sim_cfg.snapshot_times:
@@ -632,4 +656,5 @@ def _measured(observer: Observer, scenario: Any, text: str, *, end_t: float) -> 
         min_distance=min_distances(positions) if len(positions) else np.zeros(0),
         cost=np.asarray(observer.cost)[keep], qp_ok=np.asarray(observer.qp_ok, dtype=bool)[keep],
         step_ms=np.asarray(observer.step_ms), snapshots=snapshots,
+        walls=WallImage.of(world) if world is not None else None,
     )

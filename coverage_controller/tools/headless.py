@@ -27,7 +27,7 @@ from ..core.detected import SensorReport
 from ..core.geometry import footprints, min_pairwise_distance
 from ..core.health import PeerChecks
 from ..core.loop import ControlLoop, LoopStep
-from ..results import RunData, Snapshot
+from ..results import RunData, Snapshot, WallImage
 from .map_scenario import scenario_walls
 
 __all__ = ["Fault", "StepRecord", "false_claim", "run_headless"]
@@ -181,9 +181,10 @@ def run_headless(scenario: ScenarioConfig, *, scenario_text: str = "",
     world = make_world(plant, targets=scenario.targets, positions=np.array(scenario.agents.positions),
                        sensor_radius=scenario.agents.sensor_radius, max_speed=scenario.agents.max_speed,
                        seed=sim.seed, position_noise=sim.position_noise, robot=robot, bodies=bodies,
-                       dynamics=scenario.dynamics, sensor_noise=sim.sensor_noise)
+                       dynamics=scenario.dynamics, sensor_noise=sim.sensor_noise,
+                       walls=walls.world if walls is not None else None)
     # a robot's body: the margin the controller keeps, less its guard (MapSettings.obstacle_margin's 5 cm)
-    monitor = (WallMonitor(walls.world, body_radius=max(walls.settings.obstacle_margin - 0.05, 0.0))
+    monitor = (WallMonitor.of(walls.world, obstacle_margin=walls.settings.obstacle_margin)
                if walls is not None else None)
     n = world.n
     fault_rng = np.random.default_rng(sim.seed + 7919)
@@ -279,6 +280,8 @@ def run_headless(scenario: ScenarioConfig, *, scenario_text: str = "",
                "killed": np.flatnonzero(dead).tolist(), "held_agent_steps": held,
                "step_errors": int(loop.counts["step_errors"]), "uncontrolled_agent_steps": uncontrolled,
                "inconsistent_agent_steps": inconsistent,
-               **({"wall_collisions": monitor.collisions, "min_wall_clearance": monitor.min_clearance}
+               **({"wall_collisions": monitor.collisions, "min_wall_clearance": monitor.min_clearance,
+                   "agents_per_target": world.agents_per_target()}
                   if monitor is not None else {})},
+        walls=WallImage.of(walls.world) if walls is not None else None,
     )
