@@ -34,3 +34,24 @@ def test_the_figures_draw_the_4x4_grid_of_issue_14(tmp_path):
     assert [p.name for p in paths] == ["snapshots.png", "min_distance.png", "trajectories.png"]
     for p in paths:
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and p.stat().st_size > 10_000
+
+
+def test_on_a_map_the_snapshots_draw_the_geodesic_cells_which_meet_only_through_the_door():
+    """Two rooms, a wall at x = 2 with a door at its top (y 1.5 .. 2): the cells of an agent in each room meet
+    in the door alone (straight Voronoi boundaries would run down the whole wall)."""
+    import matplotlib.pyplot as plt
+
+    from coverage_controller.core.world_map import rasterise_obstacles
+    from coverage_controller.results import WallImage
+    from coverage_controller.tools.plotting import _geodesic_lines, _geodesic_partition
+
+    ws = np.array([[0.0, 0.0], [4.0, 0.0], [4.0, 2.0], [0.0, 2.0]])
+    world = rasterise_obstacles(workspace=ws, obstacles=[[(1.9, 0.0), (2.1, 0.0), (2.1, 1.4), (1.9, 1.4)]],
+                                resolution=0.05)
+    walls, raster = _geodesic_partition(WallImage.of(world), ws)
+    fig, ax = plt.subplots()
+    _geodesic_lines(ax, np.array([[1.0, 0.5], [3.0, 0.5]]), walls, raster)
+    segs = np.array([np.asarray(s) for c in ax.collections for s in c.get_segments()])
+    plt.close(fig)
+    assert segs.ndim == 3 and len(segs) > 0
+    assert segs[:, :, 1].min() >= 1.4 - 1e-9, segs[:, :, 1].min()          # only in the door's gap

@@ -2,7 +2,8 @@
 
 * ``snapshots.png``: one pair of panels per snapshot time; left: workspace
   (grey), targets (red squares), agents (black dots), sensor ranges (red
-  circles), Voronoi boundaries (black); right: the density of eq. (4).
+  circles), Voronoi boundaries (black; on a map, the geodesic cells' boundaries, walls dark grey); right: the
+  density of eq. (4).
 * ``min_distance.png``: minimum pairwise distance over time, d_min dashed red.
 * ``trajectories.png``: every agent's path.
 """
@@ -22,8 +23,11 @@ import numpy as np
 from matplotlib.collections import LineCollection, PatchCollection
 from matplotlib.patches import Circle, Polygon
 
+from ..core.grid import Raster
 from ..core.partition import voronoi_cells
-from ..results import RunData, Snapshot
+from ..core.walls import Walls
+from ..core.world_map import WorldMap
+from ..results import RunData, Snapshot, WallImage
 
 __all__ = ["FIGURES", "FigureFailure", "plot_all", "plot_min_distance", "plot_snapshots", "plot_trajectories"]
 
@@ -34,6 +38,12 @@ def _workspace_axes(ax: plt.Axes, run: RunData) -> None:
     for tg in run.targets:
         ax.add_patch(Polygon(np.asarray(tg), closed=True, facecolor=(0.9, 0.2, 0.2, 0.55), edgecolor="darkred",
                              lw=1.0, zorder=1))
+    if run.walls is not None:          # the map's solid cells, dark over the workspace
+        w = run.walls
+        ny, nx = w.solid.shape
+        ax.imshow(np.ma.masked_where(~w.solid, np.ones(w.solid.shape)), origin="lower", cmap="gray", vmin=0.0,
+                  vmax=3.0, interpolation="nearest", zorder=0.5,
+                  extent=(w.origin[0], w.origin[0] + nx * w.resolution, w.origin[1], w.origin[1] + ny * w.resolution))
     xmin, ymin = ws.min(axis=0)
     xmax, ymax = ws.max(axis=0)
     pad = 0.02 * max(xmax - xmin, ymax - ymin)
@@ -55,6 +65,31 @@ def _voronoi_lines(ax: plt.Axes, positions: np.ndarray, workspace: np.ndarray) -
     ax.add_collection(LineCollection(segs, colors="k", linewidths=0.8, zorder=2))
 
 
+def _geodesic_partition(walls: WallImage, workspace: np.ndarray) -> tuple[Walls, Raster]:
+    """The map's walls (the default ``obstacle_margin``) and the raster at the map's cells over the workspace."""
+    ny, nx = walls.solid.shape
+    world = WorldMap.from_occupancy(np.where(walls.solid, 100, 0).astype(np.int8).ravel(), width=nx, height=ny,
+                                    resolution=walls.resolution, origin=walls.origin)
+    geo = Walls(world)
+    return geo, geo.free_raster(Raster.over(workspace, walls.resolution))
+
+
+def _geodesic_lines(ax: plt.Axes, positions: np.ndarray, walls: Walls, raster: Raster) -> None:
+    """The boundaries of the geodesic cells (:mod:`~coverage_controller.core.geodesic`, the controller's
+    partition): the cell edges between two free cells of different agents."""
+    owner = walls.partition(raster).cells(positions).owner.reshape(raster.shape)
+    h = raster.resolution
+    x0, y0 = raster.origin
+    segs = []
+    iy, ix = np.nonzero((owner[:, :-1] != owner[:, 1:]) & (owner[:, :-1] >= 0) & (owner[:, 1:] >= 0))
+    x = x0 + (ix + 1) * h
+    segs += [np.stack([np.stack([x, y0 + iy * h], 1), np.stack([x, y0 + (iy + 1) * h], 1)], 1)]
+    iy, ix = np.nonzero((owner[:-1, :] != owner[1:, :]) & (owner[:-1, :] >= 0) & (owner[1:, :] >= 0))
+    y = y0 + (iy + 1) * h
+    segs += [np.stack([np.stack([x0 + ix * h, y], 1), np.stack([x0 + (ix + 1) * h, y], 1)], 1)]
+    ax.add_collection(LineCollection(np.concatenate(segs), colors="k", linewidths=0.8, zorder=2))
+
+
 def _agents(ax: plt.Axes, positions: np.ndarray, radius: float) -> None:
     ax.add_collection(PatchCollection([Circle(p, radius) for p in positions], facecolor="none", edgecolor="red",
                                       linewidth=0.9, zorder=3))
@@ -72,11 +107,15 @@ def plot_snapshots(run: RunData, path: Path) -> Path:
                              gridspec_kw={"wspace": 0.5, "hspace": 0.35})
     vmax = max(float(np.max(s.density)) for s in snaps) or 1.0
     ws = np.asarray(run.workspace)
+    geodesic = _geodesic_partition(run.walls, ws) if run.walls is not None else None
     for k, snap in enumerate(snaps):
         r, c = divmod(k, cols)
         left, right = axes[r, 2 * c], axes[r, 2 * c + 1]
         _workspace_axes(left, run)
-        _voronoi_lines(left, snap.positions, ws)
+        if geodesic is None:
+            _voronoi_lines(left, snap.positions, ws)
+        else:
+            _geodesic_lines(left, snap.positions, *geodesic)
         _agents(left, snap.positions, run.sensor_radius)
         label = string.ascii_lowercase[k] if k < 26 else str(k)
         left.set_title(f"({label}) t = {snap.t:g} s")
