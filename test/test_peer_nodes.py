@@ -288,8 +288,11 @@ def test_fake_statuses_and_diagnostics_are_left_out_of_the_run_record_and_their_
         Parameter("start", value=robots.t), Parameter("duration", value=1e6), Parameter("rate_hz", value=20.0)])
     oex.add_node(fake)
     try:
-        assert spin_until(execs, lambda: fake.published >= 30 and observer.status_count >= 30, between=robots.tick)
+        # the fakes published are not all delivered yet when the 30th is sent (a loaded machine): wait for 20 of
+        # each to have been refused
         own = observer.own["coverage/status"]
+        assert spin_until(execs, lambda: fake.published >= 30 and observer.status_count >= 30 and own.refused >= 20
+                          and observer.own["/diagnostics"].refused >= 20, between=robots.tick)
         assert own.refused >= 20 and own.accepted == observer.status_count <= node.steps and not own.unverified
         assert observer.status.qp_status != "fallback:fake"
         assert observer.step_ms and max(observer.step_ms) < 9999.0 and observer.own["/diagnostics"].refused >= 20
