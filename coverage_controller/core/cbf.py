@@ -58,7 +58,7 @@ import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
 from .config import CBFConfig, workspace_barrier
-from .obstacle_barrier import ObstacleBarrier
+from .obstacle_barrier import ObstacleBarrier, widened_bounds
 from .workspace import Workspace
 
 __all__ = ["CBFFilter", "CBFResult", "pairs_within", "project_polygons", "status_name"]
@@ -422,9 +422,13 @@ class CBFFilter:
         return pairs[~(fix[i] & fix[j]) & ~gone[i] & ~gone[j]]
 
     def _agent_rows(self, pos: np.ndarray, fix: np.ndarray, extra_dirs: np.ndarray | None,
-                    extra_bounds: np.ndarray | None, tol: float) -> tuple[np.ndarray, np.ndarray]:
-        """Each agent's own rows ``a . u_i <= b`` (speed polygon, workspace edges, extra rows), tightened by
-        ``tol``: directions (N, K, 2) and bounds (N, K); a bound of +inf is no row."""
+                    extra_bounds: np.ndarray | None, tol: float,
+                    extra: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Each agent's own rows ``a . u_i <= b`` (speed polygon, workspace edges, obstacles, extra rows),
+        tightened by ``tol``: directions (N, K, 2) and bounds (N, K); a bound of +inf is no row.
+
+        ``extra`` (N,) widens each agent's boundary and obstacle margins as it widens its pairs' safety
+        distance (its braking distance, its position's uncertainty): see :func:`widened_bounds`."""
         n, m = self.n, len(self._speed_dirs)
         speed_u = np.full((n, m), self.v_in - tol)
         speed_u[fix] = 0.0                                                # the polygon shrinks to u = 0
@@ -432,17 +436,18 @@ class CBFFilter:
         parts_b = [speed_u]
         if len(self._edge_n):
             slack = self._edge_b[None, :] - pos @ self._edge_n.T          # (N, E) distance inside each edge
-            edge_u = np.maximum(self.gamma * slack, -0.5 * self.v_in) - tol  # outside: move back in
+            edge_u = widened_bounds(slack, None if extra is None else extra[:, None], gamma=self.gamma,
+                                    v_in=self.v_in) - tol                 # outside: move back in
             edge_u[fix] = np.inf
             parts_a.append(np.broadcast_to(self._edge_n, (n, len(self._edge_n), 2)))
             parts_b.append(edge_u)
         elif self.barrier == "segments":
-            seg_a, seg_b = self._segment_rows(pos, fix, tol)
+            seg_a, seg_b = self._segment_rows(pos, fix, tol, extra)
             parts_a.append(seg_a)
             parts_b.append(seg_b)
         if self.obstacles is not None:
             obs_a, obs_b = self.obstacles.rows(pos, fixed=fix, gamma=self.gamma, max_speed=self.vmax,
-                                               v_in=self.v_in, tol=tol)
+                                               v_in=self.v_in, tol=tol, extra=extra)
             parts_a.append(obs_a)
             parts_b.append(obs_b)
         if self.extra_rows:
@@ -451,7 +456,8 @@ class CBFFilter:
             parts_b.append(np.where(fix[:, None], np.inf, extra_bounds - tol))
         return np.concatenate(parts_a, axis=1), np.concatenate(parts_b, axis=1)
 
-    def _segment_rows(self, pos: np.ndarray, fix: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:
+    def _segment_rows(self, pos: np.ndarray, fix: np.ndarray, tol: float,
+                      extra: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """The non-convex workspace's barrier rows ``a . u_i <= b``: (N, R, 2), (N, R), +inf padded.
 
         For an agent inside, one row per boundary segment within reach: the
@@ -480,7 +486,7 @@ class CBFFilter:
         g = np.where(on[..., None], ws.inward[None, :, :], g)
         h = dist - self.boundary_margin
         a = -g
-        b = np.maximum(self.gamma * h, -0.5 * self.v_in) - tol
+        b = widened_bounds(h, None if extra is None else extra[:, None], gamma=self.gamma, v_in=self.v_in) - tol
         use = inside[:, None] & (b < self.vmax)                        # within reach (else implied by speed)
         out = np.flatnonzero(~inside)
         if len(out):
@@ -645,7 +651,7 @@ class CBFFilter:
         pairs = self._keep(pairs_within(pos, radius), fix, gone)
         p = len(pairs)
         tol = s.max_violation                       # every row is tightened by it, so an accepted point meets
-        dirs, bounds = self._agent_rows(pos, fix, extra_dirs, extra_bounds, tol)   # the true rows
+        dirs, bounds = self._agent_rows(pos, fix, extra_dirs, extra_bounds, tol, extra)   # the true rows
         # the QP is block-diagonal over the agents no row links: those are solved in closed form, the others
         # by OSQP.  Split, no row has two agents (each half is one agent's row): every agent is alone, with
         # its halves of its pairs among its own rows.  Joint, the agents of some pair are linked.

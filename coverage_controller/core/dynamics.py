@@ -33,7 +33,7 @@ import numpy as np
 
 from .checks import finite_positive, require
 
-__all__ = ["DYNAMICS_KEYS", "Dynamics", "Plant"]
+__all__ = ["DYNAMICS_KEYS", "Dynamics", "Plant", "reachable_speed"]
 
 #: the keys of a scenario's ``dynamics`` mapping (and the simulator's options) besides ``declared``
 DYNAMICS_KEYS = ("max_accel", "max_decel", "max_angular_accel", "max_angular_decel", "latency", "time_constant",
@@ -112,6 +112,18 @@ class Dynamics:
         brake = s * s / (2.0 * self.max_decel) if math.isfinite(self.max_decel) else np.zeros_like(s)
         return s * (self.latency + self.time_constant) + brake
 
+    def stopping_margin(self, measured_speed: np.ndarray, sent_speed: np.ndarray, *, period: float,
+                        max_speed: float) -> np.ndarray:
+        """(N,) float: metres each robot may still cover once this step's command is a stop (the barrier's margin).
+
+        :meth:`braking_distance` from the speed it may have when the command starts to act: the larger of
+        its measured speed and the speed last sent, plus what it can gain over one ``period`` and the
+        latency, at most ``max_speed``.
+        """
+        speed = reachable_speed(measured_speed, sent_speed, accel=self.max_accel, latency=self.latency,
+                                period=period, max_speed=max_speed)
+        return np.asarray(self.braking_distance(speed), dtype=float)
+
     # ------------------------------------------------------------------ the peer checks
 
     def response_window(self, *, max_speed: float, max_angular_speed: float = 0.0) -> float:
@@ -173,6 +185,18 @@ def _axis_limit(prev: np.ndarray, tgt: np.ndarray, acc: float, dec: float, dt: f
     speeding = (np.abs(tgt) >= np.abs(prev)) & (prev * tgt >= 0.0)
     step = np.where(speeding, acc, dec) * dt
     return prev + np.clip(tgt - prev, -step, step)
+
+
+def reachable_speed(measured_speed: np.ndarray, sent_speed: np.ndarray, *, accel: float, latency: float,
+                    period: float, max_speed: float) -> np.ndarray:
+    """(N,) float: the speed a robot may have when this step's command starts to act.
+
+    The larger of its measured speed and the speed last sent, plus what it can gain at ``accel`` over one
+    ``period`` and the ``latency``, at most ``max_speed`` (``accel`` inf: ``max_speed``).
+    """
+    gain = accel * (period + latency) if math.isfinite(accel) else math.inf
+    return np.minimum(np.maximum(np.asarray(measured_speed, dtype=float), np.asarray(sent_speed, dtype=float))
+                      + gain, max_speed)
 
 
 class Plant:

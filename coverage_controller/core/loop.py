@@ -24,7 +24,7 @@ import numpy as np
 from .config import ControllerConfig
 from .controller import CoverageController, StepDiagnostics
 from .detected import SensorReport
-from .dynamics import Dynamics
+from .dynamics import Dynamics, reachable_speed
 from .errors import ConfigError, StateError
 from .health import UNCONTROLLED_REACTION_S, AgentTracker, PeerChecks, PeerMonitor, PoseCheck, TrackState
 from .robot_model import RobotModel
@@ -294,13 +294,13 @@ class ControlLoop:
         declared = d.limited
         if not declared and not (math.isfinite(c.assumed_accel) or c.assumed_latency > 0):
             return np.zeros(self.n)
-        accel, latency = (d.max_accel, d.latency) if declared else (c.assumed_accel, c.assumed_latency)
         measured = np.hypot(self.monitor.velocity[:, 0], self.monitor.velocity[:, 1])
         sent = np.hypot(*self.robot.point_velocity(self._sent, self.yaws).T)
-        gain = accel * (cfg.period + latency) if math.isfinite(accel) else math.inf
-        speed = np.minimum(np.maximum(measured, sent) + gain, cfg.max_speed)
         if declared:
-            return np.asarray(d.braking_distance(speed), dtype=float)
+            return d.stopping_margin(measured, sent, period=cfg.period, max_speed=cfg.max_speed)
+        accel, latency = c.assumed_accel, c.assumed_latency
+        speed = reachable_speed(measured, sent, accel=accel, latency=latency, period=cfg.period,
+                                max_speed=cfg.max_speed)
         envelope = latency + speed / (2.0 * accel)
         return speed * np.minimum(self.monitor.lag_peak, envelope)
 

@@ -23,6 +23,10 @@ A robot inside an obstacle (or off the map, or on a boundary segment) gets one
 row only: towards the centre of the nearest free cell, at
 ``min(gamma (d + m), v_in / 2)``, as a robot outside the workspace is
 commanded back.  Rows are per robot: the split QP projects each exactly.
+
+A robot with inertia has its margin widened by its stopping margin ``e``
+(``extra``): ``h_s = dist(p, s) - m - e``, so that braking from wherever a
+step leaves it still stops it ``m`` away (:func:`widened_bounds`).
 """
 
 from __future__ import annotations
@@ -35,7 +39,41 @@ from scipy.spatial import cKDTree
 from .geometry import Segments
 from .world_map import WorldMap
 
-__all__ = ["ObstacleBarrier"]
+__all__ = ["ObstacleBarrier", "widened_bounds"]
+
+
+def widened_bounds(h: np.ndarray, extra: np.ndarray | None, *, gamma: float, v_in: float) -> np.ndarray:
+    """The bound ``b`` of a boundary row ``-g . u <= b`` whose margin is widened by ``extra``.
+
+    ``h`` is the distance beyond the margin (``dist - m``).  Unwidened, the
+    row is ``b = gamma h``, and a robot within the margin (``h < 0``) is
+    pushed out at up to half the inscribed speed: ``max(gamma h, -v_in / 2)``.
+    Widened by ``e >= 0`` (the robot's braking distance, or its position's
+    uncertainty), ``h`` becomes ``h - e``: a robot keeps its stopping disk
+    (radius ``e``) ``m`` from the boundary, so that braking from wherever the
+    step leaves it stops it at least ``m`` away.  Where the disk reaches
+    past the margin already while the robot is outside it (``0 <= h < e``:
+    the disk grew, the robot sped up along a wall), the row is cut to
+    ``b = 0``: the robot may not close on the boundary, and is not pushed
+    off it either, so that ``u = 0`` still meets every row, as the pair
+    rows' ``clip_widening`` cuts a pair's growth to the room it has.
+
+    Parameters
+    ----------
+    h : (...) float
+    extra : (...) float or None
+        Broadcast against ``h``; None or all zero: the unwidened bound, bit for bit.
+    gamma, v_in : float
+
+    Returns
+    -------
+    (...) float
+    """
+    base = np.maximum(gamma * h, -0.5 * v_in)
+    if extra is None or not np.any(extra > 0):
+        return base
+    widened = gamma * (h - extra)
+    return np.where(h >= 0.0, np.maximum(widened, 0.0), base)
 
 
 class ObstacleBarrier:
@@ -103,7 +141,7 @@ class ObstacleBarrier:
         return agent[keep], dist[keep], nearest[keep]
 
     def rows(self, positions: np.ndarray, *, fixed: np.ndarray, gamma: float, max_speed: float, v_in: float,
-             tol: float) -> tuple[np.ndarray, np.ndarray]:
+             tol: float, extra: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Each robot's obstacle rows ``a . u_i <= b``, tightened by ``tol``: (N, R, 2), (N, R), +inf padded.
 
         Parameters
@@ -116,15 +154,19 @@ class ObstacleBarrier:
             The CBF gain (1/s), the speed limit and the speed polygon's inscribed speed (m/s).
         tol : float
             The QP's row tightening.
+        extra : (N,) float, optional
+            Metres added to each robot's margin (>= 0; its braking distance): :func:`widened_bounds`.
         """
         p = np.asarray(positions, dtype=float).reshape(-1, 2)
         n = len(p)
         fix = np.asarray(fixed, dtype=bool).reshape(n)
+        grow = None if extra is None else np.asarray(extra, dtype=float).reshape(n)
         m = self.margin
         use = np.all(np.isfinite(p), axis=1) & ~fix
         pts = np.where(use[:, None], p, 0.0)
         free = self.world.is_free(pts)
-        agent, dist, nearest = self.distances(pts[use & free], m + max_speed / gamma + 1e-9)
+        reach = m + max_speed / gamma + 1e-9 + (float(grow[use].max(initial=0.0)) if grow is not None else 0.0)
+        agent, dist, nearest = self.distances(pts[use & free], reach)
         agent = np.flatnonzero(use & free)[agent]
         on = dist <= 1e-12                                    # on a boundary segment: commanded off it
         out_agents = np.flatnonzero(use & ~free)
@@ -134,7 +176,7 @@ class ObstacleBarrier:
             agent, dist, nearest = agent[keep], dist[keep], nearest[keep]
         g = (pts[agent] - nearest) / dist[:, None]             # away from the segment
         a_rows = -g
-        b_rows = np.maximum(gamma * (dist - m), -0.5 * v_in) - tol
+        b_rows = widened_bounds(dist - m, None if grow is None else grow[agent], gamma=gamma, v_in=v_in) - tol
         within = b_rows < max_speed                            # else implied by the speed polygon
         agent, a_rows, b_rows = agent[within], a_rows[within], b_rows[within]
         if len(out_agents):

@@ -17,6 +17,7 @@ from scipy.spatial import cKDTree
 
 from coverage_controller.core.cbf import CBFFilter
 from coverage_controller.core.config import CBFConfig, ccw
+from coverage_controller.core.dynamics import Dynamics, Plant
 from coverage_controller.core.obstacle_barrier import ObstacleBarrier
 from coverage_controller.core.world_map import WorldMap
 
@@ -224,3 +225,70 @@ def test_rows_are_left_out_beyond_reach_and_for_held_robots() -> None:
     assert np.isfinite(bound[1]).sum() >= 1
     _, bound = b.rows(p, fixed=np.array([False, True]), gamma=5.0, max_speed=0.5, v_in=0.48, tol=0.0)
     assert np.isinf(bound).all()
+
+
+# ------------------------------------------------------------------------------------------ with inertia
+
+
+def _run_with_inertia(world: WorldMap, p: np.ndarray, rng: np.random.Generator, *, margin: float,
+                      dynamics: Dynamics, braking: bool, steps: int, substeps: int = 5) -> float:
+    """As :func:`_run`, but the robots are bases with inertia (:class:`Plant`, holonomic, integrated at
+    ``T / substeps``) and the barrier is widened by each one's stopping margin (``braking``), as the
+    control loop widens it; the least clearance along the motion."""
+    n = len(p)
+    f = make(world, n, margin=margin, d_min=0.3, gamma=0.5 / T)
+    b = ObstacleBarrier(world, margin=margin)
+    plant = Plant(dynamics, n, unicycle=False)
+    clearance = _Clearance(world)
+    sent = np.zeros((n, 2))
+    least = np.inf
+    dt = T / substeps
+    for step in range(steps):
+        u_nom = rng.normal(0, 2.0, (n, 2))
+        if step % 3 == 0:                                   # straight at the nearest obstacle
+            agent, dist, near = b.distances(p, 10.0)
+            for i in range(n):
+                mine = np.flatnonzero(agent == i)
+                if len(mine):
+                    k = mine[np.argmin(dist[mine])]
+                    u_nom[i] = 40 * f.vmax * (near[k] - p[i]) / max(dist[k], 1e-9)
+        extra = (dynamics.stopping_margin(np.hypot(*plant.velocity[:, :2].T), np.hypot(*sent.T), period=T,
+                                          max_speed=f.vmax) if braking else None)
+        res = f.filter(p, u_nom, extra_radius=extra)
+        sent = res.u if res.u is not None else np.zeros((n, 2))
+        for _ in range(substeps):
+            vel = plant.step(np.column_stack([sent, np.zeros(n)]), dt)[:, :2]
+            nxt = p + dt * vel
+            for s in (0.5, 1.0):
+                least = min(least, float(clearance(p + s * (nxt - p)).min()))
+            p = nxt
+    return least
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(kind=st.sampled_from(["rooms", "shelves", "blocks"]), seed=st.integers(0, 2**31 - 1),
+       n=st.integers(1, 6), accel=st.floats(0.3, 3.0), latency=st.floats(0.0, 0.15))
+def test_with_inertia_the_stopping_margin_keeps_every_robot_clear_of_the_walls(
+        kind: str, seed: int, n: int, accel: float, latency: float) -> None:
+    """Bases that brake at ``accel`` and start ``latency`` late, commanded at up to 40 times the limit and every
+    third step straight at the nearest wall, keep ``margin`` from every obstacle all along their motion."""
+    rng = np.random.default_rng(seed)
+    world = _scene_map(kind, rng)
+    margin = 0.1
+    p = _agents(rng, world, n, 0.3, margin)
+    if len(p) == 0:
+        return
+    dyn = Dynamics(max_accel=accel, max_decel=accel, latency=latency)
+    least = _run_with_inertia(world, p, rng, margin=margin, dynamics=dyn, braking=True, steps=80)
+    assert least >= margin - 1e-9, (kind, seed, least)
+
+
+def test_with_inertia_and_no_stopping_margin_the_same_robots_reach_into_the_margin() -> None:
+    failed = 0
+    for seed in range(6):
+        rng = np.random.default_rng(2000 + seed)
+        world = _scene_map(["rooms", "shelves", "blocks"][seed % 3], rng)
+        p = _agents(rng, world, 4, 0.3, 0.1)
+        dyn = Dynamics(max_accel=0.5, max_decel=0.5, latency=0.05)
+        failed += _run_with_inertia(world, p, rng, margin=0.1, dynamics=dyn, braking=False, steps=80) < 0.1 - 1e-9
+    assert failed == 6
