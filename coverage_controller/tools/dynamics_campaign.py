@@ -26,15 +26,11 @@ import numpy as np
 
 from ..core.config import scenario_from_mapping
 from ..core.controller import MODES
-from ..core.health import ASSUMED_ENVELOPE, PeerChecks
-from .headless import StepRecord, run_headless
+from .headless import UNDECLARED_CHECKS, StepRecord, run_headless
 from .scenario_fuzz import random_scenario, scenario_seed
 
 __all__ = ["UNDECLARED_CHECKS", "UnicycleStats", "draw_dynamics", "run_dynamics_campaign", "run_one"]
 
-#: the peer checks of a run whose dynamics are not declared: the envelope the controller node assumes
-#: (its parameters follow_assumed_accel and follow_assumed_latency, automatic: ASSUMED_ENVELOPE)
-UNDECLARED_CHECKS = PeerChecks(assumed_accel=ASSUMED_ENVELOPE[0], assumed_latency=ASSUMED_ENVELOPE[1])
 #: the unicycle settings of the campaign's robots (the controller node's defaults for a unicycle)
 UNICYCLE = {"model": "unicycle", "lookahead": 0.1, "max_angular_speed": 2.0, "max_reverse_speed": 0.1,
             "goal_deadband": 0.03}

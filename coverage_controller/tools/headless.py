@@ -25,12 +25,16 @@ from ..core.config import ScenarioConfig
 from ..core.controller import StepDiagnostics
 from ..core.detected import SensorReport
 from ..core.geometry import footprints, min_pairwise_distance
-from ..core.health import PeerChecks
+from ..core.health import ASSUMED_ENVELOPE, PeerChecks
 from ..core.loop import ControlLoop, LoopStep
 from ..results import RunData, Snapshot, WallImage
 from .map_scenario import scenario_walls
 
-__all__ = ["Fault", "StepRecord", "false_claim", "run_headless"]
+__all__ = ["UNDECLARED_CHECKS", "Fault", "StepRecord", "false_claim", "run_headless"]
+
+#: the peer checks of a run whose dynamics are not declared: the envelope the controller node assumes
+#: (its parameters follow_assumed_accel and follow_assumed_latency, automatic: ASSUMED_ENVELOPE)
+UNDECLARED_CHECKS = PeerChecks(assumed_accel=ASSUMED_ENVELOPE[0], assumed_latency=ASSUMED_ENVELOPE[1])
 
 
 @dataclass(frozen=True)
@@ -154,7 +158,11 @@ def run_headless(scenario: ScenarioConfig, *, scenario_text: str = "",
         Called with a :class:`StepRecord` after every control step.
     faults : tuple of Fault
     checks : PeerChecks, optional
-        The peer checks' tolerances (default :class:`PeerChecks`).
+        The peer checks' tolerances. Default: :class:`PeerChecks` (the single integrator: no response
+        envelope assumed) for the paper's plant, the kinematic one without dynamics; where the agents have
+        inertia the controller is told nothing of (MuJoCo bodies, or a scenario's undeclared ``dynamics``),
+        :data:`UNDECLARED_CHECKS`, the envelope the controller node assumes, so that a headless run's
+        controller is the live one (its braking margin keeps the walls and the pairs).
     braking_margin : bool
         Whether the barrier counts the braking distance of declared dynamics (False only to show what it holds).
     plant : {"kinematic", "mujoco"}
@@ -173,6 +181,9 @@ def run_headless(scenario: ScenarioConfig, *, scenario_text: str = "",
     # a headless run is deterministic: no wall-clock time limit on the QP (live nodes keep theirs)
     ctl_cfg = replace(scenario.controller, cbf=replace(scenario.controller.cbf, time_limit_fraction=0.0))
     walls = scenario_walls(scenario)
+    if checks is None and not scenario.declared_dynamics.limited and (plant != KINEMATIC
+                                                                      or scenario.dynamics.limited):
+        checks = UNDECLARED_CHECKS
     robot = scenario.robot
     if robot.unicycle:
         ctl_cfg = replace(ctl_cfg, d_min=ctl_cfg.d_min + robot.d_min_inflation)
