@@ -117,6 +117,9 @@ NODE_PARAMETERS: tuple[ParamSpec, ...] = (
               read_only=True),
     ParamSpec("wait_for_observers", int, 0, "also wait for this many subscribers of sim/ground_truth",
               read_only=True),
+    ParamSpec("wait_for_pose_readers", int, 1, "with hold_until_matched: wait until every pose topic (odom, or "
+              "the TF the controller reads) has this many subscribers (the controller, and a recorder: a bag "
+              "then holds the first poses the controller took)", read_only=True),
     ParamSpec("lockstep", bool, False, "with publish_clock: advance only once every agent has sent a command "
               "since the last step (the controller must run at rate_hz); real_time_factor is then an upper bound",
               read_only=True),
@@ -207,6 +210,7 @@ class SimAgentsNode(Node):
         self.world_frame: str = v["world_frame"]
         self.position_noise: float = v["position_noise"]
         self.wait_for_observers: int = v["wait_for_observers"]
+        self.wait_for_pose_readers: int = v["wait_for_pose_readers"]
         self.holding: bool = v["hold_until_matched"]
         self.lockstep: bool = v["lockstep"] and self.publish_clock
         self.lockstep_timeout: float = v["lockstep_timeout"]
@@ -348,10 +352,13 @@ class SimAgentsNode(Node):
     def _matched(self) -> bool:
         # a reader of every odometry topic too: the controller's cmd_vel writers can be discovered before its
         # odometry readers, and a step then ran before it had heard every agent (a start-up step whose inputs
-        # are not in the bag, seen once in CI)
+        # are not in the bag, seen once in CI); and the recorder's, which subscribes a TF topic only once it
+        # discovers it: a bag without the first TF messages the controller took re-ran differently from then on
+        # (test_closed_loop's tf-prefixed run under load: 6 start-up steps, then 0.02 m/s apart at the median)
         poses = self.tf_pubs[0::2] if self.tf_pubs else self.odom_pubs     # the controller's pose topics
+        readers = max(1, self.wait_for_pose_readers)
         return (all(s.get_publisher_count() > 0 for s in self._cmd_subs)
-                and all(p.get_subscription_count() > 0 for p in poses)
+                and all(p.get_subscription_count() >= readers for p in poses)
                 and self.truth_pub.get_subscription_count() >= self.wait_for_observers)
 
     def _tick(self) -> None:

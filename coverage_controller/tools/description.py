@@ -346,6 +346,8 @@ def describe_graph(scenario: str = "paper_two_areas", *, params_file: str | Path
         # the recorder subscribes the ground truth once it hears the whole graph: time starts with the recording
         if observers or record:
             sim_params["wait_for_observers"] = int(observers) + int(record)
+        if record:                      # and the recorder reads every pose topic, the TF it discovers late included
+            sim_params["wait_for_pose_readers"] = 2
         sim_params.update(poses.get(SIM_NODE, {}))
         nodes.append(NodeDescription(SIM_NODE, "sim_agents", "sim_agents.sim_node", sim_params, params, remaps))
     ctl: dict[str, Any] = {"scenario": scenario_arg, "use_sim_time": use_sim_time, **maps}
