@@ -190,6 +190,10 @@ def test_record_defaults_to_a_new_bag_directory_and_waits_for_the_recorder(tmp_p
     # the bag holds the whole run from the first step: time starts once the recorder hears the graph, and the
     # controller's first step waits until its own publishers see the recorder (and the simulator)
     assert sim.parameters["wait_for_observers"] == 1
+    # and until the recorder reads every pose topic: it subscribes a TF topic only once it discovers it
+    assert sim.parameters["wait_for_pose_readers"] == 2
+    alone = describe_from_launch({}).nodes[0]
+    assert alone.name == "sim_agents" and "wait_for_pose_readers" not in alone.parameters
     assert ctl.parameters["wait_for_status_readers"] == 1 and ctl.parameters["wait_for_cmd_readers"] == 2
     given = describe_from_launch({"record": "true", "bag_dir": "mine"})
     assert given.bag_dir == str(tmp_path / "mine")
