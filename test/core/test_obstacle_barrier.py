@@ -116,6 +116,16 @@ class _Clearance:
         return out
 
 
+def _aim_at_nearest_obstacle(b: ObstacleBarrier, p: np.ndarray, u_nom: np.ndarray, speed: float) -> None:
+    """Point each robot's nominal command (in place) straight at its nearest obstacle point, at ``speed``."""
+    agent, dist, near = b.distances(p, 10.0)
+    for i in range(len(p)):
+        mine = np.flatnonzero(agent == i)
+        if len(mine):
+            k = mine[np.argmin(dist[mine])]
+            u_nom[i] = speed * (near[k] - p[i]) / max(dist[k], 1e-9)
+
+
 def _run(world: WorldMap, p: np.ndarray, rng: np.random.Generator, *, margin: float, d_min: float, gamma_t: float,
          scale: float, sharing: str, barrier: bool, steps: int) -> float:
     """The least clearance (m) of any robot along any step; a robot in an obstacle counts as -1."""
@@ -126,13 +136,8 @@ def _run(world: WorldMap, p: np.ndarray, rng: np.random.Generator, *, margin: fl
     least = np.inf
     for step in range(steps):
         u_nom = rng.normal(0, scale, (n, 2))
-        if step % 3 == 0:                                   # straight at the nearest obstacle
-            agent, dist, near = b.distances(p, 10.0)
-            for i in range(n):
-                mine = np.flatnonzero(agent == i)
-                if len(mine):
-                    k = mine[np.argmin(dist[mine])]
-                    u_nom[i] = 40 * f.vmax * (near[k] - p[i]) / max(dist[k], 1e-9)
+        if step % 3 == 0:
+            _aim_at_nearest_obstacle(b, p, u_nom, 40 * f.vmax)
         res = f.filter(p, u_nom)
         u = res.u if res.u is not None else np.zeros((n, 2))
         assert np.all(np.isfinite(u))
@@ -245,13 +250,8 @@ def _run_with_inertia(world: WorldMap, p: np.ndarray, rng: np.random.Generator, 
     dt = T / substeps
     for step in range(steps):
         u_nom = rng.normal(0, 2.0, (n, 2))
-        if step % 3 == 0:                                   # straight at the nearest obstacle
-            agent, dist, near = b.distances(p, 10.0)
-            for i in range(n):
-                mine = np.flatnonzero(agent == i)
-                if len(mine):
-                    k = mine[np.argmin(dist[mine])]
-                    u_nom[i] = 40 * f.vmax * (near[k] - p[i]) / max(dist[k], 1e-9)
+        if step % 3 == 0:
+            _aim_at_nearest_obstacle(b, p, u_nom, 40 * f.vmax)
         extra = (dynamics.stopping_margin(np.hypot(*plant.velocity[:, :2].T), np.hypot(*sent.T), period=T,
                                           max_speed=f.vmax) if braking else None)
         res = f.filter(p, u_nom, extra_radius=extra)
