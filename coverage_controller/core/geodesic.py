@@ -124,6 +124,11 @@ class GeodesicPartition:
         self.raster = raster
         self.free = np.asarray(free, dtype=bool)
         self.passable = np.asarray(passable, dtype=bool) & self.free
+        # the raster's edge is never passable: the kernels' moves need no bounds check (a robot's centre within
+        # half a cell of the workspace's bounding box is outside the workspace barrier's margin anyway)
+        if self.passable.ndim == 2 and min(self.passable.shape) > 0:
+            self.passable[[0, -1], :] = False
+            self.passable[:, [0, -1]] = False
         self.incremental = bool(incremental)
         ny, nx = raster.shape
         if self.free.shape != (ny, nx):

@@ -3,17 +3,17 @@
 Loops that numpy cannot vectorise and scipy has no kernel fast enough for,
 measured (docs/maps.md, docs/benchmarks.md): ``scipy.sparse.csgraph.dijkstra``
 with ``min_only`` takes 46 ms on the 250k-cell warehouse with 50 agents, the
-bucket queue below 11 ms (on an idle machine), and its incremental update
+bucket queue 7 to 8 ms (on an idle machine), and its incremental update
 (:func:`update_sources`) a part of that proportional to the cells of the agents
 that moved.
 
 The graph's moves: 8-connected, a diagonal step only where both cells beside
 it are passable (:func:`_neighbour`, which the loops other than the queue's
-call).  The queue's own loop (:func:`_dial`, every full and incremental run)
-spells them out as two nested loops: measured on a 250k-cell map, a call of
-``_neighbour`` there (inlined) made the kernel 1.4 times slower, and a table of
-each cell's neighbours built once per map (8 MB of int32 against the 250 kB
-mask) 1.7 times.
+call).  No cell on the raster's edge is passable, so a move is a constant
+offset in the flat array.  The queue's own loop (:func:`_dial`, every full and
+incremental run) spells the moves out as a table of offsets: measured on the
+250k-cell warehouse, a call of ``_neighbour`` there (inlined) made the kernel 3
+times slower.
 
 Labels are lexicographic ``(distance, source)``: a cell goes to the nearest
 source, and at an exact tie of the (floating-point) distances to the source of
@@ -44,19 +44,16 @@ _DX = MOVES[:, 1].copy()
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def _neighbour(flat: np.ndarray, ny: int, nx: int, cy: int, cx: int, j: int) -> int:  # pragma: no cover - compiled
-    """The cell move ``j`` of :data:`MOVES` reaches from passable cell (cy, cx), or -1: off the raster, not
-    passable, or a diagonal past a cell beside it that is not passable (no corner cutting)."""
-    dy = _DY[j]
+def _neighbour(flat: np.ndarray, nx: int, c: int, j: int) -> int:  # pragma: no cover - compiled
+    """The cell move ``j`` of :data:`MOVES` reaches from passable cell ``c`` of a raster ``nx`` wide whose edge
+    is not passable, or -1: not passable, or a diagonal past a cell beside it that is not passable (no corner
+    cutting)."""
+    dy = _DY[j] * nx
     dx = _DX[j]
-    y = cy + dy
-    x = cx + dx
-    if y < 0 or y >= ny or x < 0 or x >= nx:
-        return -1
-    q = y * nx + x
+    q = c + dy + dx
     if not flat[q]:
         return -1
-    if dy != 0 and dx != 0 and (not flat[cy * nx + x] or not flat[y * nx + cx]):
+    if dy != 0 and dx != 0 and (not flat[c + dx] or not flat[c + dy]):
         return -1
     return q
 
@@ -82,6 +79,13 @@ def _dial(passable: np.ndarray, h: float, dist: np.ndarray, owner: np.ndarray,
     suffice, fed from the seeds as their buckets come up.  Linear in the cells
     visited.  With ``stop >= 0`` it ends once that cell is settled.
 
+    No cell on the raster's edge is passable (:func:`_checked`), so a move is
+    a constant offset in the flat array and needs no bounds check; and a
+    bucket grows, when it must, before a cell's eight moves rather than at
+    each push.  Measured on the 250k-cell warehouse with 50 sources, the two
+    made a full run 3 times faster (20.5 against 6.8 ms) than the nested
+    loops with a check per move and per push.
+
     Returns
     -------
     bound : float
@@ -89,9 +93,13 @@ def _dial(passable: np.ndarray, h: float, dist: np.ndarray, owner: np.ndarray,
     touched, n_touched
         With ``track``, the cells whose label changed, appended (with repeats).
     """
-    ny, nx = passable.shape
+    nx = passable.shape[1]
     flat = passable.ravel()
     diag = h * math.sqrt(2.0)
+    # MOVES as offsets (the four sides first), and for a diagonal the two cells beside it
+    step = np.array([-nx, -1, 1, nx, -nx - 1, -nx + 1, nx - 1, nx + 1], np.int64)
+    side_y = np.array([0, 0, 0, 0, -nx, -nx, nx, nx], np.int64)
+    side_x = np.array([0, 0, 0, 0, -1, 1, -1, 1], np.int64)
     b0 = np.empty(1024, np.int64)
     b1 = np.empty(1024, np.int64)
     b2 = np.empty(1024, np.int64)
@@ -121,45 +129,34 @@ def _dial(passable: np.ndarray, h: float, dist: np.ndarray, owner: np.ndarray,
             if d < base:
                 continue           # stale: improved into an earlier bucket (and expanded there) after it was queued
             o = owner[c]
-            cy = c // nx
-            cx = c - cy * nx
-            for dy in range(-1, 2):
-                y = cy + dy
-                if y < 0 or y >= ny:
+            if n1 + 8 > len(b1):   # room for the eight moves' pushes
+                b1 = _grow(b1)
+            if n2 + 8 > len(b2):
+                b2 = _grow(b2)
+            if track and n_touched + 8 > len(touched):
+                touched = _grow(touched)
+            for j in range(8):
+                q = c + step[j]
+                if not flat[q]:
                     continue
-                for dx in range(-1, 2):
-                    if dy == 0 and dx == 0:
-                        continue
-                    x = cx + dx
-                    if x < 0 or x >= nx:
-                        continue
-                    q = y * nx + x
-                    if not flat[q]:
-                        continue
-                    if dy != 0 and dx != 0:
-                        if not flat[cy * nx + x] or not flat[y * nx + cx]:
-                            continue
-                        nd = d + diag
+                if j < 4:
+                    nd = d + h
+                elif flat[c + side_y[j]] and flat[c + side_x[j]]:
+                    nd = d + diag
+                else:
+                    continue       # a diagonal past a cell that is not passable: no corner cutting
+                if nd < dist[q] or (nd == dist[q] and o < owner[q]):
+                    dist[q] = nd
+                    owner[q] = o
+                    if track:
+                        touched[n_touched] = q
+                        n_touched += 1
+                    if nd < next2:
+                        b1[n1] = q
+                        n1 += 1
                     else:
-                        nd = d + h
-                    if nd < dist[q] or (nd == dist[q] and o < owner[q]):
-                        dist[q] = nd
-                        owner[q] = o
-                        if track:
-                            if n_touched == len(touched):
-                                touched = _grow(touched)
-                            touched[n_touched] = q
-                            n_touched += 1
-                        if nd < next2:
-                            if n1 == len(b1):
-                                b1 = _grow(b1)
-                            b1[n1] = q
-                            n1 += 1
-                        else:
-                            if n2 == len(b2):
-                                b2 = _grow(b2)
-                            b2[n2] = q
-                            n2 += 1
+                        b2[n2] = q
+                        n2 += 1
         if stop >= 0 and dist[stop] < next1:
             return next1, touched, n_touched
         b0, b1, b2 = b1, b2, b0
@@ -175,6 +172,8 @@ def multi_source_distances(passable: np.ndarray, sources: np.ndarray, h: float, 
     Parameters
     ----------
     passable : (ny, nx) bool
+        No cell on the raster's edge is passable (ValueError otherwise; :class:`~.geodesic.GeodesicPartition`
+        clears the edge).
     sources : (N,) int64
         Flat cell of each source (-1: none; a cell that is not passable: none).
     h : float
@@ -192,7 +191,18 @@ def multi_source_distances(passable: np.ndarray, sources: np.ndarray, h: float, 
     bound : float
         Every cell nearer than this is settled (inf without ``stop``).
     """
-    return _full_run(passable, float(h), _clean(passable, sources), np.int64(stop))
+    return _full_run(_checked(passable), float(h), _clean(passable, sources), np.int64(stop))
+
+
+def _checked(passable: np.ndarray) -> np.ndarray:
+    """``passable`` as a C-ordered bool raster with no passable cell on its edge (what :func:`_dial`'s moves
+    assume: none leaves the raster or wraps round a row)."""
+    p = np.ascontiguousarray(passable, dtype=np.bool_)
+    if p.ndim != 2 or min(p.shape) < 1:
+        raise ValueError(f"passable must be a (ny, nx) raster, got shape {p.shape}")
+    if p[0].any() or p[-1].any() or p[:, 0].any() or p[:, -1].any():
+        raise ValueError("passable cells on the raster's edge: the kernels need a border of cells that are not")
+    return p
 
 
 def _clean(passable: np.ndarray, sources: np.ndarray) -> np.ndarray:
@@ -269,10 +279,8 @@ def _update(passable: np.ndarray, h: float, dist: np.ndarray, owner: np.ndarray,
         while start < ni:
             c = inv[start]
             start += 1
-            cy = c // nx
-            cx = c - cy * nx
             for j in range(8):
-                q = _neighbour(flat, ny, nx, cy, cx, j)
+                q = _neighbour(flat, nx, c, j)
                 if q < 0 or mark[q]:
                     continue
                 if owner[q] == a:
@@ -333,22 +341,26 @@ def update_sources(passable: np.ndarray, dist: np.ndarray, owner: np.ndarray, ol
     Parameters
     ----------
     passable : (ny, nx) bool
+        As for :func:`multi_source_distances`.
     dist, owner : (C,) float, (C,) int64
         A full run's labels for ``old`` (or this function's), changed in place.
     old, new : (N,) int64
         Flat cells of the sources before and now (-1 none; a cell that is not passable is none).
     h : float
     limit : int, optional
-        When the moved sources held more cells than this, a full run replaces the update (default: half the
-        passable cells; measured on a 250k-cell map with 50 sources, the update took 0.20, 0.57, 0.85 and
-        1.06 of a full run's time when the moved ones held 8, 29, 43 and 51 % of the passable cells).
+        When the moved sources held more cells than this, a full run replaces the update (default: a fifth of
+        the passable cells; measured with random moves of one cell, on the 250k-cell warehouse with 50
+        sources the update took 0.24, 0.36, 0.73, 1.21 and 2.03 of a full run's time when the moved ones held
+        6, 11, 21, 31 and 51 % of the passable cells, on the 40k-cell office with 15 sources 0.02, 0.37,
+        1.07, 1.38 and 2.22 at 4, 11, 24, 33 and 50 %).
 
     Returns
     -------
     (K,) int64: the cells whose label changed (with repeats); None after a full run (any may have).
     """
-    lim = int(np.count_nonzero(passable)) // 2 if limit is None else int(limit)
-    touched, full = _update(passable, float(h), dist, owner, _clean(passable, old), _clean(passable, new), lim)
+    lim = int(np.count_nonzero(passable)) // 5 if limit is None else int(limit)
+    touched, full = _update(_checked(passable), float(h), dist, owner, _clean(passable, old), _clean(passable, new),
+                            lim)
     return None if full else touched
 
 
@@ -374,18 +386,18 @@ def walk_back(dist: np.ndarray, passable: np.ndarray, starts: np.ndarray,
     -------
     (K,) int64: the cell reached on each path.
     """
-    ny, nx = passable.shape
+    nx = passable.shape[1]
     flat = passable.ravel()
     out = starts.copy()
     for k in range(len(starts)):
         c = starts[k]
+        if not flat[c]:
+            continue               # not a cell of the graph (no path): stays
         while dist[c] > limits[k] and dist[c] > 0.0:
             best = dist[c]
             nxt = c
-            cy = c // nx
-            cx = c - cy * nx
             for j in range(8):
-                q = _neighbour(flat, ny, nx, cy, cx, j)
+                q = _neighbour(flat, nx, c, j)
                 if q >= 0 and dist[q] < best:
                     best = dist[q]
                     nxt = q

@@ -17,6 +17,7 @@ import math
 
 import numba
 import numpy as np
+import pytest
 from test_geodesic import _reference_graph  # the graph built independently of the kernels
 
 from coverage_controller.core.geodesic import GeodesicPartition, free_and_passable
@@ -33,6 +34,8 @@ def _random_passable(rng: np.random.Generator, shape: tuple[int, int], solid: fl
         p[r, :] = False
         gap = int(rng.integers(0, shape[1] - 3))
         p[r, gap: gap + 3] = True
+    p[[0, -1], :] = False                    # the kernels' precondition: the raster's edge is not passable
+    p[:, [0, -1]] = False
     return p
 
 
@@ -234,3 +237,16 @@ def test_partition_incremental_equals_full_runs_with_band_cells_and_waypoints() 
     before = keep.owner.copy()
     inc.cells(pos[::-1], key="k")
     assert np.array_equal(keep.owner, before)
+
+
+def test_a_passable_cell_on_the_raster_edge_is_refused_and_the_partition_clears_the_edge() -> None:
+    p = np.ones((6, 7), dtype=bool)
+    with pytest.raises(ValueError, match="edge"):
+        multi_source_distances(p, np.array([10]), 0.1)
+    with pytest.raises(ValueError, match="edge"):
+        update_sources(p, np.full(p.size, np.inf), np.full(p.size, -1), np.array([10]), np.array([11]), 0.1)
+    raster = Raster(origin=(0.0, 0.0), resolution=0.1, shape=p.shape, inside=p)
+    part = GeodesicPartition(raster=raster, free=p, passable=p)
+    assert not part.passable[[0, -1], :].any() and not part.passable[:, [0, -1]].any()
+    assert part.passable[1:-1, 1:-1].all()
+    assert p.all()                           # the caller's raster is not changed
