@@ -7,11 +7,14 @@ cells 10 s after the last claim, the map clean only 16.6 s after it, and the run
 """
 
 import io
+from types import SimpleNamespace
 
+import numpy as np
 import pytest
 
+from coverage_controller.core.controller import MODES
 from coverage_controller.scenarios import load_scenario
-from coverage_controller.tools.noise_campaign import run_noise_campaign, run_phantom
+from coverage_controller.tools.noise_campaign import _still_exploring, run_noise_campaign, run_phantom
 
 
 def _clean_ending(r: dict) -> None:
@@ -48,6 +51,20 @@ def test_the_noise_campaign_of_two_runs_is_clean() -> None:
     lines = out.getvalue().splitlines()
     assert len(lines) == 3 and all(line.endswith(" ok") for line in lines[:2]), lines
     assert lines[2].startswith("total: 2 noisy runs, 0 failed, 2 with every agent on a target"), lines
+
+
+def test_a_run_is_run_on_only_when_every_agent_off_the_targets_is_still_exploring_space_left() -> None:
+    cover, frontier, recruit = (MODES.index(m) for m in ("cover", "frontier", "recruit"))
+    run = SimpleNamespace(sensing=np.array([[False, False, False], [True, False, True]]))
+
+    def watch(modes: list[int], unexplored: float) -> SimpleNamespace:
+        return SimpleNamespace(last_modes=np.array(modes), last_unexplored=unexplored)
+
+    assert _still_exploring(run, watch([cover, frontier, cover], 1.6))
+    assert not _still_exploring(run, watch([cover, frontier, cover], 0.0))     # nothing left to explore
+    assert not _still_exploring(run, watch([cover, recruit, cover], 1.6))      # on its way to a cluster: judged now
+    assert not _still_exploring(SimpleNamespace(sensing=np.ones((1, 3), dtype=bool)), watch([frontier] * 3, 1.6))
+    assert not _still_exploring(run, SimpleNamespace(last_modes=None, last_unexplored=1.6))
 
 
 def _trace(label: str, cells: list[int], sensing: list[bool]) -> dict:

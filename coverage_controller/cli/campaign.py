@@ -36,7 +36,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--noise", type=nonneg_int, default=0, metavar="N",
                    help="instead: N random scenarios, headless, each with a random noisy sensor (false positives, "
                         "false negatives, noise on the polygons' vertices and on the origins); every agent must end "
-                        "on a real target, d_min hold, and no agent be parked on a phantom at the end")
+                        "on a real target, d_min hold, and no agent be parked on a phantom at the end (a run whose "
+                        "agents off the targets are all still exploring is run on to twice its length)")
     p.add_argument("--noise-seed", type=nonneg_int, default=None, metavar="SEED",
                    help="instead: the noisy run of this seed alone (as a --noise campaign line names it)")
     s = p.add_argument_group("scenario fuzzing (--scenarios N)")

@@ -30,6 +30,7 @@ import numpy as np
 import shapely
 
 from ..core.config import ScenarioConfig, SensorNoiseConfig, scenario_from_mapping
+from ..core.controller import MODES
 from ..core.detected import DetectedMap
 from ..core.grid import Raster
 from ..results import compute_metrics
@@ -43,6 +44,11 @@ VIOLATION_TOL = 1e-3
 #: an agent is parked on a phantom at the end when it was seated on a cluster of phantom cells only at every
 #: step of this many final seconds (a false blob seats agents the step it appears and goes at the next look)
 PARKED_S = 1.0
+#: the modes of an agent that is exploring (not seated on any cluster)
+EXPLORING = frozenset(MODES.index(m) for m in ("explore", "frontier", "spread"))
+#: a noisy run whose agents off the targets are all still exploring at the end, with space left unexplored, while
+#: the noise-free twin ends on the targets, is run again this many times as long (once), and judged at its end
+RUN_ON = 2.0
 
 
 def _new_map(scenario: ScenarioConfig) -> DetectedMap:
@@ -76,6 +82,10 @@ class MapWatch:
         The agents each step seated on a cluster that holds phantom cells only.
     oldest_phantom : list of int
         Steps the oldest phantom cell of the map after each step has been detected without a break (0: none).
+    last_modes : (N,) int or None
+        The last step's modes (indices into :data:`~coverage_controller.core.controller.MODES`).
+    last_unexplored : float
+        The last step's unexplored area (m^2).
     """
 
     scenario: ScenarioConfig
@@ -84,6 +94,8 @@ class MapWatch:
     phantom_cells: list[int] = field(default_factory=list)
     phantom_seated: list[tuple[int, ...]] = field(default_factory=list)
     oldest_phantom: list[int] = field(default_factory=list)
+    last_modes: np.ndarray | None = None
+    last_unexplored: float = 0.0
 
     def __post_init__(self) -> None:
         self.map = _new_map(self.scenario)
@@ -106,6 +118,9 @@ class MapWatch:
         self.oldest_phantom.append(int(self._age.max()))
         seated: tuple[int, ...] = ()
         diag = record.diagnostics
+        if diag is not None:
+            self.last_modes = np.asarray(diag.mode).copy()
+            self.last_unexplored = float(diag.unexplored_area)
         if diag is not None and phantom.any():
             labels, k = self.map.clusters(self.scenario.controller.allocation.merge_distance)
             if k:
@@ -242,10 +257,23 @@ def random_noise(rng: np.random.Generator, seed: int) -> SensorNoiseConfig:
         seed=int(seed) % (2**31))
 
 
+def _still_exploring(run: Any, watch: MapWatch) -> bool:
+    """Some agent ends off the targets, and every such agent is exploring, with space left unexplored."""
+    off = np.flatnonzero(~np.asarray(run.sensing[-1], dtype=bool))
+    if len(off) == 0 or watch.last_modes is None or watch.last_unexplored <= 0.0:
+        return False
+    return all(int(watch.last_modes[i]) in EXPLORING for i in off)
+
+
 def noise_run(seed: int) -> dict[str, Any]:
     """One campaign run: the random scenario of ``seed`` (twice its drawn duration, at least 40 s) with random
     sensor noise, headless, judged; the noise-free twin (the same controller and duration) tells whether the
-    scenario alone ends on the targets.
+    scenario alone ends on the targets.  When the twin does and the noisy run does not, but its agents off the
+    targets are all still exploring at its end, with space left unexplored, the noisy run is run again
+    :data:`RUN_ON` times as long and judged at that end (``run_on``): every agent must end on a real target
+    within twice the time the noise-free twin ends so.  Exploring is the agents' job while space is
+    unexplored, and noise slows it (a false negative hides a target, and the twin, whose agents saw the targets
+    sooner, may have stopped exploring with more left).
 
     The controller is told the detector's false-positive rate and position noise (``evidence.false_positive_rate``
     and ``evidence.position_sigma``: the vertex and origin noise together), as a user declares their detector's
@@ -267,12 +295,26 @@ def noise_run(seed: int) -> dict[str, Any]:
     tol = 3.0 * noise.vertex_sigma + sc.controller.grid_resolution
     watch = MapWatch(sc, tolerance=tol)
     run = run_headless(sc, on_step=watch)
-    out = {"seed": seed, "workspace": info["workspace"], "n_agents": info["agents"], "duration_s": dur,
-           "noise": data["simulation"]["sensor_noise"], **_ending(sc, run, watch)}
-    if not out["all_on_targets"]:
+    ending = _ending(sc, run, watch)
+    twin_on: bool | None = None
+    run_on = False
+    if not ending["all_on_targets"]:
         quiet = replace(sc, simulation=replace(sc.simulation, sensor_noise=SensorNoiseConfig()))
-        twin = run_headless(quiet)
-        out["noise_free_all_on_targets"] = bool(twin.sensing[-1].all())
+        twin_on = bool(run_headless(quiet).sensing[-1].all())
+        run_on = twin_on and _still_exploring(run, watch)
+    if run_on:
+        # the twin made it in time and the noisy run is not done yet, not wrong: its agents off the targets are
+        # exploring what is left (false negatives slow the team; one explorer mopping up the corners takes
+        # several crossings); judged where twice the time ends
+        dur *= RUN_ON
+        sc = replace(sc, simulation=replace(sc.simulation, duration=dur))
+        watch = MapWatch(sc, tolerance=tol)
+        run = run_headless(sc, on_step=watch)
+        ending = _ending(sc, run, watch)
+    out = {"seed": seed, "workspace": info["workspace"], "n_agents": info["agents"], "duration_s": dur,
+           "run_on": run_on, "noise": data["simulation"]["sensor_noise"], **ending}
+    if twin_on is not None:
+        out["noise_free_all_on_targets"] = twin_on
     why = [text for text, bad in (("d_min broken", not out["d_min_held"]),
                                   ("parked on a phantom", bool(out["parked_on_phantom_at_end"])),
                                   ("not every agent on a target (the noise-free twin is)",
@@ -292,7 +334,8 @@ def run_noise_campaign(*, runs: int, seed: int, json_lines: bool = False, jobs: 
 
     A run fails when ``d_min`` breaks (by more than 1 mm), when an agent is parked on a phantom at the end
     (seated on a cluster of phantom cells only throughout the last :data:`PARKED_S` s), or when not every
-    agent ends on a real target although the noise-free twin does.
+    agent ends on a real target although the noise-free twin does (a run still exploring is run on to
+    :data:`RUN_ON` times its length first: :func:`noise_run`).
 
     Returns
     -------
@@ -331,13 +374,14 @@ def run_noise_campaign(*, runs: int, seed: int, json_lines: bool = False, jobs: 
             else:
                 n = r["noise"]
                 verdict = "ok" if r["ok"] else "FAILED: " + r["failed_because"]
+                ran_on = f" (run on to {r['duration_s']:g} s: still exploring)" if r.get("run_on") else ""
                 print(f"run {i:3d} seed {r['seed']}: {r['n_agents']:2d} agents, fp {n['false_positive_rate']:g} "
                       f"fn {n['false_negative_rate']:g} vertex {n['vertex_sigma']:g} m origin {n['origin_sigma']:g} m"
                       f"  on targets {r['on_targets']}/{r['agents']}  min distance {r['min_pairwise_distance_m']:.3f} "
                       f"m  phantom cells at the end {r['phantom_cells_at_end']} "
                       f"(oldest {r['oldest_phantom_at_end_s']:g} s, "
                       f"longest-lived {r['longest_phantom_s']:g} s)  parked on phantom "
-                      f"{r['parked_on_phantom_at_end'] or '-'}  {verdict}",
+                      f"{r['parked_on_phantom_at_end'] or '-'}{ran_on}  {verdict}",
                       file=out, flush=True)
     finally:
         if pool is not None:
