@@ -237,7 +237,6 @@ def _full_run(passable: np.ndarray, h: float, sources: np.ndarray,
 def _update(passable: np.ndarray, h: float, dist: np.ndarray, owner: np.ndarray,
             old: np.ndarray, new: np.ndarray, limit: int) -> tuple[np.ndarray, bool]:  # pragma: no cover - compiled
     ny, nx = passable.shape
-    flat = passable.ravel()
     total = ny * nx
     n = len(new)
     touched = np.empty(1024, np.int64)
@@ -260,9 +259,13 @@ def _update(passable: np.ndarray, h: float, dist: np.ndarray, owner: np.ndarray,
     #    (each cell's label came from a neighbour of the same source), found from its old cell; the labelled
     #    cells beside them are the seeds (their labels come from sources that did not move: still exact for
     #    those), once those of other moved sources are left out
+    #    The search may take every one of the eight moves, corners cut or not: a cell of the source is reached
+    #    through the graph's moves anyway, and a cell beside one only by a cut corner is one more seed, which
+    #    its own label makes harmless.  A cell that is not passable has no owner, so needs no test.
+    step = np.array([-nx - 1, -nx, -nx + 1, -1, 1, nx - 1, nx, nx + 1], np.int64)
     mark = np.zeros(total, np.bool_)
     seen = np.zeros(total, np.bool_)
-    inv = np.empty(1024, np.int64)
+    inv = np.empty(held + 1, np.int64)       # the moved sources' cells: ``held`` of them
     ni = 0
     cand = np.empty(1024, np.int64)
     nc = 0
@@ -272,35 +275,31 @@ def _update(passable: np.ndarray, h: float, dist: np.ndarray, owner: np.ndarray,
             continue
         start = ni
         mark[s] = True
-        if ni == len(inv):
-            inv = _grow(inv)
         inv[ni] = s
         ni += 1
         while start < ni:
             c = inv[start]
             start += 1
+            if nc + 8 > len(cand):
+                cand = _grow(cand)
             for j in range(8):
-                q = _neighbour(flat, nx, c, j)
-                if q < 0 or mark[q]:
+                q = c + step[j]
+                if mark[q]:
                     continue
-                if owner[q] == a:
+                o = owner[q]
+                if o == a:
                     mark[q] = True
-                    if ni == len(inv):
-                        inv = _grow(inv)
                     inv[ni] = q
                     ni += 1
-                elif owner[q] >= 0 and not seen[q]:
+                elif o >= 0 and not seen[q]:
                     seen[q] = True
-                    if nc == len(cand):
-                        cand = _grow(cand)
                     cand[nc] = q
                     nc += 1
+    touched = np.empty(ni + 2 * n + 1024, np.int64)
     for i in range(ni):
         c = inv[i]
         dist[c] = np.inf
         owner[c] = -1
-        if nt == len(touched):
-            touched = _grow(touched)
         touched[nt] = c
         nt += 1
     # 2. the seeds: those cells, and every source at its cell
@@ -348,17 +347,17 @@ def update_sources(passable: np.ndarray, dist: np.ndarray, owner: np.ndarray, ol
         Flat cells of the sources before and now (-1 none; a cell that is not passable is none).
     h : float
     limit : int, optional
-        When the moved sources held more cells than this, a full run replaces the update (default: a fifth of
-        the passable cells; measured with random moves of one cell, on the 250k-cell warehouse with 50
-        sources the update took 0.24, 0.36, 0.73, 1.21 and 2.03 of a full run's time when the moved ones held
-        6, 11, 21, 31 and 51 % of the passable cells, on the 40k-cell office with 15 sources 0.02, 0.37,
-        1.07, 1.38 and 2.22 at 4, 11, 24, 33 and 50 %).
+        When the moved sources held more cells than this, a full run replaces the update (default: three fifths
+        of the passable cells; measured with random moves of one cell, on the 250k-cell warehouse with 50
+        sources the update took 0.10, 0.16, 0.32, 0.48, 0.77, 1.10 and 1.38 of a full run's time when the
+        moved ones held 6, 11, 21, 31, 51, 71 and 90 % of the passable cells, on the 40k-cell office with 15
+        sources 0.05, 0.17, 0.45, 0.56, 0.86, 1.08 and 1.38 at 4, 11, 24, 33, 50, 69 and 90 %).
 
     Returns
     -------
     (K,) int64: the cells whose label changed (with repeats); None after a full run (any may have).
     """
-    lim = int(np.count_nonzero(passable)) // 5 if limit is None else int(limit)
+    lim = 3 * int(np.count_nonzero(passable)) // 5 if limit is None else int(limit)
     touched, full = _update(_checked(passable), float(h), dist, owner, _clean(passable, old), _clean(passable, new),
                             lim)
     return None if full else touched
