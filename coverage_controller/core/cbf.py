@@ -58,7 +58,7 @@ import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
 from .config import CBFConfig, workspace_barrier
-from .obstacle_barrier import ObstacleBarrier, widened_bounds
+from .obstacle_barrier import ObstacleBarrier, disk_past_margin, widened_bounds
 from .workspace import Workspace
 
 __all__ = ["CBFFilter", "CBFResult", "pairs_within", "project_polygons", "status_name"]
@@ -456,6 +456,36 @@ class CBFFilter:
             parts_b.append(np.where(fix[:, None], np.inf, extra_bounds - tol))
         return np.concatenate(parts_a, axis=1), np.concatenate(parts_b, axis=1)
 
+    def _disk_past_margin(self, pos: np.ndarray, fix: np.ndarray, extra: np.ndarray,
+                          velocity: np.ndarray | None) -> np.ndarray:
+        """(N,) bool: the agents not held whose stopping disk (radius ``extra``) reaches past the margin of a
+        workspace edge or segment or of an obstacle while they are outside it, and whose ``velocity`` approaches
+        it (:func:`~.obstacle_barrier.disk_past_margin`); none without ``velocity``.
+
+        There the rows allow any command that does not close on the boundary (:func:`widened_bounds`' cut),
+        among them one along it; but a base with inertia that is sent along a wall while its velocity still
+        points at it loses its approach speed slower than a stop would take it off (its acceleration goes to
+        the new direction), and brakes into the margin: the property test found 0.1 to 3 mm in 6 of 750
+        random runs.  A stop brakes along the velocity, within the disk.  A base that does not approach the
+        boundary keeps not approaching it under any command the cut row allows (its velocity moves straight
+        towards the command), so it is not held."""
+        past = np.zeros(self.n, dtype=bool)
+        if velocity is None or not np.any(extra > 0):
+            return past
+        vel = np.nan_to_num(np.asarray(velocity, dtype=float).reshape(self.n, 2))
+        if len(self._edge_n):
+            slack = self._edge_b[None, :] - pos @ self._edge_n.T
+            past |= np.any(disk_past_margin(slack, extra[:, None], vel @ self._edge_n.T), axis=1)
+        elif self.barrier == "segments":
+            dist, nearest = self.workspace.segment_distances(pos)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                g = (pos[:, None, :] - nearest) / dist[..., None]       # away from the segment
+            closing = np.where(dist > 1e-12, -np.einsum("nvk,nk->nv", g, vel), 1.0)
+            past |= np.any(disk_past_margin(dist - self.boundary_margin, extra[:, None], closing), axis=1)
+        if self.obstacles is not None:
+            past |= self.obstacles.disk_past_margin(pos, extra, vel)
+        return past & ~fix
+
     def _segment_rows(self, pos: np.ndarray, fix: np.ndarray, tol: float,
                       extra: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """The non-convex workspace's barrier rows ``a . u_i <= b``: (N, R, 2), (N, R), +inf padded.
@@ -598,6 +628,7 @@ class CBFFilter:
 
     def filter(self, positions: np.ndarray, u_nom: np.ndarray, *, fixed: np.ndarray | None = None,
                extra_radius: np.ndarray | None = None, absent: np.ndarray | None = None,
+               velocity: np.ndarray | None = None,
                agent_rows: tuple[np.ndarray, np.ndarray] | None = None) -> CBFResult:
         """Solve the QP for the current positions and nominal commands.
 
@@ -614,6 +645,12 @@ class CBFFilter:
         absent : (N,) bool, optional
             Agents with no known position (their rows of ``positions`` may be
             NaN): left out of every constraint and held at ``u_i = 0``.
+        velocity : (N, 2) float, optional
+            The agents' measured velocities, given for bases with inertia
+            (``extra_radius`` holds their braking distance): an agent whose
+            stopping disk reaches past a boundary's margin while it is outside
+            it and approaches it is held (``u_i = 0``, a stop:
+            :meth:`_disk_past_margin`).  None: no agent is held so.
         agent_rows : ((N, R, 2) float, (N, R) float), optional
             The ``R = extra_rows`` rows ``a . u_i <= b`` of every agent this
             step (required when the filter was built with ``extra_rows``).
@@ -645,6 +682,9 @@ class CBFFilter:
         if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(un)) and np.all(np.isfinite(extra))
                 and np.all(extra >= 0)):
             return CBFResult(None, False, "rejected:non_finite_input", 0, time.perf_counter() - t0, 0, math.inf)
+        # a robot whose stopping disk reaches past a boundary's margin while it is outside it is held (a stop):
+        # the continuation the barrier's argument covers (docs/safety.md, "With inertia")
+        fix = fix | self._disk_past_margin(pos, fix, extra, velocity)
         un[fix] = 0.0
         s = self.settings
         radius = self.prune_radius + 2.0 * float(extra.max(initial=0.0))

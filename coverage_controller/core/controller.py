@@ -339,7 +339,8 @@ class CoverageController:
     def step(self, positions: np.ndarray, reports: Iterable[SensorReport] = (), t: float = 0.0, *,
              active: np.ndarray | None = None, extra_radius: np.ndarray | None = None,
              agent_rows: tuple[np.ndarray, np.ndarray] | None = None,
-             nominal: np.ndarray | None = None) -> tuple[np.ndarray, StepDiagnostics]:
+             nominal: np.ndarray | None = None,
+             velocity: np.ndarray | None = None) -> tuple[np.ndarray, StepDiagnostics]:
         """One control step.
 
         Parameters
@@ -367,6 +368,10 @@ class CoverageController:
             Where finite, the nominal command of an active agent instead of
             the goal-seeking one (an evasion: :meth:`~.loop.ControlLoop.step`);
             the CBF-QP filters it as any.
+        velocity : (N, 2) float, optional
+            The agents' measured velocities, for the CBF-QP's hold of an agent
+            whose stopping disk reaches past a wall's margin
+            (:meth:`~.cbf.CBFFilter.filter`).
 
         Returns
         -------
@@ -393,7 +398,7 @@ class CoverageController:
             self.timings = {}
             return self._finish(t0, t, pos_all, present, act, goal_all, mode_all, assign_all, extra_radius,
                                 agent_rows, cost=0.0, mass=np.zeros(self.n), centroid=np.full((self.n, 2), np.nan), k=0,
-                                quotas=np.zeros(0, dtype=int), explorers=0, nominal=nominal)
+                                quotas=np.zeros(0, dtype=int), explorers=0, nominal=nominal, velocity=velocity)
 
         # ---- clusters of the detected region and each agent's distance to them
         labels, k = self.map.clusters(cfg.allocation.merge_distance)
@@ -497,7 +502,8 @@ class CoverageController:
         centroid_all[idx] = cover.centroid
         return self._finish(t0, t, pos_all, present, act, goal_all, mode_all, assign_all, extra_radius,
                             agent_rows, cost=float(cover.cost.sum()), mass=mass_all, centroid=centroid_all, k=k,
-                            quotas=alloc.quotas, explorers=int(len(explorers)), nominal=nominal)
+                            quotas=alloc.quotas, explorers=int(len(explorers)), nominal=nominal,
+                            velocity=velocity)
 
     def _seat_cells(self, pos: np.ndarray, clusters: np.ndarray, d_flat: np.ndarray, d_pts: np.ndarray,
                     d_lab: np.ndarray, k: int) -> np.ndarray:
@@ -659,7 +665,8 @@ class CoverageController:
                 goal: np.ndarray, mode: np.ndarray, assign: np.ndarray, extra_radius: np.ndarray | None,
                 agent_rows: tuple[np.ndarray, np.ndarray] | None, *,
                 cost: float, mass: np.ndarray, centroid: np.ndarray, k: int, quotas: np.ndarray,
-                explorers: int, nominal: np.ndarray | None = None) -> tuple[np.ndarray, StepDiagnostics]:
+                explorers: int, nominal: np.ndarray | None = None,
+                velocity: np.ndarray | None = None) -> tuple[np.ndarray, StepDiagnostics]:
         """Nominal command through the CBF-QP, the fallback, and the diagnostics."""
         cfg = self.config
         u_nom = np.zeros((self.n, 2))
@@ -673,7 +680,7 @@ class CoverageController:
             np.asarray(extra_radius, dtype=float).reshape(self.n), nan=0.0, posinf=0.0)
         tq = time.perf_counter()
         res = self.cbf.filter(np.where(present[:, None], pos_all, 0.0), u_nom, fixed=~act, extra_radius=extra,
-                              absent=~present, agent_rows=agent_rows)
+                              absent=~present, agent_rows=agent_rows, velocity=velocity)
         self.timings["cbf"] = time.perf_counter() - tq
         held = np.zeros(self.n, dtype=bool)
         if res.ok:

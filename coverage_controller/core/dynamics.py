@@ -33,7 +33,7 @@ import numpy as np
 
 from .checks import finite_positive, require
 
-__all__ = ["DYNAMICS_KEYS", "Dynamics", "Plant", "reachable_speed"]
+__all__ = ["DYNAMICS_KEYS", "Dynamics", "Plant", "reachable_speed", "speed_now"]
 
 #: the keys of a scenario's ``dynamics`` mapping (and the simulator's options) besides ``declared``
 DYNAMICS_KEYS = ("max_accel", "max_decel", "max_angular_accel", "max_angular_decel", "latency", "time_constant",
@@ -113,15 +113,15 @@ class Dynamics:
         return s * (self.latency + self.time_constant) + brake
 
     def stopping_margin(self, measured_speed: np.ndarray, sent_speed: np.ndarray, *, period: float,
-                        max_speed: float) -> np.ndarray:
+                        max_speed: float, bound: np.ndarray | None = None) -> np.ndarray:
         """(N,) float: metres each robot may still cover once this step's command is a stop (the barrier's margin).
 
         :meth:`braking_distance` from the speed it may have when the command starts to act: the larger of
-        its measured speed and the speed last sent, plus what it can gain over one ``period`` and the
-        latency, at most ``max_speed``.
+        its measured speed and the speed last sent (at most ``bound``: :func:`speed_now`), plus what it can
+        gain over one ``period`` and the latency, at most ``max_speed``.
         """
         speed = reachable_speed(measured_speed, sent_speed, accel=self.max_accel, latency=self.latency,
-                                period=period, max_speed=max_speed)
+                                period=period, max_speed=max_speed, bound=bound)
         return np.asarray(self.braking_distance(speed), dtype=float)
 
     # ------------------------------------------------------------------ the peer checks
@@ -187,16 +187,37 @@ def _axis_limit(prev: np.ndarray, tgt: np.ndarray, acc: float, dec: float, dt: f
     return prev + np.clip(tgt - prev, -step, step)
 
 
+def speed_now(measured_speed: np.ndarray, sent_speed: np.ndarray, *, previous: np.ndarray | None, accel: float,
+              elapsed: float) -> np.ndarray:
+    """(N,) float: the speed a robot may have now.
+
+    The larger of its measured speed (which may lag) and the speed last sent (which it may not have reached),
+    and, with ``previous`` (this bound ``elapsed`` seconds ago), at most that plus what it can gain at
+    ``accel`` since: a base that brakes and speeds up at ``accel`` cannot be faster.  Without that limit a
+    command of full speed counted as full speed at the next step, though the base had gained ``accel T``
+    (0.025 m/s at 0.5 m/s² and 20 Hz): the stopping disk swung between a few millimetres and half a metre
+    from one step to the next, and held a robot near a wall every other step.
+    """
+    now = np.maximum(np.asarray(measured_speed, dtype=float), np.asarray(sent_speed, dtype=float))
+    if previous is None or not math.isfinite(accel):
+        return now
+    limit = np.asarray(previous, dtype=float) + accel * max(float(elapsed), 0.0)
+    return np.where(np.isfinite(limit), np.minimum(now, limit), now)      # (a bound that is not finite: none)
+
+
 def reachable_speed(measured_speed: np.ndarray, sent_speed: np.ndarray, *, accel: float, latency: float,
-                    period: float, max_speed: float) -> np.ndarray:
+                    period: float, max_speed: float, bound: np.ndarray | None = None) -> np.ndarray:
     """(N,) float: the speed a robot may have when this step's command starts to act.
 
-    The larger of its measured speed and the speed last sent, plus what it can gain at ``accel`` over one
-    ``period`` and the ``latency``, at most ``max_speed`` (``accel`` inf: ``max_speed``).
+    The larger of its measured speed and the speed last sent (at most ``bound``, the :func:`speed_now` of
+    this step, when given), plus what it can gain at ``accel`` over one ``period`` and the ``latency``, at
+    most ``max_speed`` (``accel`` inf: ``max_speed``).
     """
     gain = accel * (period + latency) if math.isfinite(accel) else math.inf
-    return np.minimum(np.maximum(np.asarray(measured_speed, dtype=float), np.asarray(sent_speed, dtype=float))
-                      + gain, max_speed)
+    now = np.maximum(np.asarray(measured_speed, dtype=float), np.asarray(sent_speed, dtype=float))
+    if bound is not None:
+        now = np.minimum(now, np.asarray(bound, dtype=float))
+    return np.minimum(now + gain, max_speed)
 
 
 class Plant:

@@ -24,7 +24,7 @@ import numpy as np
 from .config import ControllerConfig
 from .controller import CoverageController, StepDiagnostics
 from .detected import SensorReport
-from .dynamics import Dynamics, reachable_speed
+from .dynamics import Dynamics, reachable_speed, speed_now
 from .errors import ConfigError, StateError
 from .health import UNCONTROLLED_REACTION_S, AgentTracker, PeerChecks, PeerMonitor, PoseCheck, TrackState
 from .robot_model import RobotModel
@@ -244,6 +244,7 @@ class ControlLoop:
         self._set_window()
         self.yaws = np.zeros(self.n)
         self._sent = np.zeros((self.n, 3))           # the body-frame commands last sent (the rate limit's start)
+        self._speed_now: tuple[float, np.ndarray] | None = None   # (t, speed_now) of the last braking margin
         self._at_goal = np.zeros(self.n, dtype=bool)  # inside the goal deadband (hysteresis state)
         self._goals = np.full((self.n, 2), np.nan)
         self.counts: Counter[str] = Counter()
@@ -276,13 +277,15 @@ class ControlLoop:
             self.monitor.window = c.assumed_latency
             self.monitor.slow_accel = np.full(2, c.assumed_accel)
 
-    def braking_margin(self) -> np.ndarray:
+    def braking_margin(self, now: float | None = None) -> np.ndarray:
         """(N,) float: metres each agent may still cover once told to stop.
 
         Declared dynamics: :meth:`~.dynamics.Dynamics.braking_distance` from
         the speed it may have when this step's command starts to act (the
-        larger of its measured speed and the speed last sent, plus what it can
-        gain over one period and the latency, at most ``max_speed``).
+        larger of its measured speed and the speed last sent, at most the
+        last step's bound plus what it can gain since (``now``, s:
+        :func:`~.dynamics.speed_now`), plus what it can gain over one period
+        and the latency, at most ``max_speed``).
         Nothing declared, but a response envelope assumed (the checks'
         ``assumed_accel`` / ``assumed_latency``, as on a live node): that speed
         times the robot's measured peak lag (:attr:`~.health.PeerMonitor.lag_peak`),
@@ -296,13 +299,29 @@ class ControlLoop:
             return np.zeros(self.n)
         measured = np.hypot(self.monitor.velocity[:, 0], self.monitor.velocity[:, 1])
         sent = np.hypot(*self.robot.point_velocity(self._sent, self.yaws).T)
+        accel = d.max_accel if declared else c.assumed_accel
+        bound = None
+        if now is not None:
+            last = self._speed_now
+            bound = speed_now(measured, sent, previous=None if last is None else last[1], accel=accel,
+                              elapsed=0.0 if last is None else now - last[0])
+            self._speed_now = (float(now), bound)
         if declared:
-            return d.stopping_margin(measured, sent, period=cfg.period, max_speed=cfg.max_speed)
-        accel, latency = c.assumed_accel, c.assumed_latency
+            return d.stopping_margin(measured, sent, period=cfg.period, max_speed=cfg.max_speed, bound=bound)
+        latency = c.assumed_latency
         speed = reachable_speed(measured, sent, accel=accel, latency=latency, period=cfg.period,
-                                max_speed=cfg.max_speed)
+                                max_speed=cfg.max_speed, bound=bound)
         envelope = latency + speed / (2.0 * accel)
         return speed * np.minimum(self.monitor.lag_peak, envelope)
+
+    def _hold_velocity(self, margin: np.ndarray) -> np.ndarray | None:
+        """The measured velocities for the CBF-QP's hold of a base whose stopping disk reaches past a wall's
+        margin (:meth:`~.cbf.CBFFilter.filter`): with declared dynamics, whose braking margin is a braking
+        distance; None otherwise (the response envelope's estimate is not one, and holding on it made a MuJoCo
+        ``lab_map`` run 14 s slower and its least wall clearance 0.114 m against 0.141)."""
+        if not (margin.any() and self.dynamics.limited and self.use_braking_margin):
+            return None
+        return np.asarray(self.monitor.velocity, dtype=float).copy()
 
     @property
     def last_clock(self) -> float:
@@ -616,7 +635,7 @@ class ControlLoop:
         self.note_clock(now)
         self.monitor.follow(now)
         state = self._held_state(self.tracker.state(now, actuation_delay=actuation_delay), now, hold)
-        margin = self.braking_margin()
+        margin = self.braking_margin(now)
         if margin.any():
             state = replace(state, extra_radius=state.extra_radius + margin)
         if self._frames is not None:                 # poses through a localiser's frame: its jumps widen the radius
@@ -628,7 +647,8 @@ class ControlLoop:
         try:
             u, diag = self.controller.step(state.positions, reports, now, active=state.active,
                                            extra_radius=state.extra_radius,
-                                           agent_rows=self.robot.qp_rows(self.yaws), nominal=self._nominal(state))
+                                           agent_rows=self.robot.qp_rows(self.yaws), nominal=self._nominal(state),
+                                           velocity=self._hold_velocity(margin))
         except StateError as exc:
             # raised while checking the positions, before the reports were folded: keep what they saw
             self.controller.observe(reports)

@@ -39,7 +39,7 @@ from scipy.spatial import cKDTree
 from .geometry import Segments
 from .world_map import WorldMap
 
-__all__ = ["ObstacleBarrier", "widened_bounds"]
+__all__ = ["ObstacleBarrier", "disk_past_margin", "widened_bounds"]
 
 
 def widened_bounds(h: np.ndarray, extra: np.ndarray | None, *, gamma: float, v_in: float) -> np.ndarray:
@@ -74,6 +74,15 @@ def widened_bounds(h: np.ndarray, extra: np.ndarray | None, *, gamma: float, v_i
         return base
     widened = gamma * (h - extra)
     return np.where(h >= 0.0, np.maximum(widened, 0.0), base)
+
+
+def disk_past_margin(h: np.ndarray, extra: np.ndarray, closing: np.ndarray | None = None) -> np.ndarray:
+    """Where a robot outside a boundary's margin (``h = dist - m >= 0``) has a stopping disk of radius ``extra``
+    that reaches past it (``h < extra``), and (with ``closing``, its speed towards the boundary) approaches it:
+    the case :func:`widened_bounds` cuts to ``b = 0``, and in which the filter holds the robot
+    (:meth:`~.cbf.CBFFilter.filter`).  Broadcast; (...) bool."""
+    past = (h >= 0.0) & (h < extra)
+    return past if closing is None else past & (closing > 0.0)
 
 
 class ObstacleBarrier:
@@ -139,6 +148,28 @@ class ObstacleBarrier:
         dist, nearest = self._segments.nearest(p[agent], seg)
         keep = dist <= radius
         return agent[keep], dist[keep], nearest[keep]
+
+    def disk_past_margin(self, positions: np.ndarray, extra: np.ndarray,
+                         velocity: np.ndarray | None = None) -> np.ndarray:
+        """(N,) bool: the robots outside the margin of some boundary segment whose stopping disk (radius
+        ``extra``, (N,) float) reaches past it, and (with ``velocity``, (N, 2) float) which approach that
+        segment (:func:`disk_past_margin`); NaN positions: False."""
+        p = np.asarray(positions, dtype=float).reshape(-1, 2)
+        e = np.asarray(extra, dtype=float).reshape(len(p))
+        out = np.zeros(len(p), dtype=bool)
+        use = np.all(np.isfinite(p), axis=1) & (e > 0)
+        if not use.any():
+            return out
+        agent, dist, nearest = self.distances(p[use], self.margin + float(e[use].max()))
+        idx = np.flatnonzero(use)[agent]
+        closing = None
+        if velocity is not None:
+            v = np.asarray(velocity, dtype=float).reshape(len(p), 2)[idx]
+            with np.errstate(invalid="ignore", divide="ignore"):
+                g = (p[idx] - nearest) / dist[:, None]                  # away from the segment
+            closing = np.where(dist > 1e-12, -np.einsum("ij,ij->i", g, v), 1.0)
+        out[idx[disk_past_margin(dist - self.margin, e[idx], closing)]] = True
+        return out
 
     def rows(self, positions: np.ndarray, *, fixed: np.ndarray, gamma: float, max_speed: float, v_in: float,
              tol: float, extra: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:

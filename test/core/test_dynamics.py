@@ -8,7 +8,7 @@ import yaml
 
 from coverage_controller.cli.main import main
 from coverage_controller.core.config import scenario_from_mapping
-from coverage_controller.core.dynamics import Dynamics, Plant
+from coverage_controller.core.dynamics import Dynamics, Plant, speed_now
 from coverage_controller.core.errors import ConfigError, ScenarioError
 from coverage_controller.core.health import PeerChecks, response_report
 from coverage_controller.core.loop import ControlLoop
@@ -235,3 +235,18 @@ def test_covctl_campaign_dynamics_runs_and_refuses_a_second_campaign(capsys) -> 
 def test_slow_agents_are_reported_with_their_speed_ratio_and_lag() -> None:
     out = response_report(["a", "b", "c"], np.array([1.0, 0.55, 0.95]), np.array([0.0, 0.4, 0.1]))
     assert out == {"slow_agents": 1, "b.speed_ratio": 0.55, "b.lag_s": 0.4}
+
+
+def test_the_speed_now_is_at_most_the_last_bound_plus_what_the_base_gains_since() -> None:
+    measured, sent = np.array([0.02, 0.3, np.nan]), np.array([0.5, 0.1, 0.2])
+    first = speed_now(measured, sent, previous=None, accel=0.5, elapsed=0.05)
+    assert first[:2] == pytest.approx([0.5, 0.3])                 # the larger of the two, as before
+    later = speed_now(measured, sent, previous=np.array([0.02, 0.3, np.inf]), accel=0.5, elapsed=0.05)
+    assert later[0] == pytest.approx(0.045)                        # a command of 0.5 m/s, but 0.025 m/s gained
+    assert later[1] == pytest.approx(0.3)                          # the measured speed within the bound
+    assert np.isnan(later[2])                                      # a bound that is not finite limits nothing
+    assert np.array_equal(speed_now(measured[:2], sent[:2], previous=np.zeros(2), accel=math.inf, elapsed=0.05),
+                          first[:2])
+    d = Dynamics(max_accel=0.5, max_decel=0.5)
+    assert (d.stopping_margin(measured[:2], sent[:2], period=0.05, max_speed=0.5, bound=later[:2])
+            <= d.stopping_margin(measured[:2], sent[:2], period=0.05, max_speed=0.5)).all()

@@ -17,7 +17,7 @@ from scipy.spatial import cKDTree
 
 from coverage_controller.core.cbf import CBFFilter
 from coverage_controller.core.config import CBFConfig, ccw
-from coverage_controller.core.dynamics import Dynamics, Plant
+from coverage_controller.core.dynamics import Dynamics, Plant, speed_now
 from coverage_controller.core.obstacle_barrier import ObstacleBarrier
 from coverage_controller.core.world_map import WorldMap
 
@@ -239,7 +239,8 @@ def _run_with_inertia(world: WorldMap, p: np.ndarray, rng: np.random.Generator, 
                       dynamics: Dynamics, braking: bool, steps: int, substeps: int = 5) -> float:
     """As :func:`_run`, but the robots are bases with inertia (:class:`Plant`, holonomic, integrated at
     ``T / substeps``) and the barrier is widened by each one's stopping margin (``braking``), as the
-    control loop widens it; the least clearance along the motion."""
+    control loop widens it (the speed bounded by the last step's bound plus what the base gains since:
+    :func:`speed_now`); the least clearance along the motion."""
     n = len(p)
     f = make(world, n, margin=margin, d_min=0.3, gamma=0.5 / T)
     b = ObstacleBarrier(world, margin=margin)
@@ -248,13 +249,16 @@ def _run_with_inertia(world: WorldMap, p: np.ndarray, rng: np.random.Generator, 
     sent = np.zeros((n, 2))
     least = np.inf
     dt = T / substeps
+    bound = None
     for step in range(steps):
         u_nom = rng.normal(0, 2.0, (n, 2))
         if step % 3 == 0:
             _aim_at_nearest_obstacle(b, p, u_nom, 40 * f.vmax)
-        extra = (dynamics.stopping_margin(np.hypot(*plant.velocity[:, :2].T), np.hypot(*sent.T), period=T,
-                                          max_speed=f.vmax) if braking else None)
-        res = f.filter(p, u_nom, extra_radius=extra)
+        measured, last = np.hypot(*plant.velocity[:, :2].T), np.hypot(*sent.T)
+        bound = speed_now(measured, last, previous=bound, accel=dynamics.max_accel, elapsed=T)
+        extra = (dynamics.stopping_margin(measured, last, period=T, max_speed=f.vmax, bound=bound)
+                 if braking else None)
+        res = f.filter(p, u_nom, extra_radius=extra, velocity=plant.velocity[:, :2] if braking else None)
         sent = res.u if res.u is not None else np.zeros((n, 2))
         for _ in range(substeps):
             vel = plant.step(np.column_stack([sent, np.zeros(n)]), dt)[:, :2]
@@ -292,3 +296,19 @@ def test_with_inertia_and_no_stopping_margin_the_same_robots_reach_into_the_marg
         dyn = Dynamics(max_accel=0.5, max_decel=0.5, latency=0.05)
         failed += _run_with_inertia(world, p, rng, margin=0.1, dynamics=dyn, braking=False, steps=80) < 0.1 - 1e-9
     assert failed == 6
+
+
+def test_a_base_whose_stopping_disk_reaches_past_the_margin_is_held_while_it_approaches_the_wall() -> None:
+    solid = np.zeros((30, 30), dtype=bool)
+    solid[:, 0] = True                                       # a wall along x = -1.0 .. -0.9
+    world = _world(solid, 0.1)
+    f = make(world, 1, margin=0.1)
+    p = np.array([[-0.9 + 0.1 + 0.02, 2.0]])                 # 2 cm beyond the margin, its disk 5 cm
+    along = np.array([[0.0, 0.5]])
+    extra = np.array([0.05])
+    towards = f.filter(p, along, extra_radius=extra, velocity=np.array([[-0.2, 0.1]]))
+    assert towards.u is not None and np.array_equal(towards.u, np.zeros((1, 2)))   # a stop, not along the wall
+    away = f.filter(p, along, extra_radius=extra, velocity=np.array([[0.05, 0.1]]))
+    assert away.u is not None and away.u[0, 1] > 0.4                                 # free to go along it
+    rows_only = f.filter(p, along, extra_radius=extra)                              # no velocity: the rows alone
+    assert rows_only.u is not None and rows_only.u[0, 1] > 0.4
