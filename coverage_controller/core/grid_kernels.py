@@ -8,12 +8,13 @@ bucket queue 7 to 8 ms (on an idle machine), and its incremental update
 that moved.
 
 The graph's moves: 8-connected, a diagonal step only where both cells beside
-it are passable (:func:`_neighbour`, which the loops other than the queue's
-call).  No cell on the raster's edge is passable, so a move is a constant
-offset in the flat array.  The queue's own loop (:func:`_dial`, every full and
-incremental run) spells the moves out as a table of offsets: measured on the
-250k-cell warehouse, a call of ``_neighbour`` there (inlined) made the kernel 3
-times slower.
+it are passable (:func:`_neighbour`, which :func:`walk_back` calls).  No cell
+on the raster's edge is passable, so a move is a constant offset in the flat
+array.  The queue's own loop (:func:`_dial`, every full and incremental run)
+and the update's search of the moved sources' cells take the moves from a
+table of offsets (:func:`_offsets`): measured on the 250k-cell warehouse, a
+call of ``_neighbour`` in the queue's loop (inlined) made the kernel 3 times
+slower.
 
 Labels are lexicographic ``(distance, source)``: a cell goes to the nearest
 source, and at an exact tie of the (floating-point) distances to the source of
@@ -58,6 +59,16 @@ def _neighbour(flat: np.ndarray, nx: int, c: int, j: int) -> int:  # pragma: no 
     return q
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _offsets(nx: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # pragma: no cover - compiled
+    """The eight moves on a raster ``nx`` wide as flat offsets, the four sides first, and for each diagonal
+    (4 to 7) the offsets of the two cells beside it (0 for a side)."""
+    step = np.array([-nx, -1, 1, nx, -nx - 1, -nx + 1, nx - 1, nx + 1], np.int64)
+    side_y = np.array([0, 0, 0, 0, -nx, -nx, nx, nx], np.int64)
+    side_x = np.array([0, 0, 0, 0, -1, 1, -1, 1], np.int64)
+    return step, side_y, side_x
+
+
 @numba.njit(cache=True, nogil=True)
 def _grow(b: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
     g = np.empty(2 * len(b), b.dtype)
@@ -96,10 +107,7 @@ def _dial(passable: np.ndarray, h: float, dist: np.ndarray, owner: np.ndarray,
     nx = passable.shape[1]
     flat = passable.ravel()
     diag = h * math.sqrt(2.0)
-    # MOVES as offsets (the four sides first), and for a diagonal the two cells beside it
-    step = np.array([-nx, -1, 1, nx, -nx - 1, -nx + 1, nx - 1, nx + 1], np.int64)
-    side_y = np.array([0, 0, 0, 0, -nx, -nx, nx, nx], np.int64)
-    side_x = np.array([0, 0, 0, 0, -1, 1, -1, 1], np.int64)
+    step, side_y, side_x = _offsets(nx)
     b0 = np.empty(1024, np.int64)
     b1 = np.empty(1024, np.int64)
     b2 = np.empty(1024, np.int64)
@@ -239,7 +247,6 @@ def _update(passable: np.ndarray, h: float, dist: np.ndarray, owner: np.ndarray,
     ny, nx = passable.shape
     total = ny * nx
     n = len(new)
-    touched = np.empty(1024, np.int64)
     nt = 0
     moved = np.zeros(n, np.bool_)
     for a in range(n):
@@ -254,7 +261,7 @@ def _update(passable: np.ndarray, h: float, dist: np.ndarray, owner: np.ndarray,
         d2, o2, _ = _full_run(passable, h, new, np.int64(-1))
         dist[:] = d2
         owner[:] = o2
-        return touched[:0], True
+        return np.empty(0, np.int64), True
     # 1. the cells of every source that moved: a source's cells are connected through cells of its own
     #    (each cell's label came from a neighbour of the same source), found from its old cell; the labelled
     #    cells beside them are the seeds (their labels come from sources that did not move: still exact for
@@ -262,7 +269,7 @@ def _update(passable: np.ndarray, h: float, dist: np.ndarray, owner: np.ndarray,
     #    The search may take every one of the eight moves, corners cut or not: a cell of the source is reached
     #    through the graph's moves anyway, and a cell beside one only by a cut corner is one more seed, which
     #    its own label makes harmless.  A cell that is not passable has no owner, so needs no test.
-    step = np.array([-nx - 1, -nx, -nx + 1, -1, 1, nx - 1, nx, nx + 1], np.int64)
+    step = _offsets(nx)[0]
     mark = np.zeros(total, np.bool_)
     seen = np.zeros(total, np.bool_)
     inv = np.empty(held + 1, np.int64)       # the moved sources' cells: ``held`` of them

@@ -319,7 +319,7 @@ class ControlLoop:
         margin (:meth:`~.cbf.CBFFilter.filter`): with declared dynamics, whose braking margin is a braking
         distance; None otherwise (the response envelope's estimate is not one, and holding on it made a MuJoCo
         ``lab_map`` run 14 s slower and its least wall clearance 0.114 m against 0.141)."""
-        if not (margin.any() and self.dynamics.limited and self.use_braking_margin):
+        if not (margin.any() and self.dynamics.limited):       # (no braking margin: all zero)
             return None
         return np.asarray(self.monitor.velocity, dtype=float).copy()
 
